@@ -1,0 +1,28 @@
+"""torchrl-em: constrained Expectation-Maximization policy search for TorchRL.
+
+Implements LEM and CBEM from "Constrained Expectation-Maximization Methods for Effective
+Reinforcement Learning" (Chen, Peng, Zhang).
+"""
+
+from torchrl_em.data import EpisodeAssembler, EpisodeRepository
+from torchrl_em.envs import make_env
+from torchrl_em.functional import lambertw
+from torchrl_em.models import make_categorical_actor
+from torchrl_em.objectives import LEMLoss
+from torchrl_em.optimizers import LEM
+from torchrl_em.training import TrainConfig, preset, train
+
+__version__ = "0.1.0"
+
+__all__ = [
+    "LEM",
+    "EpisodeAssembler",
+    "EpisodeRepository",
+    "LEMLoss",
+    "TrainConfig",
+    "lambertw",
+    "make_categorical_actor",
+    "make_env",
+    "preset",
+    "train",
+]

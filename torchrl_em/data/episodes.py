@@ -1,0 +1,173 @@
+"""The trajectory repository ``D`` of the paper (Algorithms 1-2, line 2).
+
+TorchRL collectors cut trajectories at batch edges, and ``split_trajectories`` splits
+each batch on its own, so a long episode arrives in pieces. The paper's algorithms need
+*whole* episodes: :class:`EpisodeAssembler` (written here, TorchRL has no equivalent)
+carries each environment's unfinished episode over to the next batch and emits only
+complete ones, padded to ``T``; :class:`EpisodeRepository` stores them one item per
+episode in a TorchRL :class:`~torchrl.data.ReplayBuffer`, FIFO by episode count.
+"""
+
+from __future__ import annotations
+
+import torch
+from tensordict import NestedKey, TensorDict, TensorDictBase
+from torchrl.data import LazyTensorStorage, ReplayBuffer
+from torchrl.data.replay_buffers.samplers import SamplerWithoutReplacement
+
+#: Validity mask of padded trajectories, the key TorchRL's collectors and losses use.
+MASK_KEY: NestedKey = ("collector", "mask")
+DONE_KEY: NestedKey = ("next", "done")
+REWARD_KEY: NestedKey = ("next", "reward")
+
+
+class EpisodeAssembler:
+    """Turns collector batches ``[n_envs, L]`` into complete episodes ``[E, T]``.
+
+    Each call to :meth:`add` takes one batch (rows are environments, columns time, as a
+    TorchRL ``Collector`` over a vector env yields them), prepends to each row what that
+    environment left unfinished last time, and returns every episode that ended, padded
+    to ``max_steps`` with ``MASK_KEY`` marking the real steps (padded values are zeros).
+    Episodes come out ordered by the step at which they ended. No step is dropped or
+    duplicated: every step is either in a returned episode or in :attr:`pending_steps`.
+
+    Args:
+        max_steps: ``T``, the longest episode the environment can produce (cap it with a
+            time limit); a longer one raises ``ValueError``.
+    """
+
+    def __init__(self, max_steps: int):
+        if max_steps <= 0:
+            raise ValueError(f"max_steps (T) must be positive, got {max_steps}")
+        self.max_steps = max_steps
+        self._pending: list[TensorDictBase | None] = []
+
+    @property
+    def pending_steps(self) -> int:
+        """Steps held back because their episode has not finished yet."""
+        return sum(p.shape[0] for p in self._pending if p is not None)
+
+    def reset(self) -> None:
+        """Forget unfinished episodes (after the environments were reset)."""
+        self._pending = []
+
+    def add(self, batch: TensorDictBase) -> TensorDictBase | None:
+        """Add one collector batch; return the episodes it completed (``None`` if none)."""
+        if batch.batch_dims == 1:
+            batch = batch.unsqueeze(0)
+        batch = batch.reshape(-1, batch.shape[-1])  # [n_envs, L]
+        if MASK_KEY in batch.keys(include_nested=True):
+            batch = batch.exclude(MASK_KEY)
+        n_envs, length = batch.shape
+        if not self._pending:
+            self._pending = [None] * n_envs
+        elif len(self._pending) != n_envs:
+            raise ValueError(
+                f"batch has {n_envs} environments, the assembler was fed {len(self._pending)}"
+            )
+
+        # One flat sequence: pending_0, row_0, pending_1, row_1, ...
+        pieces, row_start = [], []
+        offset = 0
+        for env, pending in enumerate(self._pending):
+            row_start.append(offset)
+            if pending is not None:
+                pieces.append(pending)
+                offset += pending.shape[0]
+            pieces.append(batch[env])
+            offset += length
+        row_start.append(offset)
+        flat = torch.cat(pieces, 0) if len(pieces) > 1 else pieces[0]  # [S]
+        done = flat.get(DONE_KEY).reshape(-1)  # [S]
+
+        starts_row = torch.zeros_like(done)
+        starts_row[torch.tensor(row_start[:-1])] = True
+        is_start = starts_row.clone()
+        is_start[1:] |= done[:-1]
+        start_idx = is_start.nonzero().squeeze(-1)  # [n_segments]
+        end_idx = torch.cat([start_idx[1:], torch.tensor([flat.shape[0]])])  # exclusive
+        complete = done[end_idx - 1]
+        lengths = end_idx - start_idx
+        too_long = lengths > self.max_steps
+        if too_long.any():
+            raise ValueError(
+                f"an episode of {int(lengths[too_long].max())} steps exceeds max_steps (T) = "
+                f"{self.max_steps}; cap the environment with a time limit of T steps"
+            )
+
+        # What each environment leaves unfinished goes to the next batch.
+        row_end = torch.tensor(row_start[1:])
+        for env in range(n_envs):
+            last = start_idx[(start_idx < row_end[env]).nonzero().max()]
+            unfinished = not done[row_end[env] - 1]
+            self._pending[env] = flat[int(last) : int(row_end[env])] if unfinished else None
+
+        if not complete.any():
+            return None
+        start_idx, lengths = start_idx[complete], lengths[complete]
+        # Order by the batch step at which each episode ended (rows hold a carried-over
+        # prefix of varying length before the batch's own L steps).
+        row_bounds = torch.tensor(row_start)
+        row_of = torch.bucketize(start_idx, row_bounds[1:], right=True)
+        batch_begin = row_bounds[1:] - length  # where each row's own steps begin
+        end_step = start_idx + lengths - 1 - batch_begin[row_of]
+        order = torch.argsort(end_step, stable=True)
+        start_idx, lengths = start_idx[order], lengths[order]
+
+        steps = torch.arange(self.max_steps)
+        mask = steps < lengths[:, None]  # [E, T]
+        index = torch.where(mask, start_idx[:, None] + steps, start_idx[:, None])
+        episodes = flat[index]  # [E, T]
+        episodes = episodes.apply(lambda x: _zero_where_not(x, mask))
+        episodes.set(MASK_KEY, mask)
+        return episodes
+
+
+def _zero_where_not(x: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
+    m = mask.reshape(mask.shape + (1,) * (x.dim() - mask.dim()))
+    return torch.where(m, x, torch.zeros((), dtype=x.dtype))
+
+
+class EpisodeRepository:
+    """FIFO store of whole episodes, one ``ReplayBuffer`` item each, padded to ``[T]``.
+
+    Args:
+        capacity: number of episodes kept (the oldest is overwritten first).
+        max_steps: ``T``.
+
+    ``sample(mu)`` draws ``mu`` distinct episodes (fewer while the repository holds
+    fewer), a fresh draw each call.
+    """
+
+    def __init__(self, capacity: int, max_steps: int):
+        if capacity <= 0:
+            raise ValueError(f"repository capacity must be positive, got {capacity}")
+        self.capacity = capacity
+        self.assembler = EpisodeAssembler(max_steps)
+        self._sampler = SamplerWithoutReplacement()
+        self.buffer = ReplayBuffer(storage=LazyTensorStorage(capacity), sampler=self._sampler)
+
+    def __len__(self) -> int:
+        return len(self.buffer)
+
+    @property
+    def max_steps(self) -> int:
+        return self.assembler.max_steps
+
+    def extend(self, batch: TensorDictBase) -> TensorDictBase | None:
+        """Add a collector batch; store and return the episodes it completed."""
+        episodes = self.assembler.add(batch)
+        if episodes is not None:
+            self.buffer.extend(episodes)
+        return episodes
+
+    def sample(self, mu: int) -> TensorDict:
+        """``mu`` episodes drawn without replacement, ``[min(mu, len(self)), T]``."""
+        if mu <= 0:
+            raise ValueError(f"mu must be positive, got {mu}")
+        if len(self) == 0:
+            raise ValueError("the episode repository is empty: collect before sampling")
+        # SamplerWithoutReplacement keeps one permutation across draws (epoch semantics);
+        # the paper draws each repository sample afresh, so start a new permutation.
+        self._sampler._empty()
+        return self.buffer.sample(min(mu, len(self)))

@@ -1,0 +1,63 @@
+"""Policy quantities on padded trajectory batches: log-probabilities and the state KL.
+
+Every function takes a TensorDict actor: a TorchRL ``ProbabilisticActor`` (anything with
+``get_dist``) or a plain ``TensorDictModule`` that writes categorical logits.
+"""
+
+from __future__ import annotations
+
+import torch
+from tensordict import NestedKey, TensorDictBase
+from torch import distributions as D
+
+
+def policy_distribution(
+    actor, trajectories: TensorDictBase, *, logits_key: NestedKey = "logits"
+) -> D.Distribution:
+    """The action distribution ``pi(.|s)`` of ``actor`` at every state of ``trajectories``.
+
+    Works on a shallow copy: ``get_dist`` writes ``"logits"`` into its input, which would
+    otherwise leave stale logits behind and make a later old-vs-new KL read 0.
+    """
+    if hasattr(actor, "get_dist"):
+        return actor.get_dist(trajectories.copy())
+    out = actor(trajectories.copy())
+    return D.Categorical(logits=out.get(logits_key))
+
+
+def check_categorical(dist: D.Distribution) -> None:
+    """Raise a clear error unless ``dist`` is a categorical distribution over actions."""
+    if not isinstance(dist, (D.Categorical, D.OneHotCategorical)):
+        raise TypeError(
+            "torchrl_em algorithms need a categorical policy (paper section II: discrete "
+            f"actions), got a {type(dist).__name__} distribution. Build the actor with "
+            "distribution_class=torch.distributions.Categorical, and discretize continuous "
+            "actions first (torchrl_em.envs.JointActionDiscretizer)."
+        )
+
+
+def trajectory_log_prob(
+    dist: D.Distribution, action: torch.Tensor, mask: torch.Tensor
+) -> torch.Tensor:
+    """``log Pr_theta(xi) = sum_t log pi_theta(a_t|s_t)`` over valid steps (the dynamics
+    cancel in every ratio of the paper). Returns ``[mu]``."""
+    log_prob = dist.log_prob(action)  # [mu, T]
+    return torch.where(mask, log_prob, torch.zeros_like(log_prob)).sum(-1)
+
+
+def mean_state_kl(reference: D.Distribution, new: D.Distribution, mask: torch.Tensor) -> torch.Tensor:
+    """``D1 = mean over valid states of KL(pi_theta(.|s) || pi_theta'(.|s))`` (eq. 4, 13).
+
+    ``reference`` is the policy at the start of the update; padding is masked out.
+    """
+    kl = D.kl_divergence(reference, new)  # [mu, T]
+    n_valid = mask.sum()
+    if n_valid == 0:
+        raise ValueError("mean_state_kl: the batch holds no valid state (empty mask)")
+    return torch.where(mask, kl, torch.zeros_like(kl)).sum() / n_valid
+
+
+def detached_distribution(dist: D.Distribution) -> D.Distribution:
+    """A copy of a categorical ``dist`` with its logits detached (the reference policy)."""
+    check_categorical(dist)
+    return type(dist)(logits=dist.logits.detach())

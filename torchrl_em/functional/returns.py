@@ -1,0 +1,43 @@
+"""Trajectory returns ``R(xi)`` (paper eq. 1) on padded ``[mu, T]`` batches."""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+
+import torch
+
+#: A return function maps per-step rewards ``[mu, T]`` and a validity mask ``[mu, T]``
+#: to one scalar per trajectory ``[mu]`` (the paper's arbitrary ``F`` of eq. 1).
+ReturnFn = Callable[[torch.Tensor, torch.Tensor], torch.Tensor]
+
+
+def discounted_returns(reward: torch.Tensor, mask: torch.Tensor, gamma: float) -> torch.Tensor:
+    """``R(xi) = sum_t gamma^t r_t`` over the valid steps of each trajectory (eq. 1).
+
+    Args:
+        reward: ``[mu, T]`` (a trailing singleton dim ``[mu, T, 1]`` is accepted).
+        mask: ``[mu, T]`` boolean, ``True`` on the steps that happened.
+        gamma: discount factor in ``(0, 1]``.
+
+    Returns:
+        ``[mu]`` returns, in the reward's dtype.
+
+    >>> r = torch.ones(2, 3)
+    >>> m = torch.tensor([[True, True, True], [True, False, False]])
+    >>> discounted_returns(r, m, 0.5)
+    tensor([1.7500, 1.0000])
+    """
+    if reward.dim() == mask.dim() + 1 and reward.shape[-1] == 1:
+        reward = reward.squeeze(-1)
+    if reward.shape != mask.shape:
+        raise ValueError(f"reward shape {tuple(reward.shape)} does not match mask {tuple(mask.shape)}")
+    if not 0.0 < gamma <= 1.0:
+        raise ValueError(f"gamma must lie in (0, 1], got {gamma}")
+    steps = torch.arange(reward.shape[-1], device=reward.device, dtype=reward.dtype)
+    discounts = torch.pow(torch.as_tensor(gamma, dtype=reward.dtype), steps)  # [T]
+    return torch.where(mask, reward, torch.zeros_like(reward)).mul(discounts).sum(-1)
+
+
+def undiscounted_returns(reward: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
+    """Sum of rewards over the valid steps: the score the solve thresholds use."""
+    return discounted_returns(reward, mask, 1.0)

@@ -1,0 +1,258 @@
+"""The LEM trajectory loss (paper section IV, eq. 23-26)."""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import torch
+from tensordict import NestedKey, TensorDict, TensorDictBase
+from tensordict.nn import TensorDictModule
+from torchrl.objectives import LossModule
+
+from torchrl_em.functional.lambertw import lambertw
+from torchrl_em.functional.policy import (
+    check_categorical,
+    policy_distribution,
+    trajectory_log_prob,
+)
+from torchrl_em.functional.returns import ReturnFn, discounted_returns
+
+#: Return transforms for batches with negative returns (``W`` needs ``e R / lambda >= -1/e``).
+RETURN_TRANSFORMS: dict[str, Callable[[torch.Tensor], torch.Tensor]] = {
+    # Shift so the worst trajectory of the batch has return 0.
+    "shift": lambda r: r - r.min(),
+    # Shift, then rescale to [0, 1]: lambda then acts on a unit scale whatever the task.
+    "minmax": lambda r: (r - r.min()) / (r.max() - r.min()).clamp_min(1e-8),
+}
+
+
+def lem_target(returns: torch.Tensor, lmbda: float) -> torch.Tensor:
+    """``c(xi, lambda) = log(R / W(e R / lambda)) - log(lambda)`` (eq. 23-24).
+
+    Computed as the identical ``W(e R / lambda) - 1`` (since ``W(x) e^W(x) = x``), which
+    has no log of ``R``, is finite at ``R = 0`` and holds for every
+    ``R >= -lambda / e^2``. Raises ``ValueError`` below that, naming the minimum.
+    """
+    if not lmbda > 0 or not math.isfinite(lmbda):
+        raise ValueError(f"the Lagrange multiplier lambda must be positive and finite, got {lmbda}")
+    if not torch.isfinite(returns).all():
+        raise ValueError("LEM: the batch holds non-finite (NaN or inf) trajectory returns")
+    floor = -lmbda / math.e**2
+    r_min = returns.min()
+    if r_min < floor:
+        raise ValueError(
+            f"LEM target W(e R / lambda) - 1 is undefined for R < -lambda/e^2 = {floor:.4g}; "
+            f"this batch has a minimum return of {r_min.item():.4g}. Pass "
+            f"return_transform='shift' (or 'minmax', or a callable) to LEMLoss."
+        )
+    x = (math.e / lmbda) * returns
+    return lambertw(x.clamp_min(-1.0 / math.e)) - 1.0
+
+
+class LEMLoss(LossModule):
+    """Lagrangian EM trajectory loss (paper eq. 24 with the normalisation of eq. 25).
+
+    For ``mu`` trajectories with ``d_i = log Pr_theta'(xi_i) - log Pr_theta(xi_i)`` and the
+    target ``c_i = W(e R_i / lambda) - 1``::
+
+        Psi  = mean_i (d_i - c_i)                      # eq. 25
+        loss = mean_i (d_i - c_i - Psi)^2              # eq. 24 (mean instead of sum)
+
+    At ``theta' = theta`` its negative gradient is ``(2 / mu) sum_i grad log Pr(xi_i)
+    (W_i - mean_j W_j)``, the update direction of eq. 26. A small ``lambda`` compresses
+    returns logarithmically; a large one makes ``W(x) ~ x``: REINFORCE with a mean
+    baseline scaled by ``e / lambda``.
+
+    ``log Pr_theta`` are the *reference* log-probs at the start of the update, read from
+    ``reference_log_prob`` (per step, ``[mu, T]``); when absent the current policy's
+    log-probs, detached, stand in (the loss is then evaluated at ``theta' = theta``).
+
+    Args:
+        actor_network: a TensorDict actor over a categorical distribution: a TorchRL
+            ``ProbabilisticActor``, or a plain ``TensorDictModule`` that writes logits
+            (``tensor_keys.logits``).
+
+    Keyword Args:
+        lmbda (float): the Lagrange multiplier ``lambda`` (> 0); the lambda search of
+            :class:`torchrl_em.optimizers.LEM` sets it per try. Default 1.
+        gamma (float): discount of the return ``R(xi)`` (eq. 1). Default 0.99.
+        return_fn (callable): ``(reward [mu, T], mask [mu, T]) -> R [mu]``, replacing the
+            discounted sum (the paper's arbitrary ``F``). Ignored when the input carries
+            ``trajectory_return``.
+        return_transform (str or callable): applied to the batch's returns before the
+            target: ``None`` (returns must be ``>= -lambda/e^2``, else ``ValueError``),
+            ``"shift"`` (``R - min R``) or ``"minmax"`` (shift, then scale to [0, 1]).
+
+    Attributes:
+        tensor_keys: the input keys, renamed with ``set_keys``:
+
+            - action (NestedKey): the action taken. Default ``"action"``.
+            - mask (NestedKey): validity of each padded step. Default ``("collector", "mask")``.
+            - reward (NestedKey): per-step reward. Default ``("next", "reward")``.
+            - reference_log_prob (NestedKey): ``log pi_theta(a_t|s_t)`` at the start of the
+              update. Default ``"reference_log_prob"``.
+            - trajectory_return (NestedKey): optional precomputed ``R(xi)`` ``[mu]``.
+              Default ``"trajectory_return"``.
+            - logits (NestedKey): logits written by a plain ``TensorDictModule`` actor.
+              Default ``"logits"``.
+
+    Returns (``forward``): a ``TensorDict(batch_size=[])`` with ``loss_lem`` and the
+    detached diagnostics ``psi``, ``target_mean``, ``return_mean``, ``lambda``.
+
+    Examples:
+        >>> import torch
+        >>> from tensordict import TensorDict
+        >>> from tensordict.nn import TensorDictModule
+        >>> from torchrl_em.objectives import LEMLoss
+        >>> torch.manual_seed(0)  # doctest: +ELLIPSIS
+        <torch._C.Generator object at ...>
+        >>> actor = TensorDictModule(torch.nn.Linear(4, 2), ["observation"], ["logits"])
+        >>> td = TensorDict(
+        ...     {
+        ...         "observation": torch.randn(3, 5, 4),
+        ...         "action": torch.randint(2, (3, 5)),
+        ...         ("collector", "mask"): torch.ones(3, 5, dtype=torch.bool),
+        ...         ("next", "reward"): torch.ones(3, 5, 1),
+        ...     },
+        ...     batch_size=[3, 5],
+        ... )
+        >>> out = LEMLoss(actor)(td)
+        >>> sorted(out.keys())
+        ['lambda', 'loss_lem', 'psi', 'return_mean', 'target_mean']
+    """
+
+    @dataclass
+    class _AcceptedKeys:
+        """Input keys of :class:`LEMLoss` (see the class docstring)."""
+
+        action: NestedKey = "action"
+        mask: NestedKey = ("collector", "mask")
+        reward: NestedKey = ("next", "reward")
+        reference_log_prob: NestedKey = "reference_log_prob"
+        trajectory_return: NestedKey = "trajectory_return"
+        logits: NestedKey = "logits"
+
+    default_keys = _AcceptedKeys
+    tensor_keys: _AcceptedKeys
+
+    actor_network: TensorDictModule
+    actor_network_params: TensorDict
+    target_actor_network_params: TensorDict
+
+    def __init__(
+        self,
+        actor_network: TensorDictModule,
+        *,
+        lmbda: float = 1.0,
+        gamma: float = 0.99,
+        return_fn: ReturnFn | None = None,
+        return_transform: str | Callable[[torch.Tensor], torch.Tensor] | None = None,
+    ) -> None:
+        super().__init__()
+        if isinstance(return_transform, str):
+            if return_transform not in RETURN_TRANSFORMS:
+                raise ValueError(
+                    f"unknown return_transform {return_transform!r}; choose one of "
+                    f"{sorted(RETURN_TRANSFORMS)}, None, or a callable"
+                )
+            return_transform = RETURN_TRANSFORMS[return_transform]
+        if not 0.0 < gamma <= 1.0:
+            raise ValueError(f"gamma must lie in (0, 1], got {gamma}")
+        self.convert_to_functional(actor_network, "actor_network", create_target_params=False)
+        self.lmbda = lmbda
+        self.gamma = gamma
+        self.return_fn = return_fn
+        self.return_transform = return_transform
+
+    @property
+    def lmbda(self) -> float:
+        return self._lmbda
+
+    @lmbda.setter
+    def lmbda(self, value: float) -> None:
+        value = float(value)
+        if not value > 0 or not math.isfinite(value):
+            raise ValueError(f"the Lagrange multiplier lambda must be positive and finite, got {value}")
+        self._lmbda = value
+
+    def _forward_value_estimator_keys(self, **kwargs) -> None:
+        pass  # no value estimator: LEM learns from whole-trajectory returns
+
+    @property
+    def in_keys(self) -> list[NestedKey]:
+        keys = self.tensor_keys
+        return [keys.action, keys.mask, keys.reward, *self.actor_network.in_keys]
+
+    @property
+    def out_keys(self) -> list[str]:
+        return ["loss_lem", "psi", "target_mean", "return_mean", "lambda"]
+
+    def trajectory_returns(self, tensordict: TensorDictBase) -> torch.Tensor:
+        """``R(xi)`` per trajectory ``[mu]``: precomputed, or ``return_fn`` of the rewards."""
+        keys = self.tensor_keys
+        returns = tensordict.get(keys.trajectory_return, None)
+        if returns is None:
+            mask = tensordict.get(keys.mask)
+            reward = tensordict.get(keys.reward)
+            if reward.dim() == mask.dim() + 1:
+                reward = reward.squeeze(-1)
+            if self.return_fn is not None:
+                returns = self.return_fn(reward, mask)
+            else:
+                returns = discounted_returns(reward, mask, self.gamma)
+        return returns.detach()
+
+    def forward(self, tensordict: TensorDictBase, *, lmbda: float | None = None) -> TensorDict:
+        """Eq. 24-25 on a ``[mu, T]`` batch; ``lmbda`` overrides :attr:`lmbda` for this call."""
+        if tensordict.batch_dims != 2:
+            raise ValueError(
+                f"LEMLoss expects padded trajectories of batch shape [mu, T], got "
+                f"{tuple(tensordict.batch_size)}"
+            )
+        if tensordict.shape[0] < 2:
+            raise ValueError(
+                f"LEMLoss needs at least 2 trajectories (Psi is a batch mean), got {tensordict.shape[0]}"
+            )
+        keys = self.tensor_keys
+        lmbda = self.lmbda if lmbda is None else lmbda
+        mask = tensordict.get(keys.mask)
+        if mask.dim() == 3:
+            mask = mask.squeeze(-1)
+        mask = mask.bool()
+        if not mask.any(-1).all():
+            raise ValueError("LEMLoss: a trajectory in the batch has no valid step (empty mask row)")
+
+        with self.actor_network_params.to_module(self.actor_network):
+            dist = policy_distribution(self.actor_network, tensordict, logits_key=keys.logits)
+        check_categorical(dist)
+        action = tensordict.get(keys.action)
+        log_prob_new = trajectory_log_prob(dist, action, mask)  # [mu]
+        reference = tensordict.get(keys.reference_log_prob, None)
+        if reference is None:
+            log_prob_ref = log_prob_new.detach()
+        else:
+            reference = reference.reshape(mask.shape)
+            log_prob_ref = torch.where(mask, reference, torch.zeros_like(reference)).sum(-1)
+
+        returns = self.trajectory_returns(tensordict)
+        if not torch.isfinite(returns).all():
+            raise ValueError("LEM: the batch holds non-finite (NaN or inf) trajectory returns")
+        if self.return_transform is not None:
+            returns = self.return_transform(returns)
+        target = lem_target(returns, lmbda).to(log_prob_new.dtype)  # [mu]
+
+        residual = log_prob_new - log_prob_ref.detach() - target  # d_i - c_i
+        psi = residual.mean()  # eq. 25
+        loss = (residual - psi).pow(2).mean()  # eq. 24
+        return TensorDict(
+            {
+                "loss_lem": loss,
+                "psi": psi.detach(),
+                "target_mean": target.mean().detach(),
+                "return_mean": returns.mean(),
+                "lambda": torch.tensor(lmbda),
+            },
+            batch_size=[],
+        )

@@ -1,0 +1,141 @@
+"""Typed run configuration and named presets (the paper's Table I, and tuned ones)."""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass, field
+
+
+@dataclass
+class LEMConfig:
+    """Settings of the LEM update (Algorithm 2, :class:`torchrl_em.optimizers.LEM`).
+
+    Attributes:
+        delta: bound on the mean state KL (eq. 13) per update. Table I: 1e-3. Worth
+            tuning (1e-4 to 1e-1): with Adam it caps the step, with SGD it picks lambda.
+        lr: learning rate ``alpha`` of eq. 26. Table I: 1e-3. The main knob with Adam
+            (1e-3 to 3e-2).
+        optimizer: ``"adam"`` (default, rllab's first-order default) or ``"sgd"`` (eq. 26
+            literally: one plain gradient step; learns very slowly, see ALGORITHMS.md).
+        epochs: optimizer steps on the LEM loss per lambda try (1 to ~20).
+        lambda_init, lambda_factor, max_tries: the lambda search (1, x10, 10 tries).
+        on_failure: ``"keep_last"`` (the paper) or ``"reject"`` when no lambda fits delta.
+        return_transform: ``None``, ``"shift"`` or ``"minmax"`` (needed where returns
+            can be negative, e.g. LunarLander).
+    """
+
+    delta: float = 1e-3
+    lr: float = 1e-3
+    optimizer: str = "adam"
+    epochs: int = 1
+    lambda_init: float = 1.0
+    lambda_factor: float = 10.0
+    max_tries: int = 10
+    on_failure: str = "keep_last"
+    return_transform: str | None = None
+
+
+@dataclass
+class TrainConfig:
+    """One training run (paper section V, Table I).
+
+    Attributes:
+        env: task name (``torchrl_em.envs.ENVS``).
+        algo: algorithm name.
+        seed: seeds torch and the environments.
+        iterations: training iterations (Table I: 200 CartPole, 2000 otherwise).
+        batch_steps: ``b``, environment steps collected per iteration (800 / 8000).
+        mu: trajectories per update, drawn without replacement from the repository
+            (20 / 160). While it holds fewer, all of them are used.
+        capacity: repository size in episodes (FIFO); ``None`` means ``mu``.
+        max_steps: ``T``, the episode cap (200).
+        gamma: discount of the returns (0.99).
+        hidden: tanh hidden layer widths (32x32 CartPole, 150x150 otherwise).
+        num_envs: environment copies stepped together; must divide ``batch_steps``.
+        lem: LEM settings.
+    """
+
+    env: str = "cartpole"
+    algo: str = "lem"
+    seed: int = 0
+    iterations: int = 200
+    batch_steps: int = 800
+    mu: int = 20
+    capacity: int | None = None
+    max_steps: int = 200
+    gamma: float = 0.99
+    hidden: tuple[int, ...] = (32, 32)
+    num_envs: int = 8
+    lem: LEMConfig = field(default_factory=LEMConfig)
+
+    def __post_init__(self) -> None:
+        self.hidden = tuple(self.hidden)
+        self.validate()
+
+    def validate(self) -> None:
+        """Raise ``ValueError`` naming the first bad setting."""
+        checks = [
+            (self.iterations >= 1, f"iterations must be >= 1, got {self.iterations}"),
+            (self.batch_steps >= 1, f"batch_steps (b) must be >= 1, got {self.batch_steps}"),
+            (self.mu >= 2, f"mu must be >= 2 (the update uses batch means), got {self.mu}"),
+            (self.max_steps >= 1, f"max_steps (T) must be >= 1, got {self.max_steps}"),
+            (0 < self.gamma <= 1, f"gamma must lie in (0, 1], got {self.gamma}"),
+            (self.num_envs >= 1, f"num_envs must be >= 1, got {self.num_envs}"),
+            (
+                self.batch_steps % self.num_envs == 0,
+                f"num_envs ({self.num_envs}) must divide batch_steps ({self.batch_steps})",
+            ),
+            (all(h >= 1 for h in self.hidden), f"hidden sizes must be >= 1, got {self.hidden}"),
+            (
+                self.capacity is None or self.capacity >= self.mu,
+                f"mu ({self.mu}) is larger than the repository capacity ({self.capacity})",
+            ),
+            (self.lem.delta > 0, f"delta must be positive, got {self.lem.delta}"),
+            (self.lem.lr > 0, f"lr must be positive, got {self.lem.lr}"),
+            (self.lem.epochs >= 1, f"epochs must be >= 1, got {self.lem.epochs}"),
+            (
+                self.lem.optimizer in OPTIMIZERS,
+                f"optimizer must be one of {sorted(OPTIMIZERS)}, got {self.lem.optimizer!r}",
+            ),
+        ]
+        for ok, message in checks:
+            if not ok:
+                raise ValueError(message)
+
+    @property
+    def repository_capacity(self) -> int:
+        return self.mu if self.capacity is None else self.capacity
+
+    def to_dict(self) -> dict:
+        return dataclasses.asdict(self)
+
+
+OPTIMIZERS = {"adam", "sgd"}
+
+#: Table I of the paper, per environment (settings common to every algorithm).
+PAPER_SETTINGS: dict[str, dict] = {
+    "cartpole": dict(iterations=200, batch_steps=800, mu=20, hidden=(32, 32)),
+    "lunarlander": dict(iterations=2000, batch_steps=8000, mu=160, hidden=(150, 150)),
+}
+
+#: Named presets: ``(algo, env, name) -> overrides``. "paper" reproduces Table I.
+PRESETS: dict[tuple[str, str, str], dict] = {
+    ("lem", "cartpole", "paper"): dict(lem=dict(delta=1e-3, lr=1e-3)),
+    ("lem", "lunarlander", "paper"): dict(lem=dict(delta=1e-3, lr=1e-3, return_transform="shift")),
+}
+
+
+def preset(algo: str, env: str, name: str = "paper", **overrides) -> TrainConfig:
+    """The :class:`TrainConfig` of a named preset, with ``overrides`` applied on top.
+
+    ``overrides`` may hold :class:`TrainConfig` fields and, under ``lem=``, a dict of
+    :class:`LEMConfig` fields.
+    """
+    key = (algo, env, name)
+    if key not in PRESETS:
+        names = sorted(n for a, e, n in PRESETS if (a, e) == (algo, env))
+        raise ValueError(f"no preset {name!r} for algo {algo!r} on env {env!r}; known: {names}")
+    settings = {**PAPER_SETTINGS[env], **PRESETS[key]}
+    lem = {**settings.pop("lem", {}), **overrides.pop("lem", {})}
+    settings.update(overrides)
+    return TrainConfig(env=env, algo=algo, lem=LEMConfig(**lem), **settings)
