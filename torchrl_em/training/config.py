@@ -36,6 +36,53 @@ class LEMConfig:
 
 
 @dataclass
+class CBEMConfig:
+    """Settings of CBEM (Algorithm 1, :class:`torchrl_em.optimizers.CBEM`).
+
+    Attributes:
+        delta: trust-region size on the mean state KL (eq. 15). Table I: 1e-4.
+        kernel: ``"fisher"`` (eq. 9-12) or ``"identity"`` (``C = I``, the ablation).
+        fisher_damping: ``eps`` of the damped sampled Fisher ``U U^T / mu + eps I``,
+            relative to ``trace(M) / (mu P)`` (scale-free).
+        noise: ``sigma`` of eq. 12, relative to ``mu`` (scale-free).
+        cg_iterations, cg_damping: conjugate gradient on the KL Hessian (eq. 16).
+        backtrack_factor, max_backtracks: line search of Algorithm 1 (0.8, 15).
+    """
+
+    delta: float = 1e-4
+    kernel: str = "fisher"
+    fisher_damping: float = 1.0
+    noise: float = 1.0
+    cg_iterations: int = 10
+    cg_damping: float = 1e-3
+    backtrack_factor: float = 0.8
+    max_backtracks: int = 15
+
+
+@dataclass
+class TRPOConfig:
+    """Settings of the TRPO+GAE baseline (same trust-region engine as CBEM).
+
+    Attributes:
+        delta: trust-region size on the mean state KL. Table I: 1e-3.
+        gae_lambda: GAE's lambda (0.97, rllab's default with GAE).
+        value_lr, value_epochs, value_hidden: the value network, fitted by regression
+            with Adam each iteration.
+        cg_iterations, cg_damping, backtrack_factor, max_backtracks: as for CBEM.
+    """
+
+    delta: float = 1e-3
+    gae_lambda: float = 0.97
+    value_lr: float = 1e-3
+    value_epochs: int = 5
+    value_hidden: tuple[int, ...] | None = None
+    cg_iterations: int = 10
+    cg_damping: float = 1e-3
+    backtrack_factor: float = 0.8
+    max_backtracks: int = 15
+
+
+@dataclass
 class TrainConfig:
     """One training run (paper section V, Table I).
 
@@ -52,7 +99,7 @@ class TrainConfig:
         gamma: discount of the returns (0.99).
         hidden: tanh hidden layer widths (32x32 CartPole, 150x150 otherwise).
         num_envs: environment copies stepped together; must divide ``batch_steps``.
-        lem: LEM settings.
+        lem, cbem, trpo: per-algorithm settings (only ``algo``'s are used).
     """
 
     env: str = "cartpole"
@@ -67,6 +114,8 @@ class TrainConfig:
     hidden: tuple[int, ...] = (32, 32)
     num_envs: int = 8
     lem: LEMConfig = field(default_factory=LEMConfig)
+    cbem: CBEMConfig = field(default_factory=CBEMConfig)
+    trpo: TRPOConfig = field(default_factory=TRPOConfig)
 
     def __post_init__(self) -> None:
         self.hidden = tuple(self.hidden)
@@ -122,20 +171,30 @@ PAPER_SETTINGS: dict[str, dict] = {
 PRESETS: dict[tuple[str, str, str], dict] = {
     ("lem", "cartpole", "paper"): dict(lem=dict(delta=1e-3, lr=1e-3)),
     ("lem", "lunarlander", "paper"): dict(lem=dict(delta=1e-3, lr=1e-3, return_transform="shift")),
+    ("cbem", "cartpole", "paper"): dict(cbem=dict(delta=1e-4)),
+    ("cbem", "lunarlander", "paper"): dict(cbem=dict(delta=1e-4)),
+    ("trpo", "cartpole", "paper"): dict(trpo=dict(delta=1e-3)),
+    ("trpo", "lunarlander", "paper"): dict(trpo=dict(delta=1e-3)),
 }
 
 
 def preset(algo: str, env: str, name: str = "paper", **overrides) -> TrainConfig:
     """The :class:`TrainConfig` of a named preset, with ``overrides`` applied on top.
 
-    ``overrides`` may hold :class:`TrainConfig` fields and, under ``lem=``, a dict of
-    :class:`LEMConfig` fields.
+    ``overrides`` may hold :class:`TrainConfig` fields and, under ``lem=`` / ``cbem=`` /
+    ``trpo=``, dicts of that algorithm's config fields.
     """
     key = (algo, env, name)
     if key not in PRESETS:
         names = sorted(n for a, e, n in PRESETS if (a, e) == (algo, env))
         raise ValueError(f"no preset {name!r} for algo {algo!r} on env {env!r}; known: {names}")
     settings = {**PAPER_SETTINGS[env], **PRESETS[key]}
-    lem = {**settings.pop("lem", {}), **overrides.pop("lem", {})}
+    for section, cls in ALGO_CONFIGS.items():
+        fields = {**settings.pop(section, {}), **overrides.pop(section, {})}
+        settings[section] = cls(**fields)
     settings.update(overrides)
-    return TrainConfig(env=env, algo=algo, lem=LEMConfig(**lem), **settings)
+    return TrainConfig(env=env, algo=algo, **settings)
+
+
+#: Per-algorithm config sections of :class:`TrainConfig`.
+ALGO_CONFIGS = {"lem": LEMConfig, "cbem": CBEMConfig, "trpo": TRPOConfig}

@@ -21,6 +21,8 @@ COLUMNS = [
     "tries",
     "accepted",
     "applied",
+    "backtracks",
+    "step_fraction",
     "seconds",
     "collect_seconds",
     "update_seconds",
