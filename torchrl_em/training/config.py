@@ -139,7 +139,7 @@ class TrainConfig:
                 self.capacity is None or self.capacity >= self.mu,
                 f"mu ({self.mu}) is larger than the repository capacity ({self.capacity})",
             ),
-            (self.lem.delta > 0, f"delta must be positive, got {self.lem.delta}"),
+            (self.algo_config.delta > 0, f"delta must be positive, got {self.algo_config.delta}"),
             (self.lem.lr > 0, f"lr must be positive, got {self.lem.lr}"),
             (self.lem.epochs >= 1, f"epochs must be >= 1, got {self.lem.epochs}"),
             (
@@ -150,6 +150,11 @@ class TrainConfig:
         for ok, message in checks:
             if not ok:
                 raise ValueError(message)
+
+    @property
+    def algo_config(self):
+        """The settings section of ``algo`` (``lem``, ``cbem`` or ``trpo``)."""
+        return getattr(self, self.algo, self.lem)
 
     @property
     def repository_capacity(self) -> int:

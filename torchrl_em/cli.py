@@ -1,0 +1,129 @@
+"""Command line: ``torchrl-em train ...``."""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import sys
+
+from torchrl_em.envs.make import ENVS
+from torchrl_em.training.config import ALGO_CONFIGS, PRESETS
+
+#: Algorithm options: flag -> (help, type). A flag applies to the chosen --algo's section.
+ALGO_OPTIONS: dict[str, tuple[str, type]] = {
+    "delta": ("bound on the mean state KL per update (Table I: LEM/TRPO 1e-3, CBEM 1e-4)", float),
+    "lr": ("LEM: learning rate alpha of eq. 26 (Table I: 1e-3)", float),
+    "optimizer": ("LEM: adam (default) or sgd (eq. 26 literally)", str),
+    "epochs": ("LEM: optimizer steps on the loss per lambda try", int),
+    "lambda_init": ("LEM: first Lagrange multiplier of the search (1)", float),
+    "lambda_factor": ("LEM: growth of lambda between tries (10)", float),
+    "max_tries": ("LEM: lambda tries per update (10)", int),
+    "on_failure": ("LEM: keep_last (paper) or reject, when no lambda fits delta", str),
+    "return_transform": ("LEM: none, shift or minmax (for negative returns)", str),
+    "kernel": ("CBEM: fisher (eq. 9-12) or identity (C = I ablation)", str),
+    "fisher_damping": ("CBEM: damping eps of the sampled Fisher, relative to trace(M)/(mu P)", float),
+    "noise": ("CBEM: sigma of eq. 12, relative to mu", float),
+    "cg_iterations": ("CBEM/TRPO: conjugate-gradient iterations (10)", int),
+    "cg_damping": ("CBEM/TRPO: damping added to the KL Hessian in CG", float),
+    "backtrack_factor": ("CBEM/TRPO: line-search shrink factor (0.8)", float),
+    "max_backtracks": ("CBEM/TRPO: line-search tries (15)", int),
+    "gae_lambda": ("TRPO: GAE lambda (0.97)", float),
+    "value_lr": ("TRPO: value-network Adam learning rate", float),
+    "value_epochs": ("TRPO: value-network regression epochs per iteration", int),
+}
+
+
+def _algos() -> list[str]:
+    return sorted({a for a, _, _ in PRESETS})
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="torchrl-em", description="Constrained EM policy search (LEM, CBEM) on TorchRL."
+    )
+    commands = parser.add_subparsers(dest="command", required=True)
+    train = commands.add_parser(
+        "train",
+        help="train one algorithm on one environment",
+        description="Train one algorithm; writes metrics.csv, curve.png, policy.pt and config.json to --out.",
+    )
+    train.add_argument("--algo", default="lem", choices=_algos(), help="algorithm (default lem)")
+    train.add_argument("--env", default="cartpole", choices=sorted(ENVS), help="environment (default cartpole)")
+    train.add_argument("--preset", default="paper", help="named settings: paper (Table I, default) or tuned")
+    train.add_argument("--seed", type=int, default=0, help="random seed of torch and the environments (default 0)")
+    train.add_argument("--out", default=None, help="output directory (default runs/ALGO-ENV-seedS)")
+    train.add_argument("--no-progress", action="store_true", help="hide the progress bar")
+    train.add_argument("--stop-when-solved", action="store_true", help="stop at the first solved iteration")
+    common = train.add_argument_group("run settings (default: the preset's)")
+    common.add_argument("--iterations", type=int, help="training iterations")
+    common.add_argument("--batch-steps", type=int, help="b: environment steps per iteration")
+    common.add_argument("--mu", type=int, help="trajectories per update")
+    common.add_argument("--capacity", type=int, help="repository size in episodes (default mu)")
+    common.add_argument("--max-steps", type=int, help="T: episode cap")
+    common.add_argument("--gamma", type=float, help="discount of the returns")
+    common.add_argument("--hidden", type=_hidden, help="tanh hidden sizes, e.g. 32,32")
+    common.add_argument("--num-envs", type=int, help="environment copies stepped together")
+    algo = train.add_argument_group("algorithm settings (default: the preset's)")
+    for name, (text, kind) in ALGO_OPTIONS.items():
+        algo.add_argument("--" + name.replace("_", "-"), dest=name, type=kind, help=text)
+    return parser
+
+
+def _hidden(text: str) -> tuple[int, ...]:
+    try:
+        sizes = tuple(int(h) for h in text.split(","))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"--hidden takes comma-separated integers, got {text!r}") from None
+    return sizes
+
+
+def config_from_args(args: argparse.Namespace):
+    """Turn parsed ``train`` arguments into a validated :class:`TrainConfig`."""
+    from torchrl_em.training.config import preset
+
+    common = {
+        key: getattr(args, key)
+        for key in ("iterations", "batch_steps", "mu", "capacity", "max_steps", "gamma", "hidden", "num_envs")
+        if getattr(args, key) is not None
+    }
+    section_fields = {f.name for f in dataclasses.fields(ALGO_CONFIGS[args.algo])}
+    section = {}
+    for name in ALGO_OPTIONS:
+        value = getattr(args, name)
+        if value is None:
+            continue
+        if name not in section_fields:
+            raise ValueError(f"--{name.replace('_', '-')} does not apply to --algo {args.algo}")
+        section[name] = None if value == "none" else value
+    return preset(args.algo, args.env, args.preset, seed=args.seed, **common, **{args.algo: section})
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    if args.command == "train":
+        try:
+            config = config_from_args(args)
+        except (ValueError, TypeError) as error:
+            parser.error(str(error))
+        from torchrl_em.training.loop import train
+
+        out = args.out or f"runs/{config.algo}-{config.env}-seed{config.seed}"
+        result = train(config, out_dir=out, progress=not args.no_progress, stop_when_solved=args.stop_when_solved)
+        solved = result.solved_at
+        status = (
+            f"solved at iteration {solved['iteration']} ({solved['env_steps']} env steps)"
+            if solved
+            else "not solved"
+        )
+        last = result.rows[-1]
+        print(
+            f"{config.algo} on {config.env}: {status}; {result.env_steps} env steps in "
+            f"{result.seconds:.1f} s; last 100-episode mean {last['avg100']:.1f}; wrote {out}/"
+            "{metrics.csv,curve.png,policy.pt,config.json}"
+        )
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
