@@ -93,8 +93,9 @@ class LEMLoss(LossModule):
             - reward (NestedKey): per-step reward. Default ``("next", "reward")``.
             - reference_log_prob (NestedKey): ``log pi_theta(a_t|s_t)`` at the start of the
               update. Default ``"reference_log_prob"``.
-            - trajectory_return (NestedKey): optional precomputed ``R(xi)`` ``[mu]``.
-              Default ``"trajectory_return"``.
+            - trajectory_return (NestedKey): optional precomputed ``R(xi)``, stored at
+              every step of its trajectory (``[mu, T]`` or ``[mu, T, 1]``; the first
+              step's value is read). Default ``"trajectory_return"``.
             - logits (NestedKey): logits written by a plain ``TensorDictModule`` actor.
               Default ``"logits"``.
 
@@ -193,7 +194,9 @@ class LEMLoss(LossModule):
         """``R(xi)`` per trajectory ``[mu]``: precomputed, or ``return_fn`` of the rewards."""
         keys = self.tensor_keys
         returns = tensordict.get(keys.trajectory_return, None)
-        if returns is None:
+        if returns is not None:
+            returns = returns.reshape(*tensordict.shape[:2], -1)[:, 0, 0]
+        else:
             mask = tensordict.get(keys.mask)
             reward = tensordict.get(keys.reward)
             if reward.dim() == mask.dim() + 1:
