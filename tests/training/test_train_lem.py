@@ -1,0 +1,67 @@
+"""End-to-end LEM runs on CartPole: a seeded learning test and the CLI's outputs."""
+
+import csv
+import subprocess
+import sys
+
+import pytest
+
+from torchrl_em.training import preset, train
+from torchrl_em.training.metrics import COLUMNS
+
+
+@pytest.mark.learning
+def test_lem_paper_settings_solve_cartpole_within_200_iterations():
+    result = train(preset("lem", "cartpole", "paper", seed=0), progress=False, stop_when_solved=True)
+    assert result.solved_at is not None, f"not solved; last avg100 {result.rows[-1]['avg100']:.1f}"
+    assert result.solved_at["iteration"] <= 200
+    last = result.rows[-1]
+    assert last["avg100"] >= 195
+
+
+def test_training_improves_and_logs_every_iteration(tmp_path):
+    result = train(preset("lem", "cartpole", seed=1, iterations=15, lem=dict(lr=1e-2)), out_dir=tmp_path, progress=False)
+    assert [r["iteration"] for r in result.rows] == list(range(1, 16))
+    assert result.rows[-1]["env_steps"] == 15 * 800
+    first = sum(r["mean_return"] for r in result.rows[:3]) / 3
+    last = sum(r["mean_return"] for r in result.rows[-3:]) / 3
+    assert last > first + 10
+    assert all(r["kl"] <= 1e-3 or not r["accepted"] for r in result.rows)
+
+
+def test_cli_writes_metrics_curve_and_weights(tmp_path):
+    out = tmp_path / "run"
+    cmd = [sys.executable, "-m", "torchrl_em.cli", "train", "--algo", "lem", "--env", "cartpole"]
+    cmd += ["--seed", "0", "--iterations", "3", "--out", str(out), "--no-progress"]
+    proc = subprocess.run(cmd, capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 0, proc.stderr
+    assert "env steps" in proc.stdout
+    with (out / "metrics.csv").open() as f:
+        rows = list(csv.DictReader(f))
+    assert len(rows) == 3
+    required = ["iteration", "env_steps", "mean_return", "max_return", "episodes", "kl", "lambda"]
+    assert set(required) <= set(rows[0]) and list(rows[0]) == COLUMNS
+    assert rows[-1]["env_steps"] == "2400"
+    assert (out / "curve.png").stat().st_size > 10_000
+    import torch
+
+    state = torch.load(out / "policy.pt", weights_only=True)
+    assert any(v.dim() == 2 for v in state.values())
+
+
+@pytest.mark.parametrize(
+    "args, message",
+    [
+        (["--delta", "0"], "delta must be positive"),
+        (["--kernel", "fisher"], "does not apply"),
+        (["--mu", "1"], "mu must be"),
+        (["--hidden", "a,b"], "comma-separated"),
+        (["--env", "pong"], "invalid choice"),
+    ],
+)
+def test_cli_rejects_bad_input(args, message, tmp_path):
+    cmd = [sys.executable, "-m", "torchrl_em.cli", "train", "--out", str(tmp_path / "x"), *args]
+    proc = subprocess.run(cmd, capture_output=True, text=True, timeout=60)
+    assert proc.returncode == 2
+    assert message in proc.stderr
+    assert not (tmp_path / "x").exists()
