@@ -8,7 +8,9 @@ import torch
 from tensordict import TensorDictBase
 
 from torchrl_em.objectives.lem import LEMLoss
+from torchrl_em.optimizers.cbem import CBEM
 from torchrl_em.optimizers.lem import LEM
+from torchrl_em.optimizers.trpo import TRPO
 from torchrl_em.training.config import TrainConfig
 
 #: An update takes ``[mu, T]`` trajectories and returns a batch-less diagnostics TensorDict.
@@ -32,7 +34,45 @@ def build_lem(config: TrainConfig, actor) -> LEM:
     )
 
 
-BUILDERS: dict[str, Callable[[TrainConfig, object], object]] = {"lem": build_lem}
+def build_cbem(config: TrainConfig, actor) -> CBEM:
+    settings = config.cbem
+    return CBEM(
+        actor,
+        delta=settings.delta,
+        gamma=config.gamma,
+        kernel=settings.kernel,
+        fisher_damping=settings.fisher_damping,
+        noise=settings.noise,
+        cg_iterations=settings.cg_iterations,
+        cg_damping=settings.cg_damping,
+        backtrack_factor=settings.backtrack_factor,
+        max_backtracks=settings.max_backtracks,
+    )
+
+
+def build_trpo(config: TrainConfig, actor) -> TRPO:
+    settings = config.trpo
+    return TRPO(
+        actor,
+        delta=settings.delta,
+        gamma=config.gamma,
+        gae_lambda=settings.gae_lambda,
+        value_lr=settings.value_lr,
+        value_epochs=settings.value_epochs,
+        value_minibatches=settings.value_minibatches,
+        value_hidden=settings.value_hidden or config.hidden,
+        cg_iterations=settings.cg_iterations,
+        cg_damping=settings.cg_damping,
+        backtrack_factor=settings.backtrack_factor,
+        max_backtracks=settings.max_backtracks,
+    )
+
+
+BUILDERS: dict[str, Callable[[TrainConfig, object], object]] = {
+    "lem": build_lem,
+    "cbem": build_cbem,
+    "trpo": build_trpo,
+}
 
 
 def build_algorithm(config: TrainConfig, actor):
@@ -40,5 +80,7 @@ def build_algorithm(config: TrainConfig, actor):
     try:
         builder = BUILDERS[config.algo]
     except KeyError:
-        raise ValueError(f"unknown algo {config.algo!r}; choose one of {sorted(BUILDERS)}") from None
+        raise ValueError(
+            f"unknown algo {config.algo!r}; choose one of {sorted(BUILDERS)}"
+        ) from None
     return builder(config, actor)

@@ -40,13 +40,17 @@ class CBEMConfig:
     """Settings of CBEM (Algorithm 1, :class:`torchrl_em.optimizers.CBEM`).
 
     Attributes:
-        delta: trust-region size on the mean state KL (eq. 15). Table I: 1e-4.
+        delta: trust-region size on the mean state KL (eq. 15). Table I: 1e-4. The main
+            knob: 1e-4 to 1e-2; larger steps learn faster until they overshoot.
         kernel: ``"fisher"`` (eq. 9-12) or ``"identity"`` (``C = I``, the ablation).
         fisher_damping: ``eps`` of the damped sampled Fisher ``U U^T / mu + eps I``,
-            relative to ``trace(M) / (mu P)`` (scale-free).
-        noise: ``sigma`` of eq. 12, relative to ``mu`` (scale-free).
-        cg_iterations, cg_damping: conjugate gradient on the KL Hessian (eq. 16).
-        backtrack_factor, max_backtracks: line search of Algorithm 1 (0.8, 15).
+            relative to ``trace(M) / (mu P)`` (scale-free; 1e-3 to 1e2, default 1).
+        noise: ``sigma`` of eq. 12, relative to ``mu`` (scale-free; 1e-2 to 1e2,
+            default 1). Large values turn the Bayesian gradient into the Monte-Carlo one.
+        cg_iterations: conjugate-gradient steps for ``Delta`` (eq. 16); 10 in the paper.
+        cg_damping: damping added to the KL Hessian ``A`` in CG (1e-5 to 1e-1).
+        backtrack_factor: line-search shrink factor in (0, 1); 0.8 in the paper.
+        max_backtracks: line-search tries; 15 in the paper.
     """
 
     delta: float = 1e-4
@@ -63,11 +67,16 @@ class CBEMConfig:
 class TRPOConfig:
     """Settings of the TRPO+GAE baseline (same trust-region engine as CBEM).
 
+    TRPO is on-policy: its presets set the repository capacity equal to ``mu`` so each
+    update uses the latest ``mu`` finished episodes (about the latest batch).
+
     Attributes:
-        delta: trust-region size on the mean state KL. Table I: 1e-3.
-        gae_lambda: GAE's lambda (0.97, rllab's default with GAE).
-        value_lr, value_epochs, value_hidden: the value network, fitted by regression
-            with Adam each iteration.
+        delta: trust-region size on the mean state KL. Table I: 1e-3 (1e-3 to 5e-2).
+        gae_lambda: GAE's lambda (0.97, rllab's default with GAE; 0.9 to 1).
+        value_lr: Adam learning rate of the value network (1e-4 to 1e-2).
+        value_epochs: passes over the batch's states per iteration (1 to ~20).
+        value_minibatches: Adam steps per pass, each on 1/n of the states (1 to ~64).
+        value_hidden: value network widths; ``None`` means the policy's ``hidden``.
         cg_iterations, cg_damping, backtrack_factor, max_backtracks: as for CBEM.
     """
 
@@ -75,6 +84,7 @@ class TRPOConfig:
     gae_lambda: float = 0.97
     value_lr: float = 1e-3
     value_epochs: int = 5
+    value_minibatches: int = 16
     value_hidden: tuple[int, ...] | None = None
     cg_iterations: int = 10
     cg_damping: float = 1e-3
@@ -178,8 +188,12 @@ PRESETS: dict[tuple[str, str, str], dict] = {
     ("lem", "lunarlander", "paper"): dict(lem=dict(delta=1e-3, lr=1e-3, return_transform="shift")),
     ("cbem", "cartpole", "paper"): dict(cbem=dict(delta=1e-4)),
     ("cbem", "lunarlander", "paper"): dict(cbem=dict(delta=1e-4)),
-    ("trpo", "cartpole", "paper"): dict(trpo=dict(delta=1e-3)),
-    ("trpo", "lunarlander", "paper"): dict(trpo=dict(delta=1e-3)),
+    # TRPO is on-policy: capacity = mu, so each update uses the latest mu finished
+    # episodes. CartPole (b = 800): 20 episodes is the latest batch while episodes last
+    # <= 40 steps, and the last ~5 batches once they last 200. LunarLander (b = 8000,
+    # episodes of ~100-200 steps): 60 episodes is about the latest one or two batches.
+    ("trpo", "cartpole", "paper"): dict(mu=20, capacity=20, trpo=dict(delta=1e-3)),
+    ("trpo", "lunarlander", "paper"): dict(mu=60, capacity=60, trpo=dict(delta=1e-3)),
 }
 
 

@@ -1,0 +1,193 @@
+"""CBEM: the constrained Bayesian EM update (paper section III, Algorithm 1)."""
+
+from __future__ import annotations
+
+import math
+import time
+from typing import Literal
+
+import torch
+from tensordict import NestedKey, TensorDict, TensorDictBase
+from torch import nn
+
+from torchrl_em.data.episodes import MASK_KEY, REWARD_KEY
+from torchrl_em.functional.policy import (
+    detached_distribution,
+    mean_state_kl,
+    policy_distribution,
+)
+from torchrl_em.functional.returns import ReturnFn, discounted_returns
+from torchrl_em.optimizers.bayesian_quadrature import (
+    bayesian_quadrature_gradient,
+    trajectory_scores,
+)
+from torchrl_em.optimizers.trust_region import skipped_diagnostics, trust_region_step
+
+
+class CBEM:
+    """Constrained Bayesian Expectation-Maximization policy update (Algorithm 1).
+
+    One :meth:`step` on ``mu`` padded whole trajectories ``[mu, T]`` (lines 3-6):
+
+    1. reference policy ``pi_theta`` at the current parameters (detached logits);
+    2. returns ``R(xi_i)`` (eq. 1, discounted by ``gamma``, or any ``return_fn``) and
+       ``Y = R - mean R``;
+    3. scores ``U`` (:func:`~torchrl_em.optimizers.trajectory_scores`) and the Bayesian
+       policy gradient ``g = U C Y`` (eq. 8-12,
+       :func:`~torchrl_em.optimizers.bayesian_quadrature_gradient`);
+    4. ``Delta = CG(A, g)`` on the Hessian ``A`` of the mean state KL ``D1`` (eq. 13-16)
+       and the line search ``theta + alpha sqrt(2 delta / Delta^T A Delta) Delta``,
+       ``alpha = 1, 0.8, ...`` until the measured ``D1 <= delta``
+       (:func:`~torchrl_em.optimizers.trust_region_step`). If no ``alpha`` passes,
+       ``theta`` is kept (the paper's loop would run on; 15 tries is rllab's cap).
+
+    A batch whose returns are all equal (``Y = 0``: CartPole once every episode lasts
+    ``T`` steps) has no gradient; it is skipped (``skipped=True``) and the parameters are
+    left untouched.
+
+    Args:
+        actor: a TensorDict actor over a categorical distribution (a TorchRL
+            ``ProbabilisticActor`` or a module writing ``"logits"``); its parameters are
+            updated in place.
+
+    Keyword Args:
+        delta (float): trust-region size on ``D1`` (eq. 15). Table I: 1e-4; 1e-4 to 1e-2
+            sensible, larger learns faster on CartPole at some risk of collapse.
+        gamma (float): discount of ``R(xi)`` (eq. 1), 0.99.
+        return_fn: optional ``(reward [mu, T], mask [mu, T]) -> R [mu]`` replacing the
+            discounted return (the paper's arbitrary ``F``).
+        kernel (str): ``"fisher"`` (eq. 9-12) or ``"identity"`` (``C = I``, ablation).
+        fisher_damping (float): relative ``eps`` of the damped sampled Fisher (1e-3 to
+            1e2, default 1; see :func:`bayesian_quadrature_gradient`).
+        noise (float): relative GP noise ``sigma / mu`` of eq. 12 (1e-2 to 1e2, default 1).
+        cg_iterations (int): conjugate-gradient steps for ``Delta`` (10 in the paper).
+        cg_damping (float): damping added to ``A`` in CG (1e-5 to 1e-1, default 1e-3).
+        backtrack_factor (float): line-search shrink factor (0.8 in the paper, in (0, 1)).
+        max_backtracks (int): line-search tries (15 in the paper).
+        score_chunk_size (int, optional): trajectories per vmapped chunk in
+            :func:`trajectory_scores` (``None``: all at once).
+        action_key, mask_key, reward_key: where the batch keeps actions, validity and
+            per-step rewards.
+    """
+
+    def __init__(
+        self,
+        actor: nn.Module,
+        *,
+        delta: float = 1e-4,
+        gamma: float = 0.99,
+        return_fn: ReturnFn | None = None,
+        kernel: Literal["fisher", "identity"] = "fisher",
+        fisher_damping: float = 1.0,
+        noise: float = 1.0,
+        cg_iterations: int = 10,
+        cg_damping: float = 1e-3,
+        backtrack_factor: float = 0.8,
+        max_backtracks: int = 15,
+        score_chunk_size: int | None = None,
+        action_key: NestedKey = "action",
+        mask_key: NestedKey = MASK_KEY,
+        reward_key: NestedKey = REWARD_KEY,
+    ) -> None:
+        if not (delta > 0 and math.isfinite(delta)):
+            raise ValueError(f"delta must be positive and finite, got {delta}")
+        if not 0 < gamma <= 1:
+            raise ValueError(f"gamma must lie in (0, 1], got {gamma}")
+        if kernel not in ("fisher", "identity"):
+            raise ValueError(f"kernel must be 'fisher' or 'identity', got {kernel!r}")
+        if not (fisher_damping > 0 and noise > 0):
+            raise ValueError(
+                f"fisher_damping and noise must be positive, got {fisher_damping}, {noise}"
+            )
+        if cg_iterations < 1:
+            raise ValueError(f"cg_iterations must be >= 1, got {cg_iterations}")
+        if cg_damping < 0:
+            raise ValueError(f"cg_damping must be >= 0, got {cg_damping}")
+        if not 0 < backtrack_factor < 1:
+            raise ValueError(f"backtrack_factor must lie in (0, 1), got {backtrack_factor}")
+        if max_backtracks < 1:
+            raise ValueError(f"max_backtracks must be >= 1, got {max_backtracks}")
+        self.actor = actor
+        self.delta = delta
+        self.gamma = gamma
+        self.return_fn = return_fn
+        self.kernel = kernel
+        self.fisher_damping = fisher_damping
+        self.noise = noise
+        self.cg_iterations = cg_iterations
+        self.cg_damping = cg_damping
+        self.backtrack_factor = backtrack_factor
+        self.max_backtracks = max_backtracks
+        self.score_chunk_size = score_chunk_size
+        self.action_key = action_key
+        self.mask_key = mask_key
+        self.reward_key = reward_key
+        self._params = [p for p in actor.parameters() if p.requires_grad]
+
+    def returns(self, trajectories: TensorDictBase, mask: torch.Tensor) -> torch.Tensor:
+        """``R(xi_i)`` of each trajectory, ``[mu]`` (eq. 1 or ``return_fn``)."""
+        reward = trajectories.get(self.reward_key)
+        if reward.dim() == mask.dim() + 1:
+            reward = reward.squeeze(-1)
+        if self.return_fn is not None:
+            return self.return_fn(reward, mask)
+        return discounted_returns(reward, mask, self.gamma)
+
+    def step(self, trajectories: TensorDictBase) -> TensorDict:
+        """One CBEM update (Algorithm 1, lines 3-6) on ``[mu, T]`` trajectories.
+
+        Returns a batch-less TensorDict of diagnostics: ``kl`` (measured ``D1`` of the kept
+        parameters, 0 if unchanged), ``accepted``, ``applied``, ``skipped`` (degenerate
+        batch: equal returns, zero or non-finite gradient / CG step), ``backtracks``,
+        ``step_fraction`` (``alpha``), ``cg_residual`` (relative), ``grad_norm``,
+        ``step_scale`` (``sqrt(2 delta / Delta^T A Delta)``), ``expected_improvement``,
+        ``return_mean``, ``return_std`` and ``scores_seconds`` (time spent on ``U``).
+        """
+        mask = trajectories.get(self.mask_key).bool()
+        if mask.dim() == trajectories.batch_dims + 1:
+            mask = mask.squeeze(-1)  # [mu, T]
+        returns = self.returns(trajectories, mask).detach()  # [mu]
+        stats = {
+            "return_mean": returns.float().mean(),
+            "return_std": returns.float().std(unbiased=False),
+            "scores_seconds": torch.tensor(0.0),
+        }
+        spread = (returns.max() - returns.min()).abs()
+        scale = returns.abs().max().clamp_min(1.0)
+        if not torch.isfinite(returns).all() or spread <= 1e-6 * scale:
+            # Y = R - mean R is 0 (up to rounding): no direction to step along.
+            out = skipped_diagnostics(torch.tensor(0.0))
+            out.update(stats)
+            return out
+
+        with torch.no_grad():
+            reference = detached_distribution(policy_distribution(self.actor, trajectories))
+        t0 = time.perf_counter()
+        U = trajectory_scores(
+            self.actor,
+            trajectories,
+            action_key=self.action_key,
+            mask_key=self.mask_key,
+            chunk_size=self.score_chunk_size,
+        )  # [mu, P]
+        stats["scores_seconds"] = torch.tensor(time.perf_counter() - t0)
+        g = bayesian_quadrature_gradient(
+            U, returns, fisher_damping=self.fisher_damping, noise=self.noise, kernel=self.kernel
+        )  # [P]
+        del U
+
+        def kl_fn() -> torch.Tensor:
+            return mean_state_kl(reference, policy_distribution(self.actor, trajectories), mask)
+
+        out = trust_region_step(
+            self._params,
+            g,
+            kl_fn,
+            delta=self.delta,
+            cg_iterations=self.cg_iterations,
+            cg_damping=self.cg_damping,
+            backtrack_factor=self.backtrack_factor,
+            max_backtracks=self.max_backtracks,
+        )
+        out.update(stats)
+        return out

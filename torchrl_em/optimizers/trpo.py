@@ -1,0 +1,206 @@
+"""TRPO with GAE, the paper's strongest baseline, on CBEM's trust-region engine."""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+
+import torch
+from tensordict import NestedKey, TensorDict, TensorDictBase
+from tensordict.nn import TensorDictModule
+from torch import nn
+from torchrl.modules import MLP
+from torchrl.objectives.value import GAE
+
+from torchrl_em.data.episodes import MASK_KEY
+from torchrl_em.functional.policy import (
+    detached_distribution,
+    mean_state_kl,
+    policy_distribution,
+)
+from torchrl_em.optimizers.trust_region import flat_concat, trust_region_step
+
+VALUE_KEY = "state_value"
+
+
+def make_value_network(
+    obs_dim: int, hidden: Sequence[int] = (32, 32), *, observation_key: NestedKey = "observation"
+) -> TensorDictModule:
+    """A tanh MLP ``V(s)`` writing ``"state_value"`` (``[..., 1]``)."""
+    net = MLP(in_features=obs_dim, out_features=1, num_cells=list(hidden), activation_class=nn.Tanh)
+    return TensorDictModule(net, in_keys=[observation_key], out_keys=[VALUE_KEY])
+
+
+class TRPO:
+    """Trust Region Policy Optimization with GAE advantages (Schulman et al.).
+
+    One :meth:`step` on padded trajectories ``[mu, T]``:
+
+    1. GAE advantages ``A_t`` (TorchRL's :class:`~torchrl.objectives.value.GAE`, with
+       the current value network; episode ends and time-limit truncation come from
+       ``("next", "done")`` / ``("next", "terminated")``), normalised over valid steps;
+    2. gradient ``g`` of the importance-weighted surrogate
+       ``L(theta') = mean_t pi_theta'(a_t|s_t) / pi_theta(a_t|s_t) A_t`` at ``theta``;
+    3. the same CG / Fisher-vector-product / line-search engine as CBEM
+       (:func:`~torchrl_em.optimizers.trust_region_step`, eq. 13-16), with the extra
+       line-search condition that ``L`` improves;
+    4. a few Adam epochs of regression of ``V(s_t)`` on GAE's ``value_target``.
+
+    TRPO is on-policy: feed it (about) the latest batch's episodes, e.g. a repository
+    whose capacity equals ``mu`` (see the ``trpo`` presets).
+
+    Args:
+        actor: a TensorDict actor over a categorical distribution, updated in place.
+        value_network: a TensorDict module writing ``"state_value"``; ``None`` builds a
+            tanh MLP of ``value_hidden`` units on the first :meth:`step`.
+
+    Keyword Args:
+        delta (float): trust-region size on the mean state KL. Table I: 1e-3; 1e-3 to
+            5e-2 sensible (1e-2 is the usual TRPO default).
+        gamma (float): discount (0.99).
+        gae_lambda (float): GAE's lambda in [0, 1] (0.97, rllab's; 0.9-1 usual).
+        normalize_advantage (bool): standardise advantages over the batch's valid steps.
+        value_lr (float): Adam learning rate of the value network (1e-4 to 1e-2).
+        value_epochs (int): passes over the batch's states per update (1 to ~20).
+        value_minibatches (int): Adam steps per pass (each on a random 1/n of the states).
+        value_hidden: hidden widths of the default value network.
+        cg_iterations, cg_damping, backtrack_factor, max_backtracks: the engine's
+            settings, as for :class:`~torchrl_em.optimizers.CBEM`.
+        action_key, mask_key, observation_key: batch keys.
+    """
+
+    def __init__(
+        self,
+        actor: nn.Module,
+        value_network: TensorDictModule | None = None,
+        *,
+        delta: float = 1e-3,
+        gamma: float = 0.99,
+        gae_lambda: float = 0.97,
+        normalize_advantage: bool = True,
+        value_lr: float = 1e-3,
+        value_epochs: int = 5,
+        value_minibatches: int = 16,
+        value_hidden: Sequence[int] = (32, 32),
+        cg_iterations: int = 10,
+        cg_damping: float = 1e-3,
+        backtrack_factor: float = 0.8,
+        max_backtracks: int = 15,
+        action_key: NestedKey = "action",
+        mask_key: NestedKey = MASK_KEY,
+        observation_key: NestedKey = "observation",
+    ) -> None:
+        if not (delta > 0 and math.isfinite(delta)):
+            raise ValueError(f"delta must be positive and finite, got {delta}")
+        if not 0 < gamma <= 1:
+            raise ValueError(f"gamma must lie in (0, 1], got {gamma}")
+        if not 0 <= gae_lambda <= 1:
+            raise ValueError(f"gae_lambda must lie in [0, 1], got {gae_lambda}")
+        if value_epochs < 0 or value_minibatches < 1:
+            raise ValueError("value_epochs must be >= 0 and value_minibatches >= 1")
+        self.actor = actor
+        self.delta = delta
+        self.gamma = gamma
+        self.gae_lambda = gae_lambda
+        self.normalize_advantage = normalize_advantage
+        self.value_lr = value_lr
+        self.value_epochs = value_epochs
+        self.value_minibatches = value_minibatches
+        self.value_hidden = tuple(value_hidden)
+        self.cg_iterations = cg_iterations
+        self.cg_damping = cg_damping
+        self.backtrack_factor = backtrack_factor
+        self.max_backtracks = max_backtracks
+        self.action_key = action_key
+        self.mask_key = mask_key
+        self.observation_key = observation_key
+        self._params = [p for p in actor.parameters() if p.requires_grad]
+        self.value_network = None
+        if value_network is not None:
+            self._set_value_network(value_network)
+
+    def _set_value_network(self, value_network: TensorDictModule) -> None:
+        self.value_network = value_network
+        self.value_optimizer = torch.optim.Adam(value_network.parameters(), lr=self.value_lr)
+        self.advantage_module = GAE(
+            gamma=self.gamma,
+            lmbda=self.gae_lambda,
+            value_network=value_network,
+            average_gae=False,
+        )
+
+    def step(self, trajectories: TensorDictBase) -> TensorDict:
+        """One TRPO update plus the value-network fit; returns diagnostics.
+
+        Diagnostics: those of :func:`~torchrl_em.optimizers.trust_region_step` (``kl``,
+        ``accepted``, ``applied``, ``skipped``, ``backtracks``, ``step_fraction``,
+        ``cg_residual``, ``surrogate_improvement``, ...) and ``value_loss`` (mean squared
+        error after the fit).
+        """
+        if self.value_network is None:
+            obs_dim = trajectories.get(self.observation_key).shape[-1]
+            self._set_value_network(
+                make_value_network(obs_dim, self.value_hidden, observation_key=self.observation_key)
+            )
+        mask = trajectories.get(self.mask_key).bool()
+        if mask.dim() == trajectories.batch_dims + 1:
+            mask = mask.squeeze(-1)  # [mu, T]
+        n_valid = mask.sum()
+        with torch.no_grad():
+            batch = self.advantage_module(trajectories.copy())
+        advantage = batch.get("advantage").squeeze(-1)  # [mu, T]
+        value_target = batch.get("value_target")  # [mu, T, 1]
+        valid_adv = advantage[mask]
+        if self.normalize_advantage and valid_adv.numel() > 1:
+            advantage = (advantage - valid_adv.mean()) / valid_adv.std().clamp_min(1e-8)
+        advantage = torch.where(mask, advantage, torch.zeros_like(advantage))  # [mu, T]
+
+        action = trajectories.get(self.action_key)
+        with torch.no_grad():
+            reference = detached_distribution(policy_distribution(self.actor, trajectories))
+            reference_log_prob = reference.log_prob(action)  # [mu, T]
+
+        def surrogate_fn() -> torch.Tensor:
+            log_prob = policy_distribution(self.actor, trajectories).log_prob(action)
+            ratio = torch.exp(torch.where(mask, log_prob - reference_log_prob, 0.0))
+            return (ratio * advantage).sum() / n_valid
+
+        def kl_fn() -> torch.Tensor:
+            return mean_state_kl(reference, policy_distribution(self.actor, trajectories), mask)
+
+        with torch.enable_grad():
+            g = flat_concat(torch.autograd.grad(surrogate_fn(), self._params))  # [P]
+        out = trust_region_step(
+            self._params,
+            g,
+            kl_fn,
+            delta=self.delta,
+            surrogate_fn=surrogate_fn,
+            cg_iterations=self.cg_iterations,
+            cg_damping=self.cg_damping,
+            backtrack_factor=self.backtrack_factor,
+            max_backtracks=self.max_backtracks,
+        )
+        states = trajectories.select(*self.value_network.in_keys)[mask]  # [N]
+        out.set("value_loss", self._fit_value(states, value_target[mask]))
+        return out
+
+    def _fit_value(self, states: TensorDictBase, target: torch.Tensor) -> torch.Tensor:
+        """``value_epochs`` passes of minibatch Adam on ``(V(s) - target)^2``; returns the
+        final full-batch MSE. ``states [N]``, ``target [N, 1]``."""
+        n = states.shape[0]
+        size = max(1, math.ceil(n / self.value_minibatches))
+
+        def value(td: TensorDictBase) -> torch.Tensor:
+            return self.value_network(td.copy()).get(VALUE_KEY)  # [n, 1]
+
+        for _ in range(self.value_epochs):
+            order = torch.randperm(n)
+            for start in range(0, n, size):
+                index = order[start : start + size]
+                self.value_optimizer.zero_grad(set_to_none=True)
+                loss = (value(states[index]) - target[index]).pow(2).mean()
+                loss.backward()
+                self.value_optimizer.step()
+        with torch.no_grad():
+            return (value(states) - target).pow(2).mean()
