@@ -118,16 +118,23 @@ def fisher_vector_product(
     params = list(params)
     with torch.enable_grad():
         kl = kl_fn()
-        grads = torch.autograd.grad(kl, params, create_graph=True)
-    grad_kl = flat_concat(grads)  # [P], carries the graph for the second backward
+        grads = torch.autograd.grad(kl, params, create_graph=True, allow_unused=True)
+    grad_kl = flat_concat(_zeros_for_unused(grads, params))  # [P], graph kept for backward 2
 
     def fvp(v: torch.Tensor) -> torch.Tensor:
         v = v.detach().to(grad_kl.dtype)
+        if not grad_kl.requires_grad:  # D1 at most linear in theta': no curvature
+            return damping * v
         with torch.enable_grad():
-            hv = torch.autograd.grad(grad_kl.dot(v), params, retain_graph=True)
-        return flat_concat(hv).detach() + damping * v  # [P]
+            hv = torch.autograd.grad(grad_kl.dot(v), params, retain_graph=True, allow_unused=True)
+        return flat_concat(_zeros_for_unused(hv, params)).detach() + damping * v  # [P]
 
     return fvp
+
+
+def _zeros_for_unused(grads, params) -> list[torch.Tensor]:
+    """Parameters the KL does not depend on get a zero gradient (not ``None``)."""
+    return [torch.zeros_like(p) if g is None else g for g, p in zip(grads, params, strict=True)]
 
 
 def _set_params(params, saved, direction, alpha: float) -> None:
