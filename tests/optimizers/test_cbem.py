@@ -48,7 +48,7 @@ def test_step_returns_diagnostics_and_respects_delta(probabilistic):
 
 @pytest.mark.parametrize("seed", range(12))
 def test_accepted_steps_have_measured_kl_within_delta(seed):
-    """Property test over random policies, batches, deltas and kernels."""
+    """Property test over random policies, batches, deltas, kernels and subsampling."""
     torch.manual_seed(seed)
     actor = make_actor(hidden=int(torch.randint(3, 24, ()).item()))
     with torch.no_grad():
@@ -61,7 +61,8 @@ def test_accepted_steps_have_measured_kl_within_delta(seed):
     kernel = ["fisher", "identity"][seed % 2]
     ref_logits = policy_distribution(actor, td).logits.detach()
     before = _snapshot(actor)
-    out = CBEM(actor, delta=delta, kernel=kernel).step(td)
+    # hessian_subsample > 1: CG sees part of the batch, the constraint must still hold.
+    out = CBEM(actor, delta=delta, kernel=kernel, hessian_subsample=1 + seed % 3).step(td)
     if out["accepted"]:
         assert _kl(ref_logits, actor, td) <= delta
     else:

@@ -64,6 +64,10 @@ class CBEM:
         cg_damping (float): damping added to ``A`` in CG (1e-5 to 1e-1, default 1e-3).
         backtrack_factor (float): line-search shrink factor (0.8 in the paper, in (0, 1)).
         max_backtracks (int): line-search tries (15 in the paper).
+        hessian_subsample (int): build the KL Hessian ``A`` of the CG solve from every
+            k-th trajectory only (1 = all, the paper). CG dominates the update's cost,
+            so k = 5 makes it ~3x cheaper (OpenAI baselines' TRPO uses every 5th
+            state); the line search still measures ``D1`` on the whole batch.
         score_chunk_size (int, optional): trajectories per vmapped chunk in
             :func:`trajectory_scores` (``None``: all at once).
         action_key, mask_key, reward_key: where the batch keeps actions, validity and
@@ -84,6 +88,7 @@ class CBEM:
         cg_damping: float = 1e-3,
         backtrack_factor: float = 0.8,
         max_backtracks: int = 15,
+        hessian_subsample: int = 1,
         score_chunk_size: int | None = None,
         action_key: NestedKey = "action",
         mask_key: NestedKey = MASK_KEY,
@@ -118,6 +123,9 @@ class CBEM:
         self.cg_damping = cg_damping
         self.backtrack_factor = backtrack_factor
         self.max_backtracks = max_backtracks
+        if hessian_subsample < 1:
+            raise ValueError(f"hessian_subsample must be >= 1, got {hessian_subsample}")
+        self.hessian_subsample = hessian_subsample
         self.score_chunk_size = score_chunk_size
         self.action_key = action_key
         self.mask_key = mask_key
@@ -179,11 +187,21 @@ class CBEM:
         def kl_fn() -> torch.Tensor:
             return mean_state_kl(reference, policy_distribution(self.actor, trajectories), mask)
 
+        curvature_kl_fn = None
+        if self.hessian_subsample > 1 and mask.shape[0] > self.hessian_subsample:
+            every = slice(None, None, self.hessian_subsample)
+            sub, sub_mask = trajectories[every], mask[every]
+            sub_reference = type(reference)(logits=reference.logits[every])
+
+            def curvature_kl_fn() -> torch.Tensor:
+                return mean_state_kl(sub_reference, policy_distribution(self.actor, sub), sub_mask)
+
         out = trust_region_step(
             self._params,
             g,
             kl_fn,
             delta=self.delta,
+            curvature_kl_fn=curvature_kl_fn,
             cg_iterations=self.cg_iterations,
             cg_damping=self.cg_damping,
             backtrack_factor=self.backtrack_factor,

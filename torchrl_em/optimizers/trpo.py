@@ -64,7 +64,8 @@ class TRPO:
         value_epochs (int): passes over the batch's states per update (1 to ~20).
         value_minibatches (int): Adam steps per pass (each on a random 1/n of the states).
         value_hidden: hidden widths of the default value network.
-        cg_iterations, cg_damping, backtrack_factor, max_backtracks: the engine's
+        cg_iterations, cg_damping, backtrack_factor, max_backtracks, hessian_subsample:
+            the engine's
             settings, as for :class:`~torchrl_em.optimizers.CBEM`.
         action_key, mask_key, observation_key: batch keys.
     """
@@ -86,6 +87,7 @@ class TRPO:
         cg_damping: float = 1e-3,
         backtrack_factor: float = 0.8,
         max_backtracks: int = 15,
+        hessian_subsample: int = 1,
         action_key: NestedKey = "action",
         mask_key: NestedKey = MASK_KEY,
         observation_key: NestedKey = "observation",
@@ -111,6 +113,9 @@ class TRPO:
         self.cg_damping = cg_damping
         self.backtrack_factor = backtrack_factor
         self.max_backtracks = max_backtracks
+        if hessian_subsample < 1:
+            raise ValueError(f"hessian_subsample must be >= 1, got {hessian_subsample}")
+        self.hessian_subsample = hessian_subsample
         self.action_key = action_key
         self.mask_key = mask_key
         self.observation_key = observation_key
@@ -168,6 +173,15 @@ class TRPO:
         def kl_fn() -> torch.Tensor:
             return mean_state_kl(reference, policy_distribution(self.actor, trajectories), mask)
 
+        curvature_kl_fn = None
+        if self.hessian_subsample > 1 and mask.shape[0] > self.hessian_subsample:
+            every = slice(None, None, self.hessian_subsample)
+            sub, sub_mask = trajectories[every], mask[every]
+            sub_reference = type(reference)(logits=reference.logits[every])
+
+            def curvature_kl_fn() -> torch.Tensor:
+                return mean_state_kl(sub_reference, policy_distribution(self.actor, sub), sub_mask)
+
         with torch.enable_grad():
             g = flat_concat(torch.autograd.grad(surrogate_fn(), self._params))  # [P]
         out = trust_region_step(
@@ -175,6 +189,7 @@ class TRPO:
             g,
             kl_fn,
             delta=self.delta,
+            curvature_kl_fn=curvature_kl_fn,
             surrogate_fn=surrogate_fn,
             cg_iterations=self.cg_iterations,
             cg_damping=self.cg_damping,

@@ -231,6 +231,7 @@ def trust_region_step(
     *,
     delta: float,
     surrogate_fn: ScalarFn | None = None,
+    curvature_kl_fn: ScalarFn | None = None,
     cg_iterations: int = 10,
     cg_damping: float = 1e-3,
     cg_residual_tol: float = 1e-10,
@@ -255,6 +256,10 @@ def trust_region_step(
         delta (float): trust-region size on ``D1`` (> 0). Table I: 1e-4 for CBEM, 1e-3
             for TRPO; 1e-4 to 1e-1 in practice. Larger means longer steps.
         surrogate_fn: optional objective the accepted point must improve (TRPO).
+        curvature_kl_fn: optional ``D1`` on a subset of the states, used only for the
+            Fisher-vector products (CG and ``Delta^T A Delta``); the line search always
+            measures ``kl_fn``, so the constraint holds on the whole batch. ``None``:
+            ``kl_fn``.
         cg_iterations (int): CG steps (>= 1); 10 in the paper.
         cg_damping (float): damping ``lambda`` of ``A + lambda I`` (>= 0); 1e-3 default,
             1e-5 to 1e-1 sensible.
@@ -276,7 +281,7 @@ def trust_region_step(
     grad_norm = gradient.norm()
     if not (torch.isfinite(gradient).all() and grad_norm > 0):
         return skipped_diagnostics(grad_norm)
-    fvp = fisher_vector_product(kl_fn, params, damping=cg_damping)
+    fvp = fisher_vector_product(curvature_kl_fn or kl_fn, params, damping=cg_damping)
     step_dir, residual = conjugate_gradient(
         fvp, gradient, iterations=cg_iterations, residual_tol=cg_residual_tol
     )  # Delta [P]

@@ -47,6 +47,7 @@ def build_cbem(config: TrainConfig, actor) -> CBEM:
         cg_damping=settings.cg_damping,
         backtrack_factor=settings.backtrack_factor,
         max_backtracks=settings.max_backtracks,
+        hessian_subsample=settings.hessian_subsample,
     )
 
 
@@ -65,6 +66,7 @@ def build_trpo(config: TrainConfig, actor) -> TRPO:
         cg_damping=settings.cg_damping,
         backtrack_factor=settings.backtrack_factor,
         max_backtracks=settings.max_backtracks,
+        hessian_subsample=settings.hessian_subsample,
     )
 
 

@@ -51,6 +51,9 @@ class CBEMConfig:
         cg_damping: damping added to the KL Hessian ``A`` in CG (1e-5 to 1e-1).
         backtrack_factor: line-search shrink factor in (0, 1); 0.8 in the paper.
         max_backtracks: line-search tries; 15 in the paper.
+        hessian_subsample: build the KL Hessian of CG from every k-th trajectory (1 =
+            all, the paper; 5 cuts the update's cost ~3x, the constraint is still
+            checked on the whole batch).
     """
 
     delta: float = 1e-4
@@ -61,6 +64,7 @@ class CBEMConfig:
     cg_damping: float = 1e-3
     backtrack_factor: float = 0.8
     max_backtracks: int = 15
+    hessian_subsample: int = 1
 
 
 @dataclass
@@ -77,7 +81,8 @@ class TRPOConfig:
         value_epochs: passes over the batch's states per iteration (1 to ~20).
         value_minibatches: Adam steps per pass, each on 1/n of the states (1 to ~64).
         value_hidden: value network widths; ``None`` means the policy's ``hidden``.
-        cg_iterations, cg_damping, backtrack_factor, max_backtracks: as for CBEM.
+        cg_iterations, cg_damping, backtrack_factor, max_backtracks, hessian_subsample:
+            as for CBEM.
     """
 
     delta: float = 1e-3
@@ -90,6 +95,7 @@ class TRPOConfig:
     cg_damping: float = 1e-3
     backtrack_factor: float = 0.8
     max_backtracks: int = 15
+    hessian_subsample: int = 1
 
 
 @dataclass
