@@ -60,3 +60,11 @@ def test_make_trajectories_fixture_is_padded_with_zeros():
     td = make_trajectories()
     mask = td["collector", "mask"]
     assert (td["next", "reward"][~mask] == 0).all()
+
+
+def test_mean_state_kl_stays_finite_when_probabilities_underflow():
+    ref = D.Categorical(logits=torch.tensor([[[0.0, -200.0]]]))
+    new = D.Categorical(logits=torch.tensor([[[-200.0, 0.0]]]))
+    assert D.kl_divergence(ref, new).isinf().all()  # what torch gives
+    kl = mean_state_kl(ref, new, torch.ones(1, 1, dtype=torch.bool))
+    assert torch.isfinite(kl) and kl.item() == pytest.approx(200.0, rel=1e-5)

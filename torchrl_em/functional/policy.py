@@ -49,8 +49,15 @@ def mean_state_kl(reference: D.Distribution, new: D.Distribution, mask: torch.Te
     """``D1 = mean over valid states of KL(pi_theta(.|s) || pi_theta'(.|s))`` (eq. 4, 13).
 
     ``reference`` is the policy at the start of the update; padding is masked out.
+    For categorical policies the KL is computed from log-softmaxed logits, which stays
+    finite (and twice differentiable) where a probability underflows to 0 in float32;
+    ``torch.distributions.kl_divergence`` returns inf there.
     """
-    kl = D.kl_divergence(reference, new)  # [mu, T]
+    if isinstance(reference, D.Categorical) and isinstance(new, D.Categorical):
+        log_p, log_q = reference.logits, new.logits  # normalised log-probs, [mu, T, A]
+        kl = (log_p.exp() * (log_p - log_q)).sum(-1)  # [mu, T]
+    else:
+        kl = D.kl_divergence(reference, new)  # [mu, T]
     n_valid = mask.sum()
     if n_valid == 0:
         raise ValueError("mean_state_kl: the batch holds no valid state (empty mask)")

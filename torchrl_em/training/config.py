@@ -191,6 +191,11 @@ PAPER_SETTINGS: dict[str, dict] = {
 #: Named presets: ``(algo, env, name) -> overrides``. "paper" reproduces Table I.
 PRESETS: dict[tuple[str, str, str], dict] = {
     ("lem", "cartpole", "paper"): dict(lem=dict(delta=1e-3, lr=1e-3)),
+    # Tuned on CartPole seeds 0-4 (benchmarks/README.md): smaller batches (more updates
+    # per env step), a 10x larger step (lr and delta 1e-2), undiscounted returns.
+    ("lem", "cartpole", "tuned"): dict(
+        iterations=500, batch_steps=104, gamma=1.0, lem=dict(lr=1e-2, delta=1e-2, lambda_init=100.0)
+    ),
     ("lem", "lunarlander", "paper"): dict(lem=dict(delta=1e-3, lr=1e-3, return_transform="shift")),
     ("cbem", "cartpole", "paper"): dict(cbem=dict(delta=1e-4)),
     ("cbem", "lunarlander", "paper"): dict(cbem=dict(delta=1e-4)),

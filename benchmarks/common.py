@@ -1,0 +1,57 @@
+"""Shared pieces of the benchmark scripts: raw env throughput and resumable seed sweeps."""
+
+from __future__ import annotations
+
+import json
+import statistics
+import time
+from pathlib import Path
+
+import gymnasium as gym
+import numpy as np
+
+from torchrl_em.envs.make import _make_gym_env, env_spec
+
+
+def raw_vector_env_fps(env: str, num_envs: int, max_steps: int, steps: int = 20_000, seed: int = 0) -> float:
+    """Frames/s of the bare gymnasium vector env (no torch) stepping random actions.
+
+    Same construction as :func:`torchrl_em.envs.make_env` (SyncVectorEnv, copies capped at
+    ``max_steps``), with gymnasium's own autoreset since nothing else resets it here.
+    """
+    gym_id = env_spec(env).gym_id
+    venv = gym.vector.SyncVectorEnv([lambda: _make_gym_env(gym_id, max_steps)] * num_envs)
+    venv.reset(seed=seed)
+    venv.action_space.seed(seed)
+    actions = [venv.action_space.sample() for _ in range(64)]
+    n = steps // num_envs
+    start = time.perf_counter()
+    for i in range(n):
+        venv.step(actions[i % 64])
+    elapsed = time.perf_counter() - start
+    venv.close()
+    return n * num_envs / elapsed
+
+
+def run_seeds(name: str, seeds, run_one, results_path: Path) -> dict:
+    """Run ``run_one(seed) -> dict`` for each seed, saving after each (a rerun resumes)."""
+    results = json.loads(results_path.read_text()) if results_path.exists() else {}
+    for seed in seeds:
+        key = f"{name}/seed{seed}"
+        if key in results:
+            print(f"{key}: cached")
+            continue
+        results[key] = run_one(seed)
+        results_path.parent.mkdir(parents=True, exist_ok=True)
+        results_path.write_text(json.dumps(results, indent=2))
+        print(f"{key}: {results[key]}")
+    return {k: v for k, v in results.items() if k.startswith(name + "/")}
+
+
+def median_or_none(values):
+    values = [v for v in values if v is not None]
+    return statistics.median(values) if values else None
+
+
+def fmt(x, spec=".0f"):
+    return "-" if x is None or (isinstance(x, float) and np.isnan(x)) else format(x, spec)
