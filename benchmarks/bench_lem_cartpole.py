@@ -23,17 +23,22 @@ from torchrl_em.training import preset, train  # noqa: E402
 
 
 def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser = argparse.ArgumentParser(
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
     parser.add_argument("--algo", default="lem")
     parser.add_argument("--presets", default="paper,tuned")
     parser.add_argument("--seeds", default="0,1,2,3,4")
-    parser.add_argument("--results", default="benchmarks/_work/cartpole_solve.json", help="resumable cache")
+    parser.add_argument(
+        "--results", default="benchmarks/_work/cartpole_solve.json", help="resumable cache"
+    )
     args = parser.parse_args()
     torch.set_num_threads(1)
     seeds = [int(s) for s in args.seeds.split(",")]
 
     summary = []
     for name in args.presets.split(","):
+
         def run_one(seed, name=name):
             config = preset(args.algo, "cartpole", name, seed=seed)
             result = train(config, progress=False, stop_when_solved=True)
@@ -65,7 +70,9 @@ def main() -> None:
         )
 
     print(f"\n{args.algo} on CartPole (T=200), seeds {args.seeds}")
-    print("| preset | solved | median env steps | median seconds | collect fps | loop fps | raw env fps | collect/raw | per seed |")
+    print(
+        "| preset | solved | median env steps | median seconds | collect fps | loop fps | raw env fps | collect/raw | per seed |"
+    )
     print("|---|---|---|---|---|---|---|---|---|")
     for name, n_solved, steps, secs, cfps, lfps, raw, per_seed in summary:
         print(

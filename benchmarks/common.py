@@ -13,7 +13,9 @@ import numpy as np
 from torchrl_em.envs.make import _make_gym_env, env_spec
 
 
-def raw_vector_env_fps(env: str, num_envs: int, max_steps: int, steps: int = 20_000, seed: int = 0) -> float:
+def raw_vector_env_fps(
+    env: str, num_envs: int, max_steps: int, steps: int = 20_000, seed: int = 0
+) -> float:
     """Frames/s of the bare gymnasium vector env (no torch) stepping random actions.
 
     Same construction as :func:`torchrl_em.envs.make_env` (SyncVectorEnv, copies capped at

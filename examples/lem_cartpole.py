@@ -23,7 +23,13 @@ if __name__ == "__main__":
 
     env = make_env("cartpole", num_envs=8, max_steps=T, seed=0)
     actor = make_categorical_actor(env, hidden=(32, 32))  # softmax(MLP(s)), Table I
-    collector = Collector(env, actor, frames_per_batch=b, total_frames=b * iterations, auto_register_policy_transforms=False)
+    collector = Collector(
+        env,
+        actor,
+        frames_per_batch=b,
+        total_frames=b * iterations,
+        auto_register_policy_transforms=False,
+    )
     repository = EpisodeRepository(capacity=mu, max_steps=T)  # whole episodes only
 
     loss = LEMLoss(actor, gamma=0.99)  # eq. 24-25, target W(e R / lambda) - 1

@@ -24,7 +24,13 @@ def make_actor(obs_dim: int = 4, n_actions: int = 3, hidden: int = 8, probabilis
 
 
 def make_trajectories(
-    mu: int = 6, T: int = 7, obs_dim: int = 4, n_actions: int = 3, *, seed: int = 0, reward_scale: float = 1.0
+    mu: int = 6,
+    T: int = 7,
+    obs_dim: int = 4,
+    n_actions: int = 3,
+    *,
+    seed: int = 0,
+    reward_scale: float = 1.0,
 ) -> TensorDict:
     """``mu`` padded trajectories of random lengths in ``[1, T]``, zeros past the end."""
     g = torch.Generator().manual_seed(seed)

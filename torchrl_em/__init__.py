@@ -9,13 +9,15 @@ from torchrl_em.envs import make_env
 from torchrl_em.functional import lambertw
 from torchrl_em.models import make_categorical_actor
 from torchrl_em.objectives import LEMLoss
-from torchrl_em.optimizers import LEM
+from torchrl_em.optimizers import CBEM, LEM, TRPO
 from torchrl_em.training import TrainConfig, preset, train
 
 __version__ = "0.1.0"
 
 __all__ = [
+    "CBEM",
     "LEM",
+    "TRPO",
     "EpisodeAssembler",
     "EpisodeRepository",
     "LEMLoss",

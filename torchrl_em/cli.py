@@ -21,7 +21,10 @@ ALGO_OPTIONS: dict[str, tuple[str, type]] = {
     "on_failure": ("LEM: keep_last (paper) or reject, when no lambda fits delta", str),
     "return_transform": ("LEM: none, shift or minmax (for negative returns)", str),
     "kernel": ("CBEM: fisher (eq. 9-12) or identity (C = I ablation)", str),
-    "fisher_damping": ("CBEM: damping eps of the sampled Fisher, relative to trace(M)/(mu P)", float),
+    "fisher_damping": (
+        "CBEM: damping eps of the sampled Fisher, relative to trace(M)/(mu P)",
+        float,
+    ),
     "noise": ("CBEM: sigma of eq. 12, relative to mu", float),
     "cg_iterations": ("CBEM/TRPO: conjugate-gradient iterations (10)", int),
     "cg_damping": ("CBEM/TRPO: damping added to the KL Hessian in CG", float),
@@ -48,12 +51,20 @@ def build_parser() -> argparse.ArgumentParser:
         description="Train one algorithm; writes metrics.csv, curve.png, policy.pt and config.json to --out.",
     )
     train.add_argument("--algo", default="lem", choices=_algos(), help="algorithm (default lem)")
-    train.add_argument("--env", default="cartpole", choices=sorted(ENVS), help="environment (default cartpole)")
-    train.add_argument("--preset", default="paper", help="named settings: paper (Table I, default) or tuned")
-    train.add_argument("--seed", type=int, default=0, help="random seed of torch and the environments (default 0)")
+    train.add_argument(
+        "--env", default="cartpole", choices=sorted(ENVS), help="environment (default cartpole)"
+    )
+    train.add_argument(
+        "--preset", default="paper", help="named settings: paper (Table I, default) or tuned"
+    )
+    train.add_argument(
+        "--seed", type=int, default=0, help="random seed of torch and the environments (default 0)"
+    )
     train.add_argument("--out", default=None, help="output directory (default runs/ALGO-ENV-seedS)")
     train.add_argument("--no-progress", action="store_true", help="hide the progress bar")
-    train.add_argument("--stop-when-solved", action="store_true", help="stop at the first solved iteration")
+    train.add_argument(
+        "--stop-when-solved", action="store_true", help="stop at the first solved iteration"
+    )
     common = train.add_argument_group("run settings (default: the preset's)")
     common.add_argument("--iterations", type=int, help="training iterations")
     common.add_argument("--batch-steps", type=int, help="b: environment steps per iteration")
@@ -73,7 +84,9 @@ def _hidden(text: str) -> tuple[int, ...]:
     try:
         sizes = tuple(int(h) for h in text.split(","))
     except ValueError:
-        raise argparse.ArgumentTypeError(f"--hidden takes comma-separated integers, got {text!r}") from None
+        raise argparse.ArgumentTypeError(
+            f"--hidden takes comma-separated integers, got {text!r}"
+        ) from None
     return sizes
 
 
@@ -83,7 +96,16 @@ def config_from_args(args: argparse.Namespace):
 
     common = {
         key: getattr(args, key)
-        for key in ("iterations", "batch_steps", "mu", "capacity", "max_steps", "gamma", "hidden", "num_envs")
+        for key in (
+            "iterations",
+            "batch_steps",
+            "mu",
+            "capacity",
+            "max_steps",
+            "gamma",
+            "hidden",
+            "num_envs",
+        )
         if getattr(args, key) is not None
     }
     section_fields = {f.name for f in dataclasses.fields(ALGO_CONFIGS[args.algo])}
@@ -95,7 +117,9 @@ def config_from_args(args: argparse.Namespace):
         if name not in section_fields:
             raise ValueError(f"--{name.replace('_', '-')} does not apply to --algo {args.algo}")
         section[name] = None if value == "none" else value
-    return preset(args.algo, args.env, args.preset, seed=args.seed, **common, **{args.algo: section})
+    return preset(
+        args.algo, args.env, args.preset, seed=args.seed, **common, **{args.algo: section}
+    )
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -109,7 +133,12 @@ def main(argv: list[str] | None = None) -> int:
         from torchrl_em.training.loop import train
 
         out = args.out or f"runs/{config.algo}-{config.env}-seed{config.seed}"
-        result = train(config, out_dir=out, progress=not args.no_progress, stop_when_solved=args.stop_when_solved)
+        result = train(
+            config,
+            out_dir=out,
+            progress=not args.no_progress,
+            stop_when_solved=args.stop_when_solved,
+        )
         solved = result.solved_at
         status = (
             f"solved at iteration {solved['iteration']} ({solved['env_steps']} env steps)"

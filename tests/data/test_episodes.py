@@ -116,7 +116,9 @@ def test_real_collector_on_vector_env_loses_no_step():
     torch.manual_seed(0)
     env = make_env("cartpole", num_envs=4, max_steps=50, seed=0)
     actor = make_categorical_actor(env, (8,))
-    collector = Collector(env, actor, frames_per_batch=120, total_frames=1200, auto_register_policy_transforms=False)
+    collector = Collector(
+        env, actor, frames_per_batch=120, total_frames=1200, auto_register_policy_transforms=False
+    )
     repo = EpisodeRepository(capacity=1000, max_steps=50)
     stored = 0
     for batch in collector:
@@ -127,7 +129,8 @@ def test_real_collector_on_vector_env_loses_no_step():
             m = episodes[MASK_KEY]
             follow = m[:, 1:]
             torch.testing.assert_close(
-                episodes["next", "observation"][:, :-1][follow], episodes["observation"][:, 1:][follow]
+                episodes["next", "observation"][:, :-1][follow],
+                episodes["observation"][:, 1:][follow],
             )
             assert (episodes["observation"][:, 0].abs() <= 0.05 + 1e-6).all()  # a reset state
     collector.shutdown()

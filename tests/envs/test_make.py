@@ -35,7 +35,11 @@ def test_factory_is_picklable():
 
 @pytest.mark.parametrize(
     "kwargs, message",
-    [(dict(name="pong"), "unknown env"), (dict(num_envs=0), "num_envs"), (dict(max_steps=0), "max_steps")],
+    [
+        (dict(name="pong"), "unknown env"),
+        (dict(num_envs=0), "num_envs"),
+        (dict(max_steps=0), "max_steps"),
+    ],
 )
 def test_bad_arguments_raise(kwargs, message):
     name = kwargs.pop("name", "cartpole")

@@ -4,7 +4,12 @@ import pytest
 import torch
 
 from tests.conftest import make_actor, make_trajectories
-from torchrl_em.functional import discounted_returns, lambertw, policy_distribution, trajectory_log_prob
+from torchrl_em.functional import (
+    discounted_returns,
+    lambertw,
+    policy_distribution,
+    trajectory_log_prob,
+)
 from torchrl_em.objectives import LEMLoss, lem_target
 
 
@@ -23,7 +28,9 @@ def _eq26_direction(actor, td, lmbda, gamma=0.99):
     direction = torch.zeros(sum(p.numel() for p in params))
     for i in range(td.shape[0]):
         one = td[i : i + 1]
-        logp = trajectory_log_prob(policy_distribution(actor, one), one["action"], one["collector", "mask"])
+        logp = trajectory_log_prob(
+            policy_distribution(actor, one), one["action"], one["collector", "mask"]
+        )
         grads = torch.autograd.grad(logp.sum(), params)
         direction += torch.cat([g.reshape(-1) for g in grads]) * (w[i] - w.mean())
     return direction
@@ -50,9 +57,13 @@ def test_loss_matches_eq24_explicitly():
     td["reference_log_prob"] = torch.randn(td.shape) * td["collector", "mask"]
     out = LEMLoss(actor, lmbda=2.0, gamma=0.9)(td)
     mask = td["collector", "mask"]
-    d = trajectory_log_prob(policy_distribution(actor, td), td["action"], mask) - td["reference_log_prob"].sum(-1)
+    d = trajectory_log_prob(policy_distribution(actor, td), td["action"], mask) - td[
+        "reference_log_prob"
+    ].sum(-1)
     returns = discounted_returns(td["next", "reward"], mask, 0.9)
-    c = torch.log(returns / lambertw(math.e * returns / 2.0)) - math.log(2.0)  # eq. 23-24 as written
+    c = torch.log(returns / lambertw(math.e * returns / 2.0)) - math.log(
+        2.0
+    )  # eq. 23-24 as written
     psi = (d - c).mean()
     torch.testing.assert_close(out["loss_lem"], ((d - c - psi) ** 2).mean())
     torch.testing.assert_close(out["psi"], psi.detach())
@@ -159,7 +170,9 @@ def test_plain_tensordict_module_actor_gives_same_loss():
     plain = probabilistic.module[0]
     td = make_trajectories(reward_scale=2.0)
     td["reference_log_prob"] = torch.zeros(td.shape)
-    torch.testing.assert_close(LEMLoss(plain)(td)["loss_lem"], LEMLoss(probabilistic)(td)["loss_lem"])
+    torch.testing.assert_close(
+        LEMLoss(plain)(td)["loss_lem"], LEMLoss(probabilistic)(td)["loss_lem"]
+    )
 
 
 def test_gradients_reach_only_actor_parameters(actor, trajectories):

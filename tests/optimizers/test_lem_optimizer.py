@@ -20,7 +20,9 @@ def _one_try_kl(actor, td, lmbda, lr):
     loss(td, lmbda=lmbda)["loss_lem"].backward()
     opt.step()
     with torch.no_grad():
-        return mean_state_kl(ref, policy_distribution(clone, td), td["collector", "mask"]).item(), clone
+        return mean_state_kl(
+            ref, policy_distribution(clone, td), td["collector", "mask"]
+        ).item(), clone
 
 
 def _setup():
@@ -55,7 +57,13 @@ def test_no_lambda_fits_keep_last_vs_reject():
     actor, td = _setup()
     theta = [p.detach().clone() for p in actor.parameters()]
     loss = LEMLoss(actor)
-    lem = LEM(loss, torch.optim.SGD(loss.parameters(), lr=5.0), delta=1e-12, max_tries=3, on_failure="reject")
+    lem = LEM(
+        loss,
+        torch.optim.SGD(loss.parameters(), lr=5.0),
+        delta=1e-12,
+        max_tries=3,
+        on_failure="reject",
+    )
     out = lem.step(td)
     assert out["tries"].item() == 3 and not out["accepted"].item() and not out["applied"].item()
     assert out["kl"].item() == 0.0

@@ -5,11 +5,21 @@ from torchrl_em.training import TrainConfig, preset
 
 def test_paper_presets_match_table_1():
     cartpole = preset("lem", "cartpole")
-    assert (cartpole.iterations, cartpole.batch_steps, cartpole.mu, cartpole.hidden) == (200, 800, 20, (32, 32))
+    assert (cartpole.iterations, cartpole.batch_steps, cartpole.mu, cartpole.hidden) == (
+        200,
+        800,
+        20,
+        (32, 32),
+    )
     assert (cartpole.max_steps, cartpole.gamma) == (200, 0.99)
     assert (cartpole.lem.delta, cartpole.lem.lr) == (1e-3, 1e-3)
     lunar = preset("lem", "lunarlander")
-    assert (lunar.iterations, lunar.batch_steps, lunar.mu, lunar.hidden) == (2000, 8000, 160, (150, 150))
+    assert (lunar.iterations, lunar.batch_steps, lunar.mu, lunar.hidden) == (
+        2000,
+        8000,
+        160,
+        (150, 150),
+    )
     assert preset("cbem", "cartpole").cbem.delta == 1e-4
     assert preset("trpo", "cartpole").trpo.delta == 1e-3
 

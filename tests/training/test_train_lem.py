@@ -12,7 +12,9 @@ from torchrl_em.training.metrics import COLUMNS
 
 @pytest.mark.learning
 def test_lem_paper_settings_solve_cartpole_within_200_iterations():
-    result = train(preset("lem", "cartpole", "paper", seed=0), progress=False, stop_when_solved=True)
+    result = train(
+        preset("lem", "cartpole", "paper", seed=0), progress=False, stop_when_solved=True
+    )
     assert result.solved_at is not None, f"not solved; last avg100 {result.rows[-1]['avg100']:.1f}"
     assert result.solved_at["iteration"] <= 200
     last = result.rows[-1]
@@ -20,7 +22,11 @@ def test_lem_paper_settings_solve_cartpole_within_200_iterations():
 
 
 def test_training_improves_and_logs_every_iteration(tmp_path):
-    result = train(preset("lem", "cartpole", seed=1, iterations=15, lem=dict(lr=1e-2)), out_dir=tmp_path, progress=False)
+    result = train(
+        preset("lem", "cartpole", seed=1, iterations=15, lem=dict(lr=1e-2)),
+        out_dir=tmp_path,
+        progress=False,
+    )
     assert [r["iteration"] for r in result.rows] == list(range(1, 16))
     assert result.rows[-1]["env_steps"] == 15 * 800
     first = sum(r["mean_return"] for r in result.rows[:3]) / 3

@@ -35,7 +35,9 @@ def _make_gym_env(gym_id: str, max_steps: int) -> gym.Env:
     return gym.make(gym_id, max_episode_steps=max_steps)
 
 
-def make_env(name: str, *, num_envs: int = 8, max_steps: int = 200, seed: int | None = None) -> EnvBase:
+def make_env(
+    name: str, *, num_envs: int = 8, max_steps: int = 200, seed: int | None = None
+) -> EnvBase:
     """A TorchRL env over ``num_envs`` copies of task ``name`` in one process.
 
     The copies run in a gymnasium ``SyncVectorEnv`` with autoreset disabled, so TorchRL

@@ -45,7 +45,9 @@ def trajectory_log_prob(
     return torch.where(mask, log_prob, torch.zeros_like(log_prob)).sum(-1)
 
 
-def mean_state_kl(reference: D.Distribution, new: D.Distribution, mask: torch.Tensor) -> torch.Tensor:
+def mean_state_kl(
+    reference: D.Distribution, new: D.Distribution, mask: torch.Tensor
+) -> torch.Tensor:
     """``D1 = mean over valid states of KL(pi_theta(.|s) || pi_theta'(.|s))`` (eq. 4, 13).
 
     ``reference`` is the policy at the start of the update; padding is masked out.

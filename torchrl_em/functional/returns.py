@@ -30,7 +30,9 @@ def discounted_returns(reward: torch.Tensor, mask: torch.Tensor, gamma: float) -
     if reward.dim() == mask.dim() + 1 and reward.shape[-1] == 1:
         reward = reward.squeeze(-1)
     if reward.shape != mask.shape:
-        raise ValueError(f"reward shape {tuple(reward.shape)} does not match mask {tuple(mask.shape)}")
+        raise ValueError(
+            f"reward shape {tuple(reward.shape)} does not match mask {tuple(mask.shape)}"
+        )
     if not 0.0 < gamma <= 1.0:
         raise ValueError(f"gamma must lie in (0, 1], got {gamma}")
     steps = torch.arange(reward.shape[-1], device=reward.device, dtype=reward.dtype)

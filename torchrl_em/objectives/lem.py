@@ -175,7 +175,9 @@ class LEMLoss(LossModule):
     def lmbda(self, value: float) -> None:
         value = float(value)
         if not value > 0 or not math.isfinite(value):
-            raise ValueError(f"the Lagrange multiplier lambda must be positive and finite, got {value}")
+            raise ValueError(
+                f"the Lagrange multiplier lambda must be positive and finite, got {value}"
+            )
         self._lmbda = value
 
     def _forward_value_estimator_keys(self, **kwargs) -> None:
@@ -225,7 +227,9 @@ class LEMLoss(LossModule):
             mask = mask.squeeze(-1)
         mask = mask.bool()
         if not mask.any(-1).all():
-            raise ValueError("LEMLoss: a trajectory in the batch has no valid step (empty mask row)")
+            raise ValueError(
+                "LEMLoss: a trajectory in the batch has no valid step (empty mask row)"
+            )
 
         with self.actor_network_params.to_module(self.actor_network):
             dist = policy_distribution(self.actor_network, tensordict, logits_key=keys.logits)

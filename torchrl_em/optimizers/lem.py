@@ -114,7 +114,9 @@ class LEM:
         with torch.no_grad():
             reference = detached_distribution(self._policy(trajectories))
             trajectories = trajectories.copy()
-            trajectories.set(keys.reference_log_prob, reference.log_prob(trajectories.get(keys.action)))
+            trajectories.set(
+                keys.reference_log_prob, reference.log_prob(trajectories.get(keys.action))
+            )
 
         saved_params = [p.detach().clone() for p in self._params]
         saved_state = copy.deepcopy(self.optimizer.state_dict())
@@ -136,7 +138,9 @@ class LEM:
                 self.optimizer.step()
                 loss_value = loss.item()
             kl = self._state_kl(reference, trajectories, mask)
-            diverged = not (math.isfinite(kl) and all(torch.isfinite(p).all() for p in self._params))
+            diverged = not (
+                math.isfinite(kl) and all(torch.isfinite(p).all() for p in self._params)
+            )
             if diverged:
                 restore()  # a diverging update is never applied, whatever on_failure says
                 break

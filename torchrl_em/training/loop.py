@@ -14,8 +14,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import torch
-from tqdm.auto import tqdm
 from torchrl.collectors import Collector
+from tqdm.auto import tqdm
 
 from torchrl_em.data.episodes import MASK_KEY, REWARD_KEY, EpisodeRepository
 from torchrl_em.envs.make import env_spec, make_env
@@ -58,7 +58,9 @@ def train(
     torch.manual_seed(config.seed)
     spec = env_spec(config.env)
 
-    env = make_env(config.env, num_envs=config.num_envs, max_steps=config.max_steps, seed=config.seed)
+    env = make_env(
+        config.env, num_envs=config.num_envs, max_steps=config.max_steps, seed=config.seed
+    )
     actor = make_categorical_actor(env, config.hidden)
     algorithm = build_algorithm(config, actor)
     collector = Collector(
@@ -81,7 +83,9 @@ def train(
     result = TrainResult(actor=actor)
     start = time.perf_counter()
     env_steps = 0
-    bar = tqdm(range(1, config.iterations + 1), desc=f"{config.algo} {config.env}", disable=not progress)
+    bar = tqdm(
+        range(1, config.iterations + 1), desc=f"{config.algo} {config.env}", disable=not progress
+    )
     batches = iter(collector)
     try:
         for iteration in bar:

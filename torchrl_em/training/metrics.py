@@ -87,10 +87,15 @@ def _fmt(value):
 def read_metrics(path: Path) -> list[dict]:
     """Rows of a ``metrics.csv`` as dicts of floats (empty cells become NaN)."""
     with Path(path).open() as f:
-        return [{k: float(v) if v != "" else math.nan for k, v in row.items()} for row in csv.DictReader(f)]
+        return [
+            {k: float(v) if v != "" else math.nan for k, v in row.items()}
+            for row in csv.DictReader(f)
+        ]
 
 
-def plot_curve(rows: list[dict], path: Path, *, title: str = "", threshold: float | None = None) -> None:
+def plot_curve(
+    rows: list[dict], path: Path, *, title: str = "", threshold: float | None = None
+) -> None:
     """The paper's figure layout: (a) mean and (b) max undiscounted return per iteration."""
     import matplotlib
 
@@ -99,7 +104,9 @@ def plot_curve(rows: list[dict], path: Path, *, title: str = "", threshold: floa
 
     iterations = [r["iteration"] for r in rows]
     fig, axes = plt.subplots(1, 2, figsize=(10, 3.8), sharey=True)
-    for ax, key, label in zip(axes, ("mean_return", "max_return"), ("(a) mean return", "(b) max return"), strict=True):
+    for ax, key, label in zip(
+        axes, ("mean_return", "max_return"), ("(a) mean return", "(b) max return"), strict=True
+    ):
         ax.plot(iterations, [r[key] for r in rows], lw=1.4)
         if threshold is not None:
             ax.axhline(threshold, color="grey", ls="--", lw=0.8, label=f"solved ({threshold:g})")
