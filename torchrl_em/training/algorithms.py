@@ -1,20 +1,20 @@
-"""Wiring: build each algorithm's update from a :class:`TrainConfig`."""
+"""Wiring: build each algorithm (collection policy + update) from a :class:`TrainConfig`."""
 
 from __future__ import annotations
 
 from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Literal
 
 import torch
-from tensordict import TensorDictBase
+from torchrl.envs import EnvBase
 
+from torchrl_em.models import make_categorical_actor
 from torchrl_em.objectives.lem import LEMLoss
 from torchrl_em.optimizers.cbem import CBEM
 from torchrl_em.optimizers.lem import LEM
 from torchrl_em.optimizers.trpo import TRPO
 from torchrl_em.training.config import TrainConfig
-
-#: An update takes ``[mu, T]`` trajectories and returns a batch-less diagnostics TensorDict.
-Update = Callable[[TensorDictBase], TensorDictBase]
 
 
 def build_lem(config: TrainConfig, actor) -> LEM:
@@ -70,19 +70,47 @@ def build_trpo(config: TrainConfig, actor) -> TRPO:
     )
 
 
-BUILDERS: dict[str, Callable[[TrainConfig, object], object]] = {
-    "lem": build_lem,
-    "cbem": build_cbem,
-    "trpo": build_trpo,
+@dataclass
+class Algorithm:
+    """What the training loop needs of an algorithm.
+
+    Attributes:
+        policy: the module the collector runs (it shares parameters with ``update``).
+        update: has ``step(data) -> TensorDict`` of batch-less diagnostics, and
+            ``state_dict()`` / ``load_state_dict()`` for whatever it holds beyond the
+            policy's parameters (optimizer moments, value networks, ...).
+        consumes: ``"episodes"``: ``step`` gets ``mu`` whole episodes ``[mu, T]`` drawn
+            from the repository (LEM, CBEM, TRPO, REINFORCE); ``"batch"``: ``step`` gets
+            the collector's raw batch ``[n_envs, L]`` (PPO, DQN).
+    """
+
+    policy: torch.nn.Module
+    update: object
+    consumes: Literal["episodes", "batch"] = "episodes"
+
+
+def _on_categorical_actor(build_update: Callable[[TrainConfig, object], object]):
+    """Builder of a trajectory algorithm whose update trains the paper's softmax policy."""
+
+    def build(config: TrainConfig, env: EnvBase) -> Algorithm:
+        actor = make_categorical_actor(env, config.hidden)
+        return Algorithm(policy=actor, update=build_update(config, actor))
+
+    return build
+
+
+#: ``algo name -> builder(config, env) -> Algorithm``; baselines register here too.
+BUILDERS: dict[str, Callable[[TrainConfig, EnvBase], Algorithm]] = {
+    "lem": _on_categorical_actor(build_lem),
+    "cbem": _on_categorical_actor(build_cbem),
+    "trpo": _on_categorical_actor(build_trpo),
 }
 
 
-def build_algorithm(config: TrainConfig, actor):
-    """The update object (with a ``step(trajectories)`` method) of ``config.algo``."""
+def build_algorithm(config: TrainConfig, env: EnvBase) -> Algorithm:
+    """The :class:`Algorithm` of ``config.algo`` for ``env``."""
     try:
         builder = BUILDERS[config.algo]
     except KeyError:
-        raise ValueError(
-            f"unknown algo {config.algo!r}; choose one of {sorted(BUILDERS)}"
-        ) from None
-    return builder(config, actor)
+        raise ValueError(f"unknown algo {config.algo!r}; choose one of {sorted(BUILDERS)}") from None
+    return builder(config, env)

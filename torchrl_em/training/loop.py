@@ -20,7 +20,6 @@ from tqdm.auto import tqdm
 from torchrl_em.data.episodes import MASK_KEY, REWARD_KEY, EpisodeRepository
 from torchrl_em.envs.make import env_spec, make_env
 from torchrl_em.functional.returns import undiscounted_returns
-from torchrl_em.models import make_categorical_actor
 from torchrl_em.training.algorithms import build_algorithm
 from torchrl_em.training.config import TrainConfig
 from torchrl_em.training.metrics import MetricsWriter, SolveTracker, plot_curve
@@ -61,8 +60,8 @@ def train(
     env = make_env(
         config.env, num_envs=config.num_envs, max_steps=config.max_steps, seed=config.seed
     )
-    actor = make_categorical_actor(env, config.hidden)
-    algorithm = build_algorithm(config, actor)
+    algorithm = build_algorithm(config, env)
+    actor = algorithm.policy
     collector = Collector(
         env,
         actor,
@@ -101,8 +100,10 @@ def train(
             )
             tracker.add(returns.tolist())
             diagnostics = {}
-            if len(repository) >= 2:
-                diagnostics = algorithm.step(repository.sample(config.mu)).to_dict()
+            if algorithm.consumes == "batch":
+                diagnostics = algorithm.update.step(batch).to_dict()
+            elif len(repository) >= 2:
+                diagnostics = algorithm.update.step(repository.sample(config.mu)).to_dict()
             t2 = time.perf_counter()
             solved = tracker.check(iteration, env_steps)
             row = {
