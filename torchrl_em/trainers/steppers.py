@@ -1,0 +1,215 @@
+"""LEM and CBEM inside a stock :class:`torchrl.trainers.Trainer`.
+
+A TorchRL ``Trainer`` collects a batch, runs its ``batch_process`` hooks, then, for each
+of ``optim_steps_per_batch`` steps, turns the batch into a ``sub_batch`` with its
+``process_optim_batch`` hooks and hands that to an ``OptimizationStepper``. The paper's
+algorithms (Algorithms 1-2) update on ``mu`` *whole* episodes drawn from the repository
+``D``, so two pieces plug in:
+
+- :class:`EpisodeRepositoryHook` (the analogue of TorchRL's ``ReplayBufferTrainer``):
+  ``batch_process`` adds each collector batch to an
+  :class:`~torchrl_em.data.EpisodeRepository` (line 2 of Algorithms 1-2, episodes cut at
+  batch edges are carried over and stored only once complete); ``process_optim_batch``
+  replaces the batch with ``mu`` whole episodes ``[mu, T]`` drawn from it;
+  ``pre_steps_log`` logs the returns of the episodes that just finished.
+- :class:`EpisodeUpdateStepper`: ``step(trainer, sub_batch)`` runs the update
+  (:class:`~torchrl_em.optimizers.LEM`'s lambda search, :class:`~torchrl_em.optimizers.CBEM`'s
+  trust-region step, or anything with ``step(trajectories) -> TensorDict``) and returns
+  its diagnostics as float scalars, which the Trainer averages and logs.
+
+Neither uses a deprecated hook stage (``optimizer``, ``post_loss``, ``process_loss``).
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any, Protocol
+
+import torch
+from tensordict import TensorDict, TensorDictBase
+from torchrl.trainers import OptimizationStepper, Trainer, TrainerHookBase
+
+from torchrl_em.data.episodes import MASK_KEY, REWARD_KEY, EpisodeRepository
+from torchrl_em.functional.returns import undiscounted_returns
+
+
+class EpisodeUpdate(Protocol):
+    """What :class:`EpisodeUpdateStepper` drives: one policy update on whole episodes."""
+
+    def step(self, trajectories: TensorDictBase) -> TensorDictBase: ...
+
+
+class EpisodeRepositoryHook(TrainerHookBase):
+    """Feeds a Trainer's collected batches into the whole-episode repository ``D``.
+
+    :meth:`register` installs three ops on the trainer (all non-deprecated stages):
+
+    - ``batch_process`` -> :meth:`extend`: ``repository.extend(batch)``; the batch itself
+      is passed on unchanged (so the Trainer still counts its frames);
+    - ``process_optim_batch`` -> :meth:`sample`: ``mu`` whole episodes ``[mu, T]`` (with
+      ``("collector", "mask")``), or ``None`` while the repository holds fewer than
+      ``min_episodes``, which makes the Trainer skip that optimization step;
+    - ``pre_steps_log`` -> :meth:`log`: ``episode_return`` (mean undiscounted return of
+      the episodes completed by the latest batch, shown on the progress bar),
+      ``episode_return_max`` and ``episodes``.
+
+    Args:
+        repository: the :class:`~torchrl_em.data.EpisodeRepository` to fill and draw from.
+
+    Keyword Args:
+        mu (int): episodes per update (>= 2; Table I: 20 on CartPole, 160 on LunarLander).
+            Fewer are drawn while the repository holds fewer.
+        min_episodes (int): skip the update until the repository holds this many
+            episodes (>= 2: the updates subtract a batch mean). Default 2.
+
+    Attributes:
+        history (list[dict]): one entry per collected batch that completed an episode:
+            ``{"frames", "episode_return", "episodes"}`` (``frames`` counted by the
+            trainer before the batch).
+
+    Examples:
+        >>> from torchrl_em.data import EpisodeRepository
+        >>> from torchrl_em.trainers import EpisodeRepositoryHook
+        >>> hook = EpisodeRepositoryHook(EpisodeRepository(capacity=20, max_steps=200), mu=20)
+        >>> hook.mu
+        20
+    """
+
+    def __init__(self, repository: EpisodeRepository, *, mu: int, min_episodes: int = 2) -> None:
+        if mu < 2:
+            raise ValueError(f"mu must be >= 2 (the update uses batch means), got {mu}")
+        if mu > repository.capacity:
+            raise ValueError(
+                f"mu ({mu}) is larger than the repository capacity ({repository.capacity})"
+            )
+        if not 2 <= min_episodes <= repository.capacity:
+            raise ValueError(
+                f"min_episodes must lie in [2, capacity={repository.capacity}], got {min_episodes}"
+            )
+        self.repository = repository
+        self.mu = mu
+        self.min_episodes = min_episodes
+        self.history: list[dict] = []
+        self._latest: TensorDictBase | None = None
+        self._trainer: Trainer | None = None
+
+    def extend(self, batch: TensorDictBase) -> TensorDictBase:
+        """``batch_process``: store the episodes ``batch`` completes; return ``batch``."""
+        self._latest = self.repository.extend(batch)
+        return batch
+
+    def sample(self, batch: TensorDictBase) -> TensorDictBase | None:
+        """``process_optim_batch``: ``mu`` whole episodes ``[mu, T]``, or ``None`` (skip)."""
+        if len(self.repository) < self.min_episodes:
+            return None
+        return self.repository.sample(self.mu)
+
+    def log(self, batch: TensorDictBase) -> dict[str, Any] | None:
+        """``pre_steps_log``: returns of the episodes the latest batch completed."""
+        episodes = self._latest
+        if episodes is None:
+            return None
+        returns = undiscounted_returns(episodes.get(REWARD_KEY), episodes.get(MASK_KEY))
+        mean = returns.mean().item()
+        frames = self._trainer.collected_frames if self._trainer is not None else math.nan
+        self.history.append({"frames": frames, "episode_return": mean, "episodes": len(returns)})
+        return {
+            "episode_return": mean,
+            "episode_return_max": returns.max().item(),
+            "episodes": float(len(returns)),
+            "log_pbar": True,
+        }
+
+    def state_dict(self) -> dict[str, Any]:
+        state = getattr(self.repository, "state_dict", None)
+        return {"mu": self.mu, "repository": state() if state is not None else {}}
+
+    def load_state_dict(self, state_dict: dict[str, Any]) -> None:
+        load = getattr(self.repository, "load_state_dict", None)
+        if load is not None and state_dict.get("repository"):
+            load(state_dict["repository"])
+
+    def register(self, trainer: Trainer, name: str = "episode_repository") -> None:
+        """Install :meth:`extend`, :meth:`sample` and :meth:`log` on ``trainer``."""
+        trainer.register_op("batch_process", self.extend)
+        trainer.register_op("process_optim_batch", self.sample)
+        trainer.register_op("pre_steps_log", self.log)
+        trainer.register_module(name, self)
+        self._trainer = trainer
+
+
+class EpisodeUpdateStepper(OptimizationStepper):
+    """A TorchRL ``OptimizationStepper`` running LEM or CBEM on whole episodes.
+
+    ``step(trainer, sub_batch)`` calls ``update.step(sub_batch)``: for
+    :class:`~torchrl_em.optimizers.LEM` the lambda search of Algorithm 2 (first-order
+    steps on eq. 24 until the mean state KL of eq. 13 is within ``delta``), for
+    :class:`~torchrl_em.optimizers.CBEM` Algorithm 1 (Bayesian-quadrature gradient,
+    eq. 8-12, and the trust-region step of eq. 15-16). The update owns its optimizer, so
+    build the Trainer with ``optimizer=None``. ``sub_batch`` must be padded whole
+    episodes with ``("collector", "mask")``: register an :class:`EpisodeRepositoryHook`
+    (or use a collector that yields whole episodes, ``traj_format="padded"``).
+
+    The returned diagnostics (``kl``, ``lambda``, ``accepted``, ``applied``, ...; see the
+    update's ``step``) are float32 scalars, so the Trainer can average and log them.
+
+    Args:
+        update: an object with ``step(trajectories [mu, T]) -> TensorDict`` of batch-less
+            diagnostics, e.g. ``LEM(loss, optimizer)`` or ``CBEM(actor)``. Its
+            ``state_dict`` / ``load_state_dict``, where it has them, are checkpointed
+            with the trainer.
+
+    Examples:
+        >>> import torch
+        >>> from torchrl_em.envs import make_env
+        >>> from torchrl_em.models import make_categorical_actor
+        >>> from torchrl_em.optimizers import CBEM
+        >>> from torchrl_em.trainers import EpisodeUpdateStepper
+        >>> actor = make_categorical_actor(make_env("cartpole", num_envs=2))
+        >>> stepper = EpisodeUpdateStepper(CBEM(actor, delta=1e-3))
+        >>> type(stepper.update).__name__
+        'CBEM'
+    """
+
+    def __init__(self, update: EpisodeUpdate) -> None:
+        if not callable(getattr(update, "step", None)):
+            raise TypeError(
+                f"update must have a step(trajectories) method (LEM, CBEM, ...), got "
+                f"{type(update).__name__}"
+            )
+        self.update = update
+
+    def step(self, trainer: Trainer, sub_batch: TensorDictBase) -> TensorDictBase:
+        """One update on ``sub_batch`` (``[mu, T]`` whole episodes); float diagnostics."""
+        if MASK_KEY not in sub_batch.keys(include_nested=True) or sub_batch.batch_dims != 2:
+            raise ValueError(
+                "EpisodeUpdateStepper needs padded whole episodes [mu, T] with "
+                f"{MASK_KEY}, got a batch of shape {tuple(sub_batch.shape)}: register an "
+                "EpisodeRepositoryHook(repository, mu=...) on the trainer"
+            )
+        diagnostics = self.update.step(sub_batch)
+        return TensorDict(
+            {k: torch.as_tensor(v).detach().float() for k, v in diagnostics.items()},
+            batch_size=[],
+        )
+
+    def state_dict(self) -> dict[str, Any]:
+        state = getattr(self.update, "state_dict", None)
+        return {"update": state()} if state is not None else {}
+
+    def load_state_dict(self, state_dict: dict[str, Any]) -> None:
+        load = getattr(self.update, "load_state_dict", None)
+        if load is not None and "update" in state_dict:
+            load(state_dict["update"])
+
+
+def register_episode_repository(
+    trainer: Trainer, repository: EpisodeRepository, *, mu: int, min_episodes: int = 2
+) -> EpisodeRepositoryHook:
+    """Register an :class:`EpisodeRepositoryHook` on ``trainer`` and return it.
+
+    Equivalent to ``EpisodeRepositoryHook(repository, mu=mu).register(trainer)``.
+    """
+    hook = EpisodeRepositoryHook(repository, mu=mu, min_episodes=min_episodes)
+    hook.register(trainer)
+    return hook
