@@ -9,7 +9,12 @@ from typing import Literal
 import torch
 from torchrl.envs import EnvBase
 
-from torchrl_em.models import make_categorical_actor
+from torchrl_em.baselines import DQN, PPO, Reinforce, epsilon_greedy
+from torchrl_em.models import (
+    make_categorical_actor,
+    make_qvalue_actor,
+    make_state_value_network,
+)
 from torchrl_em.objectives.lem import LEMLoss
 from torchrl_em.optimizers.cbem import CBEM
 from torchrl_em.optimizers.lem import LEM
@@ -80,8 +85,8 @@ class Algorithm:
             ``state_dict()`` / ``load_state_dict()`` for whatever it holds beyond the
             policy's parameters (optimizer moments, value networks, ...).
         consumes: ``"episodes"``: ``step`` gets ``mu`` whole episodes ``[mu, T]`` drawn
-            from the repository (LEM, CBEM, TRPO, REINFORCE); ``"batch"``: ``step`` gets
-            the collector's raw batch ``[n_envs, L]`` (PPO, DQN).
+            from the repository (LEM, CBEM, TRPO); ``"batch"``: ``step`` gets
+            the collector's raw batch ``[n_envs, L]`` (PPO, DQN, REINFORCE).
     """
 
     policy: torch.nn.Module
@@ -99,11 +104,76 @@ def _on_categorical_actor(build_update: Callable[[TrainConfig, object], object])
     return build
 
 
+def build_reinforce(config: TrainConfig, env: EnvBase) -> Algorithm:
+    """REINFORCE with a value baseline on the collector's batch (on-policy; see
+    :mod:`torchrl_em.baselines.reinforce` for why not the episode repository)."""
+    settings = config.reinforce
+    actor = make_categorical_actor(env, config.hidden)
+    critic = make_state_value_network(env, settings.value_hidden or config.hidden)
+    update = Reinforce(
+        actor,
+        critic,
+        lr=settings.lr,
+        value_lr=settings.value_lr,
+        value_steps=settings.value_steps,
+        gamma=config.gamma,
+        normalize_advantage=settings.normalize_advantage,
+        max_grad_norm=settings.max_grad_norm,
+    )
+    return Algorithm(policy=actor, update=update, consumes="batch")
+
+
+def build_dqn(config: TrainConfig, env: EnvBase) -> Algorithm:
+    """DQN; the collection policy is the Q-network's argmax with epsilon-greedy exploration."""
+    settings = config.dqn
+    qvalue_actor = make_qvalue_actor(env, config.hidden)
+    update = DQN(
+        qvalue_actor,
+        lr=settings.lr,
+        gamma=config.gamma,
+        buffer_size=settings.buffer_size,
+        batch_size=settings.batch_size,
+        gradient_steps=settings.gradient_steps,
+        learning_starts=settings.learning_starts,
+        target_update_interval=settings.target_update_interval,
+        loss_function=settings.loss_function,
+        double_dqn=settings.double_dqn,
+        max_grad_norm=settings.max_grad_norm,
+    )
+    policy = epsilon_greedy(qvalue_actor, settings.epsilon)
+    return Algorithm(policy=policy, update=update, consumes="batch")
+
+
+def build_ppo(config: TrainConfig, env: EnvBase) -> Algorithm:
+    """PPO with GAE on the collector's batch."""
+    settings = config.ppo
+    actor = make_categorical_actor(env, config.hidden)
+    critic = make_state_value_network(env, settings.value_hidden or config.hidden)
+    update = PPO(
+        actor,
+        critic,
+        lr=settings.lr,
+        anneal_iterations=config.iterations if settings.anneal_lr else None,
+        gamma=config.gamma,
+        gae_lambda=settings.gae_lambda,
+        clip_epsilon=settings.clip_epsilon,
+        epochs=settings.epochs,
+        minibatch_size=settings.minibatch_size,
+        critic_coeff=settings.critic_coeff,
+        entropy_coeff=settings.entropy_coeff,
+        max_grad_norm=settings.max_grad_norm,
+    )
+    return Algorithm(policy=actor, update=update, consumes="batch")
+
+
 #: ``algo name -> builder(config, env) -> Algorithm``; baselines register here too.
 BUILDERS: dict[str, Callable[[TrainConfig, EnvBase], Algorithm]] = {
     "lem": _on_categorical_actor(build_lem),
     "cbem": _on_categorical_actor(build_cbem),
     "trpo": _on_categorical_actor(build_trpo),
+    "reinforce": build_reinforce,
+    "dqn": build_dqn,
+    "ppo": build_ppo,
 }
 
 

@@ -99,6 +99,123 @@ class TRPOConfig:
 
 
 @dataclass
+class ReinforceConfig:
+    """Settings of the REINFORCE baseline (:class:`torchrl_em.baselines.Reinforce`):
+    TorchRL's ``ReinforceLoss`` with a value baseline and TD(1) (Monte-Carlo) returns, one
+    Adam step per collector batch.
+
+    Attributes:
+        lr: Adam learning rate of the policy. Table I: 1e-3. The main knob (1e-4 to 1e-2).
+        value_lr: Adam learning rate of the baseline ``V(s)`` (1e-4 to 1e-2).
+        value_steps: Adam steps on the baseline per iteration, the first shared with the
+            policy step (1 = plain ``ReinforceLoss``; up to ~20 fits the baseline closer).
+        normalize_advantage: standardise ``G_t - V(s_t)`` over the batch (rllab VPG's
+            default ``center_adv``).
+        max_grad_norm: clip of the policy's gradient norm; ``None`` turns it off.
+        value_hidden: baseline widths; ``None`` means the policy's ``hidden``.
+    """
+
+    lr: float = 1e-3
+    value_lr: float = 1e-3
+    value_steps: int = 1
+    normalize_advantage: bool = True
+    max_grad_norm: float | None = None
+    value_hidden: tuple[int, ...] | None = None
+
+    def validate(self) -> None:
+        if not (self.lr > 0 and self.value_lr > 0):
+            raise ValueError(f"lr and value_lr must be positive, got {self.lr}, {self.value_lr}")
+        if self.value_steps < 1:
+            raise ValueError(f"value_steps must be >= 1, got {self.value_steps}")
+
+
+@dataclass
+class DQNConfig:
+    """Settings of the DQN baseline (:class:`torchrl_em.baselines.DQN`): TorchRL's
+    ``DQNLoss``, a hard-updated target network, a replay buffer of transitions and
+    epsilon-greedy collection. The Q-network has the policy's ``hidden`` widths.
+
+    Attributes:
+        lr: Adam learning rate. Table I: 1e-3 (1e-4 to 3e-3).
+        epsilon: exploration rate of the collecting policy, constant. Table I: 0.1.
+        buffer_size: replay capacity in transitions, FIFO (1e4 to 1e6).
+        batch_size: transitions per gradient step (32 to 256).
+        gradient_steps: gradient steps per iteration (per ``batch_steps`` env steps);
+            100 at ``b = 800`` is one per 8 env steps. Worth tuning (b/32 to b).
+        learning_starts: transitions stored before the first gradient step.
+        target_update_interval: gradient steps between target-network copies (50 to 1e4).
+        loss_function: ``"smooth_l1"`` (Huber, the Nature DQN's) or ``"l2"``.
+        double_dqn: Double DQN's target (van Hasselt et al.); off in the paper's baseline.
+        max_grad_norm: gradient-norm clip (10); ``None`` turns it off.
+    """
+
+    lr: float = 1e-3
+    epsilon: float = 0.1
+    buffer_size: int = 50_000
+    batch_size: int = 64
+    gradient_steps: int = 100
+    learning_starts: int = 1000
+    target_update_interval: int = 100
+    loss_function: str = "smooth_l1"
+    double_dqn: bool = False
+    max_grad_norm: float | None = 10.0
+
+    def validate(self) -> None:
+        if self.lr <= 0:
+            raise ValueError(f"lr must be positive, got {self.lr}")
+        if not 0 <= self.epsilon <= 1:
+            raise ValueError(f"epsilon must lie in [0, 1], got {self.epsilon}")
+        if min(self.buffer_size, self.batch_size, self.target_update_interval) < 1:
+            raise ValueError("buffer_size, batch_size and target_update_interval must be >= 1")
+        if self.loss_function not in ("smooth_l1", "l2", "l1"):
+            raise ValueError(
+                f"loss_function must be smooth_l1, l2 or l1, got {self.loss_function!r}"
+            )
+
+
+@dataclass
+class PPOConfig:
+    """Settings of the PPO baseline (:class:`torchrl_em.baselines.PPO`): TorchRL's
+    ``ClipPPOLoss`` + ``GAE`` with l2 value loss, advantage normalisation and an explicit
+    entropy coefficient (not ``ClipPPOLoss``'s defaults, see ``shared/TORCHRL_NOTES.md``).
+
+    Attributes:
+        lr: Adam learning rate (3e-4 usual; 1e-4 to 3e-3). Worth tuning.
+        anneal_lr: decay ``lr`` linearly to 0 over the run's ``iterations`` (SB3 zoo's
+            ``lin_`` schedule).
+        gae_lambda: GAE's lambda (0.95; 0.8 to 1). Worth tuning.
+        clip_epsilon: clip range of the probability ratio (0.2; 0.1 to 0.3).
+        epochs: passes over each batch (10; 3 to 30).
+        minibatch_size: steps per Adam step (64; 32 to ``batch_steps``).
+        critic_coeff: weight of the value loss (0.5).
+        entropy_coeff: weight of the entropy bonus (0 to 0.01; 0 turns it off).
+        max_grad_norm: gradient-norm clip (0.5); ``None`` turns it off.
+        value_hidden: value-network widths; ``None`` means the policy's ``hidden``.
+    """
+
+    lr: float = 3e-4
+    anneal_lr: bool = False
+    gae_lambda: float = 0.95
+    clip_epsilon: float = 0.2
+    epochs: int = 10
+    minibatch_size: int = 64
+    critic_coeff: float = 0.5
+    entropy_coeff: float = 0.0
+    max_grad_norm: float | None = 0.5
+    value_hidden: tuple[int, ...] | None = None
+
+    def validate(self) -> None:
+        if self.lr <= 0:
+            raise ValueError(f"lr must be positive, got {self.lr}")
+        if self.epochs < 1 or self.minibatch_size < 1:
+            raise ValueError("epochs and minibatch_size must be >= 1")
+        if not 0 <= self.gae_lambda <= 1:
+            raise ValueError(f"gae_lambda must lie in [0, 1], got {self.gae_lambda}")
+        if not 0 < self.clip_epsilon < 1:
+            raise ValueError(f"clip_epsilon must lie in (0, 1), got {self.clip_epsilon}")
+
+
+@dataclass
 class TrainConfig:
     """One training run (paper section V, Table I).
 
@@ -115,7 +232,8 @@ class TrainConfig:
         gamma: discount of the returns (0.99).
         hidden: tanh hidden layer widths (32x32 CartPole, 150x150 otherwise).
         num_envs: environment copies stepped together; must divide ``batch_steps``.
-        lem, cbem, trpo: per-algorithm settings (only ``algo``'s are used).
+        lem, cbem, trpo, reinforce, dqn, ppo: per-algorithm settings (only ``algo``'s
+            are used).
     """
 
     env: str = "cartpole"
@@ -132,6 +250,9 @@ class TrainConfig:
     lem: LEMConfig = field(default_factory=LEMConfig)
     cbem: CBEMConfig = field(default_factory=CBEMConfig)
     trpo: TRPOConfig = field(default_factory=TRPOConfig)
+    reinforce: ReinforceConfig = field(default_factory=ReinforceConfig)
+    dqn: DQNConfig = field(default_factory=DQNConfig)
+    ppo: PPOConfig = field(default_factory=PPOConfig)
 
     def __post_init__(self) -> None:
         self.hidden = tuple(self.hidden)
@@ -155,7 +276,10 @@ class TrainConfig:
                 self.capacity is None or self.capacity >= self.mu,
                 f"mu ({self.mu}) is larger than the repository capacity ({self.capacity})",
             ),
-            (self.algo_config.delta > 0, f"delta must be positive, got {self.algo_config.delta}"),
+            (
+                getattr(self.algo_config, "delta", 1.0) > 0,
+                f"delta must be positive, got {getattr(self.algo_config, 'delta', None)}",
+            ),
             (self.lem.lr > 0, f"lr must be positive, got {self.lem.lr}"),
             (self.lem.epochs >= 1, f"epochs must be >= 1, got {self.lem.epochs}"),
             (
@@ -166,10 +290,13 @@ class TrainConfig:
         for ok, message in checks:
             if not ok:
                 raise ValueError(message)
+        section_check = getattr(self.algo_config, "validate", None)
+        if section_check is not None:
+            section_check()
 
     @property
     def algo_config(self):
-        """The settings section of ``algo`` (``lem``, ``cbem`` or ``trpo``)."""
+        """The settings section of ``algo`` (``lem``, ``cbem``, ``trpo``, ``ppo``, ...)."""
         return getattr(self, self.algo, self.lem)
 
     @property
@@ -205,6 +332,37 @@ PRESETS: dict[tuple[str, str, str], dict] = {
     # episodes of ~100-200 steps): 60 episodes is about the latest one or two batches.
     ("trpo", "cartpole", "paper"): dict(mu=20, capacity=20, trpo=dict(delta=1e-3)),
     ("trpo", "lunarlander", "paper"): dict(mu=60, capacity=60, trpo=dict(delta=1e-3)),
+    # Baselines from TorchRL's losses (torchrl_em.baselines). "paper": Table I's b, hidden
+    # sizes and learning rate 1e-3; the other settings are the algorithms' usual ones.
+    ("reinforce", "cartpole", "paper"): dict(reinforce=dict(lr=1e-3)),
+    ("reinforce", "lunarlander", "paper"): dict(reinforce=dict(lr=1e-3)),
+    ("dqn", "cartpole", "paper"): dict(dqn=dict(lr=1e-3, epsilon=0.1)),
+    ("dqn", "lunarlander", "paper"): dict(
+        dqn=dict(lr=1e-3, epsilon=0.1, buffer_size=200_000, gradient_steps=1000)
+    ),
+    ("ppo", "cartpole", "paper"): dict(ppo=dict(lr=1e-3, epochs=10, minibatch_size=200)),
+    ("ppo", "lunarlander", "paper"): dict(ppo=dict(lr=1e-3, epochs=10, minibatch_size=500)),
+    # rl-baselines3-zoo's PPO hyperparameters (hyperparams/ppo.yml): CartPole-v1 is
+    # 8 envs x 32 steps, 20 epochs of one 256-step minibatch, lambda 0.8, gamma 0.98, lr
+    # and clip 1e-3 / 0.2 linearly annealed over 1e5 steps (only lr is annealed here);
+    # LunarLander-v3 is 16 envs x 1024 steps, 4 epochs of 64, lambda 0.98, gamma 0.999,
+    # entropy 0.01, 1e6 steps. SB3's default 64x64 tanh networks.
+    ("ppo", "cartpole", "tuned"): dict(
+        iterations=390,
+        batch_steps=256,
+        num_envs=8,
+        gamma=0.98,
+        hidden=(64, 64),
+        ppo=dict(lr=1e-3, anneal_lr=True, gae_lambda=0.8, epochs=20, minibatch_size=256),
+    ),
+    ("ppo", "lunarlander", "tuned"): dict(
+        iterations=61,
+        batch_steps=16384,
+        num_envs=16,
+        gamma=0.999,
+        hidden=(64, 64),
+        ppo=dict(lr=3e-4, gae_lambda=0.98, epochs=4, minibatch_size=64, entropy_coeff=0.01),
+    ),
 }
 
 
@@ -212,7 +370,7 @@ def preset(algo: str, env: str, name: str = "paper", **overrides) -> TrainConfig
     """The :class:`TrainConfig` of a named preset, with ``overrides`` applied on top.
 
     ``overrides`` may hold :class:`TrainConfig` fields and, under ``lem=`` / ``cbem=`` /
-    ``trpo=``, dicts of that algorithm's config fields.
+    ``trpo=`` / ``reinforce=`` / ``dqn=`` / ``ppo=``, dicts of that algorithm's config fields.
     """
     key = (algo, env, name)
     if key not in PRESETS:
@@ -227,4 +385,11 @@ def preset(algo: str, env: str, name: str = "paper", **overrides) -> TrainConfig
 
 
 #: Per-algorithm config sections of :class:`TrainConfig`.
-ALGO_CONFIGS = {"lem": LEMConfig, "cbem": CBEMConfig, "trpo": TRPOConfig}
+ALGO_CONFIGS = {
+    "lem": LEMConfig,
+    "cbem": CBEMConfig,
+    "trpo": TRPOConfig,
+    "reinforce": ReinforceConfig,
+    "dqn": DQNConfig,
+    "ppo": PPOConfig,
+}
