@@ -82,4 +82,5 @@ if __name__ == "__main__":
     returns = [h["episode_return"] for h in episodes.history]  # one mean per batch
     for i in range(0, len(returns), 5):
         print(f"batch {i + 1:3d}  mean return {returns[i]:6.1f}")
+    print(f"frames {trainer.collected_frames}  batches {len(returns)}")
     print(f"first mean return {returns[0]:.1f}  final mean return {returns[-1]:.1f}")
