@@ -9,7 +9,19 @@ from torchrl_em.envs import make_env
 from torchrl_em.functional import lambertw
 from torchrl_em.models import make_categorical_actor
 from torchrl_em.objectives import LEMLoss
-from torchrl_em.optimizers import CBEM, LEM, TRPO
+from torchrl_em.optimizers import (
+    CBEM,
+    LEM,
+    TRPO,
+    conjugate_gradient,
+    fisher_vector_product,
+    trust_region_step,
+)
+from torchrl_em.trainers import (
+    EpisodeRepositoryHook,
+    EpisodeUpdateStepper,
+    register_episode_repository,
+)
 from torchrl_em.training import TrainConfig, preset, train
 
 __version__ = "0.1.0"
@@ -20,11 +32,17 @@ __all__ = [
     "TRPO",
     "EpisodeAssembler",
     "EpisodeRepository",
+    "EpisodeRepositoryHook",
+    "EpisodeUpdateStepper",
     "LEMLoss",
     "TrainConfig",
+    "conjugate_gradient",
+    "fisher_vector_product",
     "lambertw",
     "make_categorical_actor",
     "make_env",
     "preset",
+    "register_episode_repository",
     "train",
+    "trust_region_step",
 ]
