@@ -65,6 +65,18 @@ def build_parser() -> argparse.ArgumentParser:
     train.add_argument(
         "--stop-when-solved", action="store_true", help="stop at the first solved iteration"
     )
+    train.add_argument(
+        "--workers", type=int, default=1, help="collector processes, each with --num-envs copies (default 1)"
+    )
+    train.add_argument(
+        "--checkpoint-every",
+        type=int,
+        default=10,
+        help="iterations between checkpoints in --out (0: none; default 10)",
+    )
+    train.add_argument(
+        "--resume", action="store_true", help="continue from --out/checkpoint.pt (identical results with 1 worker)"
+    )
     common = train.add_argument_group("run settings (default: the preset's)")
     common.add_argument("--iterations", type=int, help="training iterations")
     common.add_argument("--batch-steps", type=int, help="b: environment steps per iteration")
@@ -130,15 +142,22 @@ def main(argv: list[str] | None = None) -> int:
             config = config_from_args(args)
         except (ValueError, TypeError) as error:
             parser.error(str(error))
+        from torchrl_em.training.checkpoint import CheckpointError
         from torchrl_em.training.loop import train
 
         out = args.out or f"runs/{config.algo}-{config.env}-seed{config.seed}"
-        result = train(
-            config,
-            out_dir=out,
-            progress=not args.no_progress,
-            stop_when_solved=args.stop_when_solved,
-        )
+        try:
+            result = train(
+                config,
+                out_dir=out,
+                progress=not args.no_progress,
+                stop_when_solved=args.stop_when_solved,
+                workers=args.workers,
+                checkpoint_every=args.checkpoint_every,
+                resume=args.resume,
+            )
+        except (ValueError, CheckpointError) as error:
+            parser.error(str(error))
         solved = result.solved_at
         status = (
             f"solved at iteration {solved['iteration']} ({solved['env_steps']} env steps)"

@@ -15,6 +15,8 @@ from tensordict import NestedKey, TensorDict, TensorDictBase
 from torchrl.data import LazyTensorStorage, ReplayBuffer
 from torchrl.data.replay_buffers.samplers import SamplerWithoutReplacement
 
+from torchrl_em.data.plain import td_from_plain, td_to_plain
+
 #: Validity mask of padded trajectories, the key TorchRL's collectors and losses use.
 MASK_KEY: NestedKey = ("collector", "mask")
 DONE_KEY: NestedKey = ("next", "done")
@@ -51,13 +53,20 @@ class EpisodeAssembler:
         """Forget unfinished episodes (after the environments were reset)."""
         self._pending = []
 
+    def state_dict(self) -> dict:
+        """The unfinished episodes, as plain containers (``torch.load``-safe)."""
+        return {"pending": [td_to_plain(p) for p in self._pending]}
+
+    def load_state_dict(self, state: dict) -> None:
+        self._pending = [td_from_plain(p) for p in state["pending"]]
+
     def add(self, batch: TensorDictBase) -> TensorDictBase | None:
         """Add one collector batch; return the episodes it completed (``None`` if none)."""
         if batch.batch_dims == 1:
             batch = batch.unsqueeze(0)
         batch = batch.reshape(-1, batch.shape[-1])  # [n_envs, L]
-        if MASK_KEY in batch.keys(include_nested=True):
-            batch = batch.exclude(MASK_KEY)
+        # The collector's bookkeeping (trajectory ids, its own mask) is not episode data.
+        batch = batch.exclude("collector")
         n_envs, length = batch.shape
         if not self._pending:
             self._pending = [None] * n_envs
@@ -153,6 +162,25 @@ class EpisodeRepository:
     @property
     def max_steps(self) -> int:
         return self.assembler.max_steps
+
+    def state_dict(self) -> dict:
+        """Stored episodes (in storage order), write cursor and unfinished episodes."""
+        stored = td_to_plain(self.buffer[:]) if len(self) else None
+        return {
+            "capacity": self.capacity,
+            "stored": stored,
+            "writer": self.buffer._writer.state_dict(),
+            "assembler": self.assembler.state_dict(),
+        }
+
+    def load_state_dict(self, state: dict) -> None:
+        if state["capacity"] != self.capacity:
+            raise ValueError(f"repository capacity {self.capacity} != checkpoint's {state['capacity']}")
+        self.buffer.empty()
+        if state["stored"] is not None:
+            self.buffer.extend(td_from_plain(state["stored"]))
+        self.buffer._writer.load_state_dict(state["writer"])
+        self.assembler.load_state_dict(state["assembler"])
 
     def extend(self, batch: TensorDictBase) -> TensorDictBase | None:
         """Add a collector batch; store and return the episodes it completed."""

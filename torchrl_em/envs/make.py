@@ -2,10 +2,13 @@
 
 from __future__ import annotations
 
+import copy
 import functools
 from dataclasses import dataclass
 
 import gymnasium as gym
+import numpy as np
+import torch
 from torchrl.envs import EnvBase, GymWrapper
 
 
@@ -31,8 +34,75 @@ def env_spec(name: str) -> EnvSpec:
         raise ValueError(f"unknown env {name!r}; choose one of {sorted(ENVS)}") from None
 
 
+class ReplayableEnv(gym.Wrapper):
+    """Remembers how to rebuild the env's current state: the RNG state (or seed) of its
+    last reset and the actions taken since.
+
+    Box2D worlds (LunarLander, BipedalWalker) cannot be pickled, so a checkpoint stores
+    this :meth:`snapshot` instead, and :meth:`restore` replays it into a fresh copy of the
+    env: same RNG state, same reset, same actions, hence the same physics (gymnasium's
+    environments are deterministic given their RNG). Written here: neither gymnasium nor
+    TorchRL can save a running Box2D env.
+    """
+
+    def __init__(self, env: gym.Env):
+        super().__init__(env)
+        self._reset_from: dict | None = None
+        self._actions: list = []
+
+    def reset(self, *, seed=None, options=None):
+        if seed is not None:
+            self._reset_from = {"seed": int(seed)}
+        else:
+            self._reset_from = {"rng": copy.deepcopy(self.unwrapped.np_random.bit_generator.state)}
+        self._actions = []
+        return self.env.reset(seed=seed, options=options)
+
+    def step(self, action):
+        self._actions.append(np.array(action, copy=True))
+        return self.env.step(action)
+
+    def snapshot(self) -> dict:
+        """What :meth:`restore` needs; plain Python and tensors (``torch.load``-safe)."""
+        if self._reset_from is None:
+            raise RuntimeError("the env was never reset: nothing to snapshot")
+        actions = torch.as_tensor(np.stack(self._actions)) if self._actions else None
+        return {"reset_from": copy.deepcopy(self._reset_from), "actions": actions}
+
+    def restore(self, snapshot: dict):
+        """Bring this env to the snapshot's state; returns the current observation."""
+        reset_from = snapshot["reset_from"]
+        if "seed" in reset_from:
+            obs, _ = self.reset(seed=reset_from["seed"])
+        else:
+            self.unwrapped.np_random.bit_generator.state = copy.deepcopy(reset_from["rng"])
+            obs, _ = self.reset()
+        actions = snapshot["actions"]
+        for action in [] if actions is None else actions.numpy():
+            obs, *_ = self.step(action)
+        return obs
+
+
 def _make_gym_env(gym_id: str, max_steps: int) -> gym.Env:
-    return gym.make(gym_id, max_episode_steps=max_steps)
+    return ReplayableEnv(gym.make(gym_id, max_episode_steps=max_steps))
+
+
+def _sub_envs(env: EnvBase) -> list[ReplayableEnv]:
+    vector_env = env._env  # GymWrapper keeps the gymnasium env here
+    return list(vector_env.envs)
+
+
+def snapshot_env(env: EnvBase) -> list[dict]:
+    """Per-copy :meth:`ReplayableEnv.snapshot` of an env built by :func:`make_env`."""
+    return [sub.snapshot() for sub in _sub_envs(env)]
+
+
+def restore_env(env: EnvBase, snapshots: list[dict]) -> torch.Tensor:
+    """Replay :func:`snapshot_env`'s output into ``env``; returns the observations ``[n, ...]``."""
+    subs = _sub_envs(env)
+    if len(subs) != len(snapshots):
+        raise ValueError(f"snapshot holds {len(snapshots)} env copies, the env has {len(subs)}")
+    return torch.as_tensor(np.stack([sub.restore(s) for sub, s in zip(subs, snapshots, strict=True)]))
 
 
 def make_env(

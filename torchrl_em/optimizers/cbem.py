@@ -132,6 +132,13 @@ class CBEM:
         self.reward_key = reward_key
         self._params = [p for p in actor.parameters() if p.requires_grad]
 
+    def state_dict(self) -> dict:
+        """CBEM keeps no state between updates beyond the actor's parameters."""
+        return {}
+
+    def load_state_dict(self, state: dict) -> None:
+        pass
+
     def returns(self, trajectories: TensorDictBase, mask: torch.Tensor) -> torch.Tensor:
         """``R(xi_i)`` of each trajectory, ``[mu]`` (eq. 1 or ``return_fn``)."""
         reward = trajectories.get(self.reward_key)

@@ -88,6 +88,13 @@ class LEM:
         self.on_failure = on_failure
         self._params = [p for group in optimizer.param_groups for p in group["params"]]
 
+    def state_dict(self) -> dict:
+        """The optimizer's state (the parameters belong to the actor)."""
+        return {"optimizer": self.optimizer.state_dict()}
+
+    def load_state_dict(self, state: dict) -> None:
+        self.optimizer.load_state_dict(state["optimizer"])
+
     def _policy(self, trajectories: TensorDictBase):
         loss = self.loss_module
         with loss.actor_network_params.to_module(loss.actor_network):

@@ -134,6 +134,23 @@ class TRPO:
             average_gae=False,
         )
 
+    def state_dict(self) -> dict:
+        """The value network and its optimizer (the policy belongs to the actor)."""
+        if self.value_network is None:
+            return {}
+        return {
+            "value_network": self.value_network.state_dict(),
+            "value_optimizer": self.value_optimizer.state_dict(),
+        }
+
+    def load_state_dict(self, state: dict) -> None:
+        if not state:
+            return
+        if self.value_network is None:
+            raise RuntimeError("TRPO.load_state_dict needs a value network: pass value_network=")
+        self.value_network.load_state_dict(state["value_network"])
+        self.value_optimizer.load_state_dict(state["value_optimizer"])
+
     def step(self, trajectories: TensorDictBase) -> TensorDict:
         """One TRPO update plus the value-network fit; returns diagnostics.
 

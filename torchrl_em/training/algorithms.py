@@ -18,11 +18,11 @@ from torchrl_em.models import (
 from torchrl_em.objectives.lem import LEMLoss
 from torchrl_em.optimizers.cbem import CBEM
 from torchrl_em.optimizers.lem import LEM
-from torchrl_em.optimizers.trpo import TRPO
+from torchrl_em.optimizers.trpo import TRPO, make_value_network
 from torchrl_em.training.config import TrainConfig
 
 
-def build_lem(config: TrainConfig, actor) -> LEM:
+def build_lem(config: TrainConfig, actor, env: EnvBase) -> LEM:
     settings = config.lem
     loss = LEMLoss(actor, gamma=config.gamma, return_transform=settings.return_transform)
     optimizer_class = {"adam": torch.optim.Adam, "sgd": torch.optim.SGD}[settings.optimizer]
@@ -39,7 +39,7 @@ def build_lem(config: TrainConfig, actor) -> LEM:
     )
 
 
-def build_cbem(config: TrainConfig, actor) -> CBEM:
+def build_cbem(config: TrainConfig, actor, env: EnvBase) -> CBEM:
     settings = config.cbem
     return CBEM(
         actor,
@@ -56,10 +56,13 @@ def build_cbem(config: TrainConfig, actor) -> CBEM:
     )
 
 
-def build_trpo(config: TrainConfig, actor) -> TRPO:
+def build_trpo(config: TrainConfig, actor, env: EnvBase) -> TRPO:
     settings = config.trpo
+    obs_dim = env.observation_spec["observation"].shape[-1]
+    value_network = make_value_network(obs_dim, settings.value_hidden or config.hidden)
     return TRPO(
         actor,
+        value_network=value_network,
         delta=settings.delta,
         gamma=config.gamma,
         gae_lambda=settings.gae_lambda,
@@ -94,12 +97,12 @@ class Algorithm:
     consumes: Literal["episodes", "batch"] = "episodes"
 
 
-def _on_categorical_actor(build_update: Callable[[TrainConfig, object], object]):
+def _on_categorical_actor(build_update: Callable[[TrainConfig, object, EnvBase], object]):
     """Builder of a trajectory algorithm whose update trains the paper's softmax policy."""
 
     def build(config: TrainConfig, env: EnvBase) -> Algorithm:
         actor = make_categorical_actor(env, config.hidden)
-        return Algorithm(policy=actor, update=build_update(config, actor))
+        return Algorithm(policy=actor, update=build_update(config, actor, env))
 
     return build
 

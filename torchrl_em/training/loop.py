@@ -1,8 +1,9 @@
-"""The training loop shared by every trajectory-based algorithm (Algorithms 1-2).
+"""The training loop shared by every algorithm (Algorithms 1-2 and the baselines).
 
 Each iteration: collect ``b`` environment steps with the current policy (a TorchRL
-``Collector``), add every episode that finished to the repository ``D``, draw ``mu``
-whole episodes from it and run the algorithm's update on them.
+``Collector``; ``workers > 1`` gives a ``MultiSyncCollector``), add every episode that
+finished to the repository ``D``, and run the algorithm's update, on ``mu`` whole
+episodes drawn from ``D`` or on the raw batch (PPO, DQN).
 """
 
 from __future__ import annotations
@@ -18,11 +19,15 @@ from torchrl.collectors import Collector
 from tqdm.auto import tqdm
 
 from torchrl_em.data.episodes import MASK_KEY, REWARD_KEY, EpisodeRepository
-from torchrl_em.envs.make import env_spec, make_env
+from torchrl_em.data.plain import td_from_plain, td_to_plain
+from torchrl_em.envs.make import env_factory, env_spec, make_env, restore_env, snapshot_env
 from torchrl_em.functional.returns import undiscounted_returns
-from torchrl_em.training.algorithms import build_algorithm
+from torchrl_em.training.algorithms import Algorithm, build_algorithm
+from torchrl_em.training.checkpoint import CheckpointError, load_checkpoint, save_checkpoint
 from torchrl_em.training.config import TrainConfig
 from torchrl_em.training.metrics import MetricsWriter, SolveTracker, plot_curve
+
+CHECKPOINT_FILE = "checkpoint.pt"
 
 
 @dataclass
@@ -33,10 +38,32 @@ class TrainResult:
     solved_at: dict | None = None
     seconds: float = 0.0
     actor: torch.nn.Module | None = None
+    resumed_from: int | None = None
 
     @property
     def env_steps(self) -> int:
         return int(self.rows[-1]["env_steps"]) if self.rows else 0
+
+
+def _make_collector(config: TrainConfig, policy, workers: int):
+    common = dict(
+        frames_per_batch=config.batch_steps, total_frames=-1, auto_register_policy_transforms=False
+    )
+    if workers == 1:
+        env = make_env(
+            config.env, num_envs=config.num_envs, max_steps=config.max_steps, seed=config.seed
+        )
+        return env, Collector(env, policy, **common)
+    # Each worker steps its own vector env; MultiSyncCollector gathers equal shares.
+    if config.batch_steps % (workers * config.num_envs):
+        raise ValueError(
+            f"batch_steps ({config.batch_steps}) must be divisible by workers x num_envs "
+            f"({workers} x {config.num_envs})"
+        )
+    factory = env_factory(config.env, num_envs=config.num_envs, max_steps=config.max_steps)
+    collector = Collector([factory] * workers, policy, sync=True, **common)
+    collector.set_seed(config.seed)
+    return None, collector
 
 
 def train(
@@ -45,49 +72,81 @@ def train(
     out_dir: str | Path | None = None,
     progress: bool = True,
     stop_when_solved: bool = False,
+    workers: int = 1,
+    checkpoint_every: int = 0,
+    resume: bool = False,
 ) -> TrainResult:
     """Train ``config.algo`` on ``config.env``; write metrics, curve and weights to ``out_dir``.
 
     Files in ``out_dir``: ``metrics.csv`` (one row per iteration, columns
     :data:`~torchrl_em.training.metrics.COLUMNS`), ``curve.png`` (mean and max return per
-    iteration), ``policy.pt`` (the actor's ``state_dict``) and ``config.json``.
+    iteration), ``policy.pt`` (the actor's ``state_dict``), ``config.json``, and with
+    ``checkpoint_every > 0`` a ``checkpoint.pt`` every that many iterations.
+
+    Args:
+        workers: collector processes (each with ``config.num_envs`` env copies); policy
+            weights are pushed to them after every update.
+        checkpoint_every: iterations between checkpoints (0: none). Needs ``out_dir``.
+        resume: continue from ``out_dir/checkpoint.pt`` if there is one. With
+            ``workers == 1`` the resumed run is identical to an uninterrupted one (the
+            environments are replayed to their saved state); with several workers the
+            environments restart from fresh episodes, so it is not.
     """
     config.validate()
+    if workers < 1:
+        raise ValueError(f"workers must be >= 1, got {workers}")
+    if checkpoint_every < 0:
+        raise ValueError(f"checkpoint_every must be >= 0, got {checkpoint_every}")
+    out = Path(out_dir) if out_dir is not None else None
+    if (checkpoint_every or resume) and out is None:
+        raise ValueError("checkpoints need an output directory (out_dir / --out)")
+    checkpoint = None
+    if resume and (out / CHECKPOINT_FILE).exists():
+        checkpoint = load_checkpoint(out / CHECKPOINT_FILE)
+        if checkpoint["config"] != config.to_dict():
+            raise CheckpointError(
+                f"{out / CHECKPOINT_FILE} was written by a different configuration; "
+                "use another --out or the same settings"
+            )
+
     torch.set_num_threads(1)  # collection-bound: one thread is ~5x faster on small nets
     torch.manual_seed(config.seed)
     spec = env_spec(config.env)
-
-    env = make_env(
-        config.env, num_envs=config.num_envs, max_steps=config.max_steps, seed=config.seed
-    )
-    algorithm = build_algorithm(config, env)
+    probe_env = make_env(config.env, num_envs=1, max_steps=config.max_steps)
+    algorithm = build_algorithm(config, probe_env)
+    probe_env.close()
     actor = algorithm.policy
-    collector = Collector(
-        env,
-        actor,
-        frames_per_batch=config.batch_steps,
-        total_frames=-1,
-        auto_register_policy_transforms=False,
-    )
+    env, collector = _make_collector(config, actor, workers)
     repository = EpisodeRepository(config.repository_capacity, config.max_steps)
     tracker = SolveTracker(spec.solve_threshold)
+    result = TrainResult(actor=actor)
+    first, env_steps, elapsed = 1, 0, 0.0
+    if checkpoint is not None:
+        first, env_steps, elapsed = _restore(
+            checkpoint, algorithm, repository, tracker, result, env, collector
+        )
 
-    out = Path(out_dir) if out_dir is not None else None
     writer = None
     if out is not None:
         out.mkdir(parents=True, exist_ok=True)
         (out / "config.json").write_text(json.dumps(config.to_dict(), indent=2))
         writer = MetricsWriter(out / "metrics.csv")
+        for row in result.rows:
+            writer.write(row)
 
-    result = TrainResult(actor=actor)
-    start = time.perf_counter()
-    env_steps = 0
+    start = time.perf_counter() - elapsed
     bar = tqdm(
-        range(1, config.iterations + 1), desc=f"{config.algo} {config.env}", disable=not progress
+        range(first, config.iterations + 1),
+        desc=f"{config.algo} {config.env}",
+        disable=not progress,
+        initial=first - 1,
+        total=config.iterations,
     )
     batches = iter(collector)
     try:
         for iteration in bar:
+            if tracker.solved_at is not None and stop_when_solved:
+                break
             t0 = time.perf_counter()
             batch = next(batches)
             env_steps += batch.numel()
@@ -104,6 +163,8 @@ def train(
                 diagnostics = algorithm.update.step(batch).to_dict()
             elif len(repository) >= 2:
                 diagnostics = algorithm.update.step(repository.sample(config.mu)).to_dict()
+            if workers > 1:
+                collector.update_policy_weights_()
             t2 = time.perf_counter()
             solved = tracker.check(iteration, env_steps)
             row = {
@@ -123,8 +184,20 @@ def train(
             if writer is not None:
                 writer.write(row)
             bar.set_postfix(ret=f"{row['mean_return']:.1f}", avg100=f"{tracker.average:.1f}")
-            if solved and stop_when_solved:
-                break
+            if checkpoint_every and iteration % checkpoint_every == 0:
+                state = _checkpoint_state(
+                    config,
+                    iteration,
+                    env_steps,
+                    t2 - start,
+                    algorithm,
+                    repository,
+                    tracker,
+                    result,
+                    env,
+                    collector,
+                )
+                save_checkpoint(out / CHECKPOINT_FILE, state)
     finally:
         bar.close()
         collector.shutdown()
@@ -141,6 +214,58 @@ def train(
             threshold=spec.solve_threshold,
         )
     return result
+
+
+def _checkpoint_state(
+    config,
+    iteration,
+    env_steps,
+    elapsed,
+    algorithm: Algorithm,
+    repository,
+    tracker,
+    result,
+    env,
+    collector,
+) -> dict:
+    exact = env is not None
+    return {
+        "config": config.to_dict(),
+        "iteration": iteration,
+        "env_steps": env_steps,
+        "elapsed": elapsed,
+        "policy": algorithm.policy.state_dict(),
+        "update": algorithm.update.state_dict(),
+        "repository": repository.state_dict(),
+        "tracker": {"window": list(tracker.window), "solved_at": tracker.solved_at},
+        "rows": result.rows,
+        "rng": torch.get_rng_state(),
+        "env": snapshot_env(env) if exact else None,
+        "carrier": td_to_plain(collector._carrier) if exact else None,
+    }
+
+
+def _restore(state, algorithm: Algorithm, repository, tracker, result, env, collector):
+    """Load a checkpoint into freshly built objects; returns (next iteration, steps, seconds)."""
+    algorithm.policy.load_state_dict(state["policy"])
+    algorithm.update.load_state_dict(state["update"])
+    repository.load_state_dict(state["repository"])
+    tracker.window.extend(state["tracker"]["window"])
+    tracker.solved_at = state["tracker"]["solved_at"]
+    result.rows = list(state["rows"])
+    result.resumed_from = state["iteration"]
+    if env is not None and state["env"] is not None:
+        # Replay every env copy to its saved state, then put the collector's current step
+        # (observation, flags) back; the observations must match exactly.
+        observation = restore_env(env, state["env"])
+        carrier = td_from_plain(state["carrier"])
+        if not torch.equal(observation.to(carrier["observation"].dtype), carrier["observation"]):
+            raise CheckpointError("replaying the saved environments did not reproduce their state")
+        collector._carrier.update(carrier)  # TorchRL has no public setter for the next step
+    else:
+        repository.assembler.reset()  # fresh episodes in the workers: drop unfinished ones
+    torch.set_rng_state(state["rng"])
+    return state["iteration"] + 1, state["env_steps"], state["elapsed"]
 
 
 def _scalar(value):
