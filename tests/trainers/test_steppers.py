@@ -177,3 +177,23 @@ def test_hook_skips_the_update_until_the_repository_holds_two_episodes():
 def test_hook_rejects_bad_mu(kwargs, message):
     with pytest.raises(ValueError, match=message):
         EpisodeRepositoryHook(EpisodeRepository(20, 200), **kwargs)
+
+
+@pytest.mark.skipif(
+    not hasattr(EpisodeRepository, "state_dict"),
+    reason="EpisodeRepository.state_dict (issue 5, checkpoints) is not in this tree yet",
+)
+@pytest.mark.parametrize("algo", ["lem", "cbem"])
+def test_trainer_state_dict_carries_the_repository_and_the_update(algo):
+    """``Trainer.state_dict()`` (its checkpoint content) restores policy and repository."""
+    trainer, hook, actor = _build(algo, iterations=3)
+    saved = {}  # the collector cannot be saved once train() has shut it down: save mid-run
+    trainer.register_op("post_steps", lambda: saved.update(state=trainer.state_dict()))
+    trainer.train()
+    assert {"optimization_stepper", "episode_repository"} <= set(saved["state"])
+    fresh, fresh_hook, fresh_actor = _build(algo, iterations=3, seed=5)
+    fresh.load_state_dict(saved["state"])
+    fresh.collector.shutdown()
+    assert len(fresh_hook.repository) == len(hook.repository) == MU
+    for p, q in zip(actor.parameters(), fresh_actor.parameters(), strict=True):
+        torch.testing.assert_close(p, q)
