@@ -61,7 +61,7 @@ def _make_collector(config: TrainConfig, policy, workers: int):
             f"({workers} x {config.num_envs})"
         )
     factory = env_factory(config.env, num_envs=config.num_envs, max_steps=config.max_steps)
-    collector = Collector([factory] * workers, policy, sync=True, **common)
+    collector = Collector([factory] * workers, policy, num_collectors=workers, sync=True, **common)
     collector.set_seed(config.seed)
     return None, collector
 

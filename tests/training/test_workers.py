@@ -1,0 +1,45 @@
+"""Multiprocess collection: MultiSyncCollector workers, each a vector env."""
+
+import torch
+
+from torchrl_em.data import MASK_KEY, EpisodeRepository
+from torchrl_em.envs import make_env
+from torchrl_em.training import preset, train
+from torchrl_em.training.algorithms import build_algorithm
+from torchrl_em.training.loop import _make_collector
+
+
+def test_two_workers_give_whole_episodes_and_lose_no_step():
+    config = preset("lem", "cartpole", batch_steps=240, num_envs=4, max_steps=60)
+    algorithm = build_algorithm(config, make_env("cartpole", num_envs=1))
+    _, collector = _make_collector(config, algorithm.policy, workers=2)
+    repository = EpisodeRepository(capacity=10_000, max_steps=60)
+    collected = stored = 0
+    try:
+        for i, batch in enumerate(collector):
+            collected += batch.numel()
+            episodes = repository.extend(batch)
+            if episodes is not None:
+                mask = episodes[MASK_KEY]
+                stored += int(mask.sum())
+                follow = mask[:, 1:]
+                torch.testing.assert_close(
+                    episodes["next", "observation"][:, :-1][follow],
+                    episodes["observation"][:, 1:][follow],
+                )
+                assert (episodes["observation"][:, 0].abs() <= 0.05 + 1e-6).all()  # reset states
+                assert episodes["next", "done"].squeeze(-1)[mask].sum() == mask.shape[0]
+            if i == 9:
+                break
+    finally:
+        collector.shutdown()
+    assert batch.shape[:-1].numel() == 8, batch.shape  # 2 workers x 4 env copies
+    assert stored + repository.assembler.pending_steps == collected == 2400
+    assert len(repository) > 20
+
+
+def test_training_with_two_workers_pushes_weights_and_learns():
+    config = preset("lem", "cartpole", "tuned", seed=0, batch_steps=208, iterations=40)
+    result = train(config, progress=False, workers=2)
+    first = [r["mean_return"] for r in result.rows[:5] if r["mean_return"] == r["mean_return"]]
+    assert result.rows[-1]["avg100"] > sum(first) / len(first) + 15
