@@ -55,7 +55,8 @@ if __name__ == "__main__":
         update_after_each_batch=True,  # push the updated weights before each rollout
         collector_class=Collector,
         collector_kwargs={"auto_register_policy_transforms": False},
-        # address None: join the cluster RAY_ADDRESS names, else start Ray on this machine.
+        # address None: the cluster in RAY_ADDRESS, else one `ray start`ed on this machine,
+        # else a new local Ray instance (ray.init's rules).
         # log_to_driver False: keep each actor's startup banner off this console.
         ray_init_config={"address": args.address, "log_to_driver": False},
         remote_configs={"num_cpus": 1, "memory": 1024**3},
