@@ -9,7 +9,9 @@ from dataclasses import dataclass
 import gymnasium as gym
 import numpy as np
 import torch
-from torchrl.envs import EnvBase, GymWrapper
+from torchrl.envs import EnvBase, GymWrapper, TransformedEnv
+
+from torchrl_em.envs.discretize import JointActionDiscretizer
 
 
 @dataclass(frozen=True)
@@ -19,11 +21,15 @@ class EnvSpec:
     gym_id: str
     #: undiscounted mean return over 100 consecutive episodes that counts as solved
     solve_threshold: float | None
+    #: continuous actions replaced by :class:`JointActionDiscretizer`'s joint indices
+    discretize: bool = False
 
 
 ENVS: dict[str, EnvSpec] = {
     "cartpole": EnvSpec("CartPole-v1", 195.0),
     "lunarlander": EnvSpec("LunarLander-v3", 200.0),
+    # 4 continuous joint torques, discretized to {-1, 0, +1}^4 = 81 joint actions.
+    "bipedalwalker": EnvSpec("BipedalWalker-v3", None, discretize=True),
 }
 
 
@@ -43,6 +49,11 @@ class ReplayableEnv(gym.Wrapper):
     env: same RNG state, same reset, same actions, hence the same physics (gymnasium's
     environments are deterministic given their RNG). Written here: neither gymnasium nor
     TorchRL can save a running Box2D env.
+
+    BipedalWalker reuses one Box2D world across resets, and that world's internal order
+    (hence the float rounding of later episodes) depends on every earlier episode; each
+    reset here starts the episode in a fresh world instead, as LunarLander already does,
+    so an episode depends only on its RNG state and its actions.
     """
 
     def __init__(self, env: gym.Env):
@@ -51,6 +62,11 @@ class ReplayableEnv(gym.Wrapper):
         self._actions: list = []
 
     def reset(self, *, seed=None, options=None):
+        base = self.unwrapped
+        world = getattr(base, "world", None)
+        if world is not None and hasattr(base, "_destroy"):
+            base._destroy()
+            base.world = type(world)(gravity=world.gravity)
         if seed is not None:
             self._reset_from = {"seed": int(seed)}
         else:
@@ -88,6 +104,8 @@ def _make_gym_env(gym_id: str, max_steps: int) -> gym.Env:
 
 
 def _sub_envs(env: EnvBase) -> list[ReplayableEnv]:
+    if isinstance(env, TransformedEnv):
+        env = env.base_env
     vector_env = env._env  # GymWrapper keeps the gymnasium env here
     return list(vector_env.envs)
 
@@ -102,7 +120,9 @@ def restore_env(env: EnvBase, snapshots: list[dict]) -> torch.Tensor:
     subs = _sub_envs(env)
     if len(subs) != len(snapshots):
         raise ValueError(f"snapshot holds {len(snapshots)} env copies, the env has {len(subs)}")
-    return torch.as_tensor(np.stack([sub.restore(s) for sub, s in zip(subs, snapshots, strict=True)]))
+    return torch.as_tensor(
+        np.stack([sub.restore(s) for sub, s in zip(subs, snapshots, strict=True)])
+    )
 
 
 def make_env(
@@ -125,6 +145,8 @@ def make_env(
         [factory] * num_envs, autoreset_mode=gym.vector.AutoresetMode.DISABLED
     )
     env = GymWrapper(vector_env, categorical_action_encoding=True)
+    if spec.discretize:
+        env = TransformedEnv(env, JointActionDiscretizer())
     if seed is not None:
         env.set_seed(seed)
     return env

@@ -313,6 +313,7 @@ OPTIMIZERS = {"adam", "sgd"}
 PAPER_SETTINGS: dict[str, dict] = {
     "cartpole": dict(iterations=200, batch_steps=800, mu=20, hidden=(32, 32)),
     "lunarlander": dict(iterations=2000, batch_steps=8000, mu=160, hidden=(150, 150)),
+    "bipedalwalker": dict(iterations=2000, batch_steps=8000, mu=160, hidden=(150, 150)),
 }
 
 #: Named presets: ``(algo, env, name) -> overrides``. "paper" reproduces Table I.
@@ -364,6 +365,16 @@ PRESETS: dict[tuple[str, str, str], dict] = {
         ppo=dict(lr=3e-4, gae_lambda=0.98, epochs=4, minibatch_size=64, entropy_coeff=0.01),
     ),
 }
+
+
+# Table I gives BipedalWalker (81 joint actions) the settings of LunarLander.
+PRESETS.update(
+    {
+        (algo, "bipedalwalker", name): settings
+        for (algo, env, name), settings in list(PRESETS.items())
+        if (env, name) == ("lunarlander", "paper")
+    }
+)
 
 
 def preset(algo: str, env: str, name: str = "paper", **overrides) -> TrainConfig:
