@@ -66,7 +66,10 @@ def build_parser() -> argparse.ArgumentParser:
         "--stop-when-solved", action="store_true", help="stop at the first solved iteration"
     )
     train.add_argument(
-        "--workers", type=int, default=1, help="collector processes, each with --num-envs copies (default 1)"
+        "--workers",
+        type=int,
+        default=1,
+        help="collector processes, each with --num-envs copies (default 1)",
     )
     train.add_argument(
         "--checkpoint-every",
@@ -75,7 +78,9 @@ def build_parser() -> argparse.ArgumentParser:
         help="iterations between checkpoints in --out (0: none; default 10)",
     )
     train.add_argument(
-        "--resume", action="store_true", help="continue from --out/checkpoint.pt (identical results with 1 worker)"
+        "--resume",
+        action="store_true",
+        help="continue from --out/checkpoint.pt (identical results with 1 worker)",
     )
     common = train.add_argument_group("run settings (default: the preset's)")
     common.add_argument("--iterations", type=int, help="training iterations")

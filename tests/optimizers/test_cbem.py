@@ -129,12 +129,13 @@ def test_argument_validation():
 
 
 def test_preset_builds_cbem_with_the_paper_delta():
+    from torchrl_em.envs import make_env
     from torchrl_em.training.algorithms import build_algorithm
 
     config = preset("cbem", "cartpole")
     assert config.cbem.delta == 1e-4 and config.mu == 20
-    algo = build_algorithm(config, make_actor())
-    assert isinstance(algo, CBEM) and algo.delta == 1e-4
+    algo = build_algorithm(config, make_env("cartpole", num_envs=1))
+    assert isinstance(algo.update, CBEM) and algo.update.delta == 1e-4
 
 
 @pytest.mark.learning

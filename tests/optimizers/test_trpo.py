@@ -130,13 +130,14 @@ def test_trpo_and_cbem_share_the_engine():
 
 
 def test_preset_is_on_policy():
+    from torchrl_em.envs import make_env
     from torchrl_em.training.algorithms import build_algorithm
 
     config = preset("trpo", "cartpole")
     assert config.trpo.delta == 1e-3
     assert config.repository_capacity == config.mu  # the latest mu episodes only
-    algo = build_algorithm(config, make_actor())
-    assert isinstance(algo, TRPO) and algo.value_hidden == config.hidden
+    algo = build_algorithm(config, make_env("cartpole", num_envs=1))
+    assert isinstance(algo.update, TRPO) and algo.update.value_hidden == config.hidden
 
 
 def test_argument_validation():

@@ -175,7 +175,9 @@ class EpisodeRepository:
 
     def load_state_dict(self, state: dict) -> None:
         if state["capacity"] != self.capacity:
-            raise ValueError(f"repository capacity {self.capacity} != checkpoint's {state['capacity']}")
+            raise ValueError(
+                f"repository capacity {self.capacity} != checkpoint's {state['capacity']}"
+            )
         self.buffer.empty()
         if state["stored"] is not None:
             self.buffer.extend(td_from_plain(state["stored"]))

@@ -54,7 +54,24 @@ class JointActionDiscretizer(Transform):
     def _inv_apply_transform(self, action: torch.Tensor) -> torch.Tensor:
         if action.dtype.is_floating_point:
             raise TypeError("JointActionDiscretizer expects integer action indices")
+        if self.table.numel() == 0:  # specs are built lazily: read the wrapped env's
+            self._set_table(self.parent.full_action_spec[self.in_keys_inv[0]])
         return self.table[action]
+
+    def _set_table(self, action_spec) -> None:
+        if not isinstance(action_spec, Bounded):
+            raise TypeError(
+                f"JointActionDiscretizer needs a Bounded action spec, got {type(action_spec).__name__}"
+            )
+        action_dim = action_spec.shape[-1]
+        table = self.build_table(action_dim).to(action_spec.dtype)
+        low = action_spec.space.low.reshape(-1, action_dim)[0]
+        high = action_spec.space.high.reshape(-1, action_dim)[0]
+        if (table < low).any() or (table > high).any():
+            raise ValueError(
+                f"levels {self.levels} fall outside the action bounds [{low.tolist()}, {high.tolist()}]"
+            )
+        self.table = table.to(action_spec.device)
 
     def transform_input_spec(self, input_spec):
         key = self.in_keys_inv[0]

@@ -185,5 +185,7 @@ def build_algorithm(config: TrainConfig, env: EnvBase) -> Algorithm:
     try:
         builder = BUILDERS[config.algo]
     except KeyError:
-        raise ValueError(f"unknown algo {config.algo!r}; choose one of {sorted(BUILDERS)}") from None
+        raise ValueError(
+            f"unknown algo {config.algo!r}; choose one of {sorted(BUILDERS)}"
+        ) from None
     return builder(config, env)

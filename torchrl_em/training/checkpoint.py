@@ -40,7 +40,9 @@ def load_checkpoint(path: str | Path) -> dict:
     try:
         state = torch.load(path, weights_only=True)
     except Exception as error:  # torch raises several types for a damaged file
-        raise CheckpointError(f"cannot read checkpoint {path}: it is corrupt or not a checkpoint ({error})") from None
+        raise CheckpointError(
+            f"cannot read checkpoint {path}: it is corrupt or not a checkpoint ({error})"
+        ) from None
     if not isinstance(state, dict) or state.get("format_version") != FORMAT_VERSION:
         raise CheckpointError(f"{path} is not a torchrl-em checkpoint (format {FORMAT_VERSION})")
     return state

@@ -327,6 +327,9 @@ PRESETS: dict[tuple[str, str, str], dict] = {
     ("lem", "lunarlander", "paper"): dict(lem=dict(delta=1e-3, lr=1e-3, return_transform="shift")),
     ("cbem", "cartpole", "paper"): dict(cbem=dict(delta=1e-4)),
     ("cbem", "lunarlander", "paper"): dict(cbem=dict(delta=1e-4)),
+    # Tuned on CartPole seeds 0-4 (benchmarks/README.md): 4x smaller batches and a 30x
+    # larger trust region than Table I.
+    ("cbem", "cartpole", "tuned"): dict(iterations=400, batch_steps=200, cbem=dict(delta=3e-3)),
     # TRPO is on-policy: capacity = mu, so each update uses the latest mu finished
     # episodes. CartPole (b = 800): 20 episodes is the latest batch while episodes last
     # <= 40 steps, and the last ~5 batches once they last 200. LunarLander (b = 8000,
