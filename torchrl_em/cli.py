@@ -82,6 +82,51 @@ def build_parser() -> argparse.ArgumentParser:
         action="store_true",
         help="continue from --out/checkpoint.pt (identical results with 1 worker)",
     )
+    reproduce = commands.add_parser(
+        "reproduce",
+        help="rerun the paper's experiments on one environment",
+        description=(
+            "Run every (algorithm, seed) with progress bars and checkpoints (an interrupted "
+            "reproduction resumes where it stopped), then write DIR/ENV.png (the paper's figure "
+            "layout) and DIR/ENV.md (a table)."
+        ),
+    )
+    reproduce.add_argument(
+        "--env", default="cartpole", choices=sorted(ENVS), help="environment (default cartpole)"
+    )
+    reproduce.add_argument(
+        "--algos",
+        default="cbem,lem,trpo,dqn,reinforce,ppo",
+        help="comma-separated algorithms (default all six)",
+    )
+    reproduce.add_argument("--seeds", default="0,1,2", help="comma-separated seeds (default 0,1,2)")
+    reproduce.add_argument(
+        "--out", default="reproduce", help="output directory (default reproduce/)"
+    )
+    reproduce.add_argument(
+        "--preset",
+        default="paper",
+        help="paper (Table I, default) or tuned (where an algorithm has one)",
+    )
+    reproduce.add_argument(
+        "--budget",
+        type=float,
+        default=1.0,
+        help="fraction of the paper's iterations to run (default 1)",
+    )
+    reproduce.add_argument(
+        "--max-steps", type=int, help="T: episode cap (default the preset's, 200)"
+    )
+    reproduce.add_argument(
+        "--workers", type=int, default=1, help="collector processes per run (default 1)"
+    )
+    reproduce.add_argument(
+        "--checkpoint-every",
+        type=int,
+        default=10,
+        help="iterations between checkpoints (default 10)",
+    )
+    reproduce.add_argument("--no-progress", action="store_true", help="hide the progress bars")
     common = train.add_argument_group("run settings (default: the preset's)")
     common.add_argument("--iterations", type=int, help="training iterations")
     common.add_argument("--batch-steps", type=int, help="b: environment steps per iteration")
@@ -175,6 +220,32 @@ def main(argv: list[str] | None = None) -> int:
             f"{result.seconds:.1f} s; last 100-episode mean {last['avg100']:.1f}; wrote {out}/"
             "{metrics.csv,curve.png,policy.pt,config.json}"
         )
+    elif args.command == "reproduce":
+        from torchrl_em.experiments.reproduce import reproduce
+        from torchrl_em.training.checkpoint import CheckpointError
+
+        try:
+            seeds = [int(s) for s in args.seeds.split(",")]
+        except ValueError:
+            parser.error(f"--seeds takes comma-separated integers, got {args.seeds!r}")
+        overrides = {} if args.max_steps is None else {"max_steps": args.max_steps}
+        try:
+            table = reproduce(
+                args.env,
+                [a.strip() for a in args.algos.split(",") if a.strip()],
+                seeds,
+                args.out,
+                preset_name=args.preset,
+                budget=args.budget,
+                checkpoint_every=args.checkpoint_every,
+                workers=args.workers,
+                progress=not args.no_progress,
+                overrides=overrides,
+            )
+        except (ValueError, TypeError, CheckpointError) as error:
+            parser.error(str(error))
+        print(table.read_text())
+        print(f"wrote {table} and {table.with_suffix('.png')}")
     return 0
 
 

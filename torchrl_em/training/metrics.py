@@ -23,6 +23,7 @@ COLUMNS = [
     "applied",
     "backtracks",
     "step_fraction",
+    "loss",
     "seconds",
     "collect_seconds",
     "update_seconds",

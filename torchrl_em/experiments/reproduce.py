@@ -1,0 +1,95 @@
+"""``torchrl-em reproduce``: run every (algorithm, seed) on one env, resumably."""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+
+from torchrl_em.training.config import PRESETS, TrainConfig, preset
+from torchrl_em.training.loop import train
+from torchrl_em.training.metrics import read_metrics
+
+ALL_ALGOS = ("cbem", "lem", "trpo", "dqn", "reinforce", "ppo")
+RESULT_FILE = "result.json"
+
+
+def run_config(
+    algo: str, env: str, seed: int, *, preset_name: str = "paper", budget: float = 1.0, **overrides
+) -> TrainConfig:
+    """The config of one run: the named preset (falling back to ``paper`` for algorithms
+    without it), its iterations scaled by ``budget`` (at least 1)."""
+    if not 0 < budget:
+        raise ValueError(f"budget must be positive, got {budget}")
+    name = preset_name if (algo, env, preset_name) in PRESETS else "paper"
+    config = preset(algo, env, name, seed=seed, **overrides)
+    config.iterations = max(1, math.ceil(config.iterations * budget))
+    return config
+
+
+def reproduce(
+    env: str,
+    algos=ALL_ALGOS,
+    seeds=(0, 1, 2),
+    out_dir: str | Path = "reproduce",
+    *,
+    preset_name: str = "paper",
+    budget: float = 1.0,
+    checkpoint_every: int = 10,
+    workers: int = 1,
+    progress: bool = True,
+    overrides: dict | None = None,
+) -> Path:
+    """Run each (algorithm, seed), then write ``ENV.png`` and ``ENV.md`` in ``out_dir``.
+
+    Each run lives in ``out_dir/runs/ALGO-seedS`` (``metrics.csv``, ``curve.png``,
+    ``policy.pt``, checkpoints). A finished run has a ``result.json`` and is skipped; an
+    interrupted one resumes from its last checkpoint, with the same results as an
+    uninterrupted run. Returns the path of the markdown table.
+    """
+    from torchrl_em.experiments.report import summarize, write_figure, write_table
+
+    algos, seeds = list(algos), list(seeds)
+    unknown = sorted(set(algos) - {a for a, _, _ in PRESETS})
+    if unknown:
+        raise ValueError(
+            f"unknown algorithms {unknown}; choose from {sorted({a for a, _, _ in PRESETS})}"
+        )
+    if not seeds:
+        raise ValueError("give at least one seed")
+    configs = {
+        (algo, seed): run_config(
+            algo, env, seed, preset_name=preset_name, budget=budget, **(overrides or {})
+        )
+        for algo in algos
+        for seed in seeds
+    }  # built up front: bad settings fail before any run starts
+    out = Path(out_dir)
+    runs = {}
+    for (algo, seed), config in configs.items():
+        run_dir = out / "runs" / f"{algo}-seed{seed}"
+        result_path = run_dir / RESULT_FILE
+        if (
+            result_path.exists()
+            and json.loads(result_path.read_text())["config"] == config.to_dict()
+        ):
+            result = json.loads(result_path.read_text())
+        else:
+            run = train(
+                config,
+                out_dir=run_dir,
+                progress=progress,
+                checkpoint_every=checkpoint_every,
+                resume=True,
+                workers=workers,
+            )
+            result = {
+                "config": config.to_dict(),
+                "solved_at": run.solved_at,
+                "seconds": run.seconds,
+            }
+            result_path.write_text(json.dumps(result, indent=2))
+        runs.setdefault(algo, []).append({**result, "rows": read_metrics(run_dir / "metrics.csv")})
+    summary = summarize(env, runs)
+    write_figure(env, runs, out / f"{env}.png")
+    return write_table(env, summary, out / f"{env}.md", budget=budget, preset_name=preset_name)
