@@ -11,6 +11,7 @@ from tensordict import NestedKey, TensorDict, TensorDictBase
 from tensordict.nn import TensorDictModule
 from torchrl.objectives import LossModule
 
+from torchrl_em.data.validate import validate_trajectories
 from torchrl_em.functional.lambertw import lambertw
 from torchrl_em.functional.policy import (
     check_categorical,
@@ -211,25 +212,11 @@ class LEMLoss(LossModule):
 
     def forward(self, tensordict: TensorDictBase, *, lmbda: float | None = None) -> TensorDict:
         """Eq. 24-25 on a ``[mu, T]`` batch; ``lmbda`` overrides :attr:`lmbda` for this call."""
-        if tensordict.batch_dims != 2:
-            raise ValueError(
-                f"LEMLoss expects padded trajectories of batch shape [mu, T], got "
-                f"{tuple(tensordict.batch_size)}"
-            )
-        if tensordict.shape[0] < 2:
-            raise ValueError(
-                f"LEMLoss needs at least 2 trajectories (Psi is a batch mean), got {tensordict.shape[0]}"
-            )
         keys = self.tensor_keys
         lmbda = self.lmbda if lmbda is None else lmbda
-        mask = tensordict.get(keys.mask)
-        if mask.dim() == 3:
-            mask = mask.squeeze(-1)
-        mask = mask.bool()
-        if not mask.any(-1).all():
-            raise ValueError(
-                "LEMLoss: a trajectory in the batch has no valid step (empty mask row)"
-            )
+        mask = validate_trajectories(
+            tensordict, mask_key=keys.mask, reward_key=keys.reward, who="LEMLoss"
+        )
 
         with self.actor_network_params.to_module(self.actor_network):
             dist = policy_distribution(self.actor_network, tensordict, logits_key=keys.logits)

@@ -11,6 +11,7 @@ from tensordict import NestedKey, TensorDict, TensorDictBase
 from torch import nn
 
 from torchrl_em.data.episodes import MASK_KEY, REWARD_KEY
+from torchrl_em.data.validate import validate_trajectories
 from torchrl_em.functional.policy import (
     detached_distribution,
     mean_state_kl,
@@ -158,9 +159,9 @@ class CBEM:
         ``step_scale`` (``sqrt(2 delta / Delta^T A Delta)``), ``expected_improvement``,
         ``return_mean``, ``return_std`` and ``scores_seconds`` (time spent on ``U``).
         """
-        mask = trajectories.get(self.mask_key).bool()
-        if mask.dim() == trajectories.batch_dims + 1:
-            mask = mask.squeeze(-1)  # [mu, T]
+        mask = validate_trajectories(
+            trajectories, mask_key=self.mask_key, reward_key=self.reward_key, who="CBEM"
+        )  # [mu, T]
         returns = self.returns(trajectories, mask).detach()  # [mu]
         stats = {
             "return_mean": returns.float().mean(),

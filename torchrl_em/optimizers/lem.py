@@ -9,6 +9,7 @@ from typing import Literal
 import torch
 from tensordict import TensorDict, TensorDictBase
 
+from torchrl_em.data.validate import validate_trajectories
 from torchrl_em.functional.policy import (
     detached_distribution,
     mean_state_kl,
@@ -115,9 +116,9 @@ class LEM:
         was rolled back), ``loss``.
         """
         keys = self.loss_module.tensor_keys
-        mask = trajectories.get(keys.mask).bool()
-        if mask.dim() == 3:
-            mask = mask.squeeze(-1)
+        mask = validate_trajectories(
+            trajectories, mask_key=keys.mask, reward_key=keys.reward, who="LEM"
+        )
         with torch.no_grad():
             reference = detached_distribution(self._policy(trajectories))
             trajectories = trajectories.copy()

@@ -13,6 +13,7 @@ from torchrl.modules import MLP
 from torchrl.objectives.value import GAE
 
 from torchrl_em.data.episodes import MASK_KEY
+from torchrl_em.data.validate import validate_trajectories
 from torchrl_em.functional.policy import (
     detached_distribution,
     mean_state_kl,
@@ -164,9 +165,7 @@ class TRPO:
             self._set_value_network(
                 make_value_network(obs_dim, self.value_hidden, observation_key=self.observation_key)
             )
-        mask = trajectories.get(self.mask_key).bool()
-        if mask.dim() == trajectories.batch_dims + 1:
-            mask = mask.squeeze(-1)  # [mu, T]
+        mask = validate_trajectories(trajectories, mask_key=self.mask_key, who="TRPO")  # [mu, T]
         n_valid = mask.sum()
         with torch.no_grad():
             batch = self.advantage_module(trajectories.copy())
