@@ -312,8 +312,9 @@ OPTIMIZERS = {"adam", "sgd"}
 #: Table I of the paper, per environment (settings common to every algorithm).
 PAPER_SETTINGS: dict[str, dict] = {
     "cartpole": dict(iterations=200, batch_steps=800, mu=20, hidden=(32, 32)),
-    "lunarlander": dict(iterations=2000, batch_steps=8000, mu=160, hidden=(150, 150)),
-    "bipedalwalker": dict(iterations=2000, batch_steps=8000, mu=160, hidden=(150, 150)),
+    # num_envs is not in Table I: 64 copies collect 3x faster than 8 here (benchmarks/).
+    "lunarlander": dict(iterations=2000, batch_steps=8000, mu=160, hidden=(150, 150), num_envs=64),
+    "bipedalwalker": dict(iterations=2000, batch_steps=8000, mu=160, hidden=(150, 150), num_envs=64),
 }
 
 #: Named presets: ``(algo, env, name) -> overrides``. "paper" reproduces Table I.
