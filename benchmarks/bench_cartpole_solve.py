@@ -1,11 +1,13 @@
-"""LEM on CartPole (T=200): env steps and seconds to solve over seeds, and throughput.
+"""CartPole (T=200): env steps and seconds to solve over seeds, and throughput.
 
 Solved = mean undiscounted return >= 195 over the last 100 episodes. Prints, per preset,
 the median env steps and wall seconds to solve over the seeds, and the training loop's
 collection frames/s beside the raw frames/s of the same vector env stepping random
 actions, measured in the same run.
 
-    python benchmarks/bench_lem_cartpole.py --presets paper,tuned --seeds 0,1,2,3,4
+    python benchmarks/bench_cartpole_solve.py --algos lem,cbem,ppo --presets tuned --seeds 0,1,2,3,4
+
+(a preset an algorithm lacks is skipped).
 """
 
 from __future__ import annotations
@@ -20,13 +22,14 @@ sys.path.insert(0, str(Path(__file__).parent))
 from common import fmt, median_or_none, raw_vector_env_fps, run_seeds  # noqa: E402
 
 from torchrl_em.training import preset, train  # noqa: E402
+from torchrl_em.training.config import PRESETS  # noqa: E402
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(
         description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
     )
-    parser.add_argument("--algo", default="lem")
+    parser.add_argument("--algos", default="lem")
     parser.add_argument("--presets", default="paper,tuned")
     parser.add_argument("--seeds", default="0,1,2,3,4")
     parser.add_argument(
@@ -37,10 +40,12 @@ def main() -> None:
     seeds = [int(s) for s in args.seeds.split(",")]
 
     summary = []
-    for name in args.presets.split(","):
+    for algo, name in [(a, n) for a in args.algos.split(",") for n in args.presets.split(",")]:
+        if (algo, "cartpole", name) not in PRESETS:
+            continue
 
-        def run_one(seed, name=name):
-            config = preset(args.algo, "cartpole", name, seed=seed)
+        def run_one(seed, name=name, algo=algo):
+            config = preset(algo, "cartpole", name, seed=seed)
             result = train(config, progress=False, stop_when_solved=True)
             rows = result.rows
             collect = sum(r["collect_seconds"] for r in rows)
@@ -53,12 +58,12 @@ def main() -> None:
                 "num_envs": config.num_envs,
             }
 
-        runs = run_seeds(f"{args.algo}-{name}", seeds, run_one, Path(args.results))
-        runs = [runs[f"{args.algo}-{name}/seed{s}"] for s in seeds]
+        runs = run_seeds(f"{algo}-{name}", seeds, run_one, Path(args.results))
+        runs = [runs[f"{algo}-{name}/seed{s}"] for s in seeds]
         raw = raw_vector_env_fps("cartpole", runs[0]["num_envs"], 200)
         summary.append(
             (
-                name,
+                f"{algo} {name}",
                 sum(r["solved_steps"] is not None for r in runs),
                 median_or_none([r["solved_steps"] for r in runs]),
                 median_or_none([r["solved_seconds"] for r in runs]),
@@ -69,9 +74,9 @@ def main() -> None:
             )
         )
 
-    print(f"\n{args.algo} on CartPole (T=200), seeds {args.seeds}")
+    print(f"\nCartPole (T=200), seeds {args.seeds}")
     print(
-        "| preset | solved | median env steps | median seconds | collect fps | loop fps | raw env fps | collect/raw | per seed |"
+        "| algorithm, preset | solved | median env steps | median seconds | collect fps | loop fps | raw env fps | collect/raw | per seed |"
     )
     print("|---|---|---|---|---|---|---|---|---|")
     for name, n_solved, steps, secs, cfps, lfps, raw, per_seed in summary:
