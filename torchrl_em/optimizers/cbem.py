@@ -14,7 +14,6 @@ from torchrl_em.data.episodes import MASK_KEY, REWARD_KEY
 from torchrl_em.data.validate import validate_trajectories
 from torchrl_em.functional.policy import (
     detached_distribution,
-    mean_state_kl,
     policy_distribution,
 )
 from torchrl_em.functional.returns import ReturnFn, discounted_returns
@@ -22,7 +21,11 @@ from torchrl_em.optimizers.bayesian_quadrature import (
     bayesian_quadrature_gradient,
     trajectory_scores,
 )
-from torchrl_em.optimizers.trust_region import skipped_diagnostics, trust_region_step
+from torchrl_em.optimizers.trust_region import (
+    policy_kl_functions,
+    skipped_diagnostics,
+    trust_region_step,
+)
 
 
 class CBEM:
@@ -192,17 +195,9 @@ class CBEM:
         )  # [P]
         del U
 
-        def kl_fn() -> torch.Tensor:
-            return mean_state_kl(reference, policy_distribution(self.actor, trajectories), mask)
-
-        curvature_kl_fn = None
-        if self.hessian_subsample > 1 and mask.shape[0] > self.hessian_subsample:
-            every = slice(None, None, self.hessian_subsample)
-            sub, sub_mask = trajectories[every], mask[every]
-            sub_reference = type(reference)(logits=reference.logits[every])
-
-            def curvature_kl_fn() -> torch.Tensor:
-                return mean_state_kl(sub_reference, policy_distribution(self.actor, sub), sub_mask)
+        kl_fn, curvature_kl_fn = policy_kl_functions(
+            self.actor, trajectories, mask, reference, hessian_subsample=self.hessian_subsample
+        )
 
         out = trust_region_step(
             self._params,

@@ -16,10 +16,9 @@ from torchrl_em.data.episodes import MASK_KEY
 from torchrl_em.data.validate import validate_trajectories
 from torchrl_em.functional.policy import (
     detached_distribution,
-    mean_state_kl,
     policy_distribution,
 )
-from torchrl_em.optimizers.trust_region import flat_concat, trust_region_step
+from torchrl_em.optimizers.trust_region import flat_concat, policy_kl_functions, trust_region_step
 
 VALUE_KEY = "state_value"
 
@@ -186,17 +185,9 @@ class TRPO:
             ratio = torch.exp(torch.where(mask, log_prob - reference_log_prob, 0.0))
             return (ratio * advantage).sum() / n_valid
 
-        def kl_fn() -> torch.Tensor:
-            return mean_state_kl(reference, policy_distribution(self.actor, trajectories), mask)
-
-        curvature_kl_fn = None
-        if self.hessian_subsample > 1 and mask.shape[0] > self.hessian_subsample:
-            every = slice(None, None, self.hessian_subsample)
-            sub, sub_mask = trajectories[every], mask[every]
-            sub_reference = type(reference)(logits=reference.logits[every])
-
-            def curvature_kl_fn() -> torch.Tensor:
-                return mean_state_kl(sub_reference, policy_distribution(self.actor, sub), sub_mask)
+        kl_fn, curvature_kl_fn = policy_kl_functions(
+            self.actor, trajectories, mask, reference, hessian_subsample=self.hessian_subsample
+        )
 
         with torch.enable_grad():
             g = flat_concat(torch.autograd.grad(surrogate_fn(), self._params))  # [P]

@@ -34,6 +34,8 @@ from collections.abc import Callable, Sequence
 import torch
 from tensordict import TensorDict
 
+from torchrl_em.functional.policy import mean_state_kl, policy_distribution
+
 #: Evaluates a scalar (``D1`` or a surrogate) at the current parameter values.
 ScalarFn = Callable[[], torch.Tensor]
 
@@ -334,3 +336,24 @@ def skipped_diagnostics(
         },
         batch_size=[],
     )
+
+
+def policy_kl_functions(actor, trajectories, mask, reference, *, hessian_subsample: int = 1):
+    """Closures for :func:`trust_region_step`: the measured mean state KL ``D1`` (eq. 13)
+    of ``actor`` from ``reference`` on every valid state, and the KL whose Hessian ``A``
+    CG uses (eq. 14): the same, or with ``hessian_subsample > 1`` the KL on every k-th
+    trajectory only (``None`` then means "same as the first")."""
+
+    def kl_fn() -> torch.Tensor:
+        return mean_state_kl(reference, policy_distribution(actor, trajectories), mask)
+
+    if hessian_subsample <= 1 or mask.shape[0] <= hessian_subsample:
+        return kl_fn, None
+    every = slice(None, None, hessian_subsample)
+    sub, sub_mask = trajectories[every], mask[every]
+    sub_reference = type(reference)(logits=reference.logits[every])
+
+    def curvature_kl_fn() -> torch.Tensor:
+        return mean_state_kl(sub_reference, policy_distribution(actor, sub), sub_mask)
+
+    return kl_fn, curvature_kl_fn

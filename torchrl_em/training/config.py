@@ -314,7 +314,9 @@ PAPER_SETTINGS: dict[str, dict] = {
     "cartpole": dict(iterations=200, batch_steps=800, mu=20, hidden=(32, 32)),
     # num_envs is not in Table I: 64 copies collect 3x faster than 8 here (benchmarks/).
     "lunarlander": dict(iterations=2000, batch_steps=8000, mu=160, hidden=(150, 150), num_envs=64),
-    "bipedalwalker": dict(iterations=2000, batch_steps=8000, mu=160, hidden=(150, 150), num_envs=64),
+    "bipedalwalker": dict(
+        iterations=2000, batch_steps=8000, mu=160, hidden=(150, 150), num_envs=64
+    ),
 }
 
 #: Named presets: ``(algo, env, name) -> overrides``. "paper" reproduces Table I.
