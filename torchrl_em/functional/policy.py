@@ -11,6 +11,10 @@ from tensordict import NestedKey, TensorDictBase
 from torch import distributions as D
 
 
+#: Validity mask of padded trajectories (as in :mod:`torchrl_em.data`).
+_MASK_KEY: NestedKey = ("collector", "mask")
+
+
 def policy_distribution(
     actor, trajectories: TensorDictBase, *, logits_key: NestedKey = "logits"
 ) -> D.Distribution:
@@ -18,10 +22,29 @@ def policy_distribution(
 
     Works on a shallow copy: ``get_dist`` writes ``"logits"`` into its input, which would
     otherwise leave stale logits behind and make a later old-vs-new KL read 0.
+
+    On a padded ``[mu, T]`` batch with a ``("collector", "mask")`` entry, a categorical
+    policy is evaluated on the valid states only (padding can be most of a batch: early
+    CartPole episodes last ~20 of T = 200 steps); padded positions get uniform logits,
+    which every caller masks out.
     """
+    mask = trajectories.get(_MASK_KEY, None) if trajectories.batch_dims == 2 else None
+    if mask is not None and mask.shape == trajectories.shape and not mask.all():
+        in_keys = getattr(actor, "in_keys", None)
+        states = trajectories.select(*in_keys) if in_keys else trajectories
+        dist = _distribution(actor, states[mask], logits_key)  # [N]
+        if isinstance(dist, (D.Categorical, D.OneHotCategorical)):
+            logits = dist.logits  # [N, A]
+            full = logits.new_zeros(*mask.shape, logits.shape[-1])  # [mu, T, A]
+            full = full.index_put((mask,), logits)
+            return type(dist)(logits=full)
+    return _distribution(actor, trajectories, logits_key)
+
+
+def _distribution(actor, td: TensorDictBase, logits_key: NestedKey) -> D.Distribution:
     if hasattr(actor, "get_dist"):
-        return actor.get_dist(trajectories.copy())
-    out = actor(trajectories.copy())
+        return actor.get_dist(td.copy())
+    out = actor(td.copy())
     return D.Categorical(logits=out.get(logits_key))
 
 
