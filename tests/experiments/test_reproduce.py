@@ -32,8 +32,10 @@ def test_reproduce_cli_writes_figure_and_table_with_every_algorithm(tmp_path):
     assert (tmp_path / "cartpole.png").stat().st_size > 20_000
 
     # a second call finds every run finished and only rewrites the report
+    stamps = {p: p.stat().st_mtime_ns for p in (tmp_path / "runs").glob("*/metrics.csv")}
     again = subprocess.run(cmd, capture_output=True, text=True, timeout=120)
     assert again.returncode == 0 and (tmp_path / "cartpole.md").read_text() == table
+    assert stamps == {p: p.stat().st_mtime_ns for p in (tmp_path / "runs").glob("*/metrics.csv")}
 
 
 def test_budget_scales_iterations_and_tuned_falls_back_to_paper():

@@ -82,8 +82,8 @@ class _Interrupt(Exception):
     "algo, env, overrides",
     [
         ("trpo", "cartpole", dict(batch_steps=400)),
-        ("cbem", "lunarlander", dict(batch_steps=400, mu=8, hidden=(16, 16))),
-        ("lem", "lunarlander", dict(batch_steps=400, mu=8, hidden=(16, 16))),
+        ("cbem", "lunarlander", dict(batch_steps=400, num_envs=8, mu=8, hidden=(16, 16))),
+        ("lem", "lunarlander", dict(batch_steps=400, num_envs=8, mu=8, hidden=(16, 16))),
     ],
 )
 def test_interrupted_run_resumes_identically(tmp_path, monkeypatch, algo, env, overrides):

@@ -71,7 +71,9 @@ def reproduce(
         result_path = run_dir / RESULT_FILE
         if (
             result_path.exists()
-            and json.loads(result_path.read_text())["config"] == config.to_dict()
+            # compared as stored: JSON turns tuples into lists
+            and json.loads(result_path.read_text())["config"]
+            == json.loads(json.dumps(config.to_dict()))
         ):
             result = json.loads(result_path.read_text())
         else:
