@@ -21,7 +21,16 @@ def _curves(runs: list[dict], key: str, x_key: str):
     x = np.array([row[x_key] for row in runs[0]["rows"][:length]], dtype=float)
     with warnings.catch_warnings():  # all-NaN iterations (no episode ended) stay NaN
         warnings.simplefilter("ignore", RuntimeWarning)
-        return x, np.nanmean(values, 0), np.nanmin(values, 0), np.nanmax(values, 0)
+        curves = np.nanmean(values, 0), np.nanmin(values, 0), np.nanmax(values, 0)
+    return (x, *(_carry_forward(c) for c in curves))
+
+
+def _carry_forward(values: np.ndarray) -> np.ndarray:
+    """Iterations in which no episode finished (small batches, long episodes) show the
+    last value instead of a gap."""
+    index = np.where(np.isnan(values), 0, np.arange(len(values)))
+    np.maximum.accumulate(index, out=index)
+    return values[index]
 
 
 def summarize(env: str, runs: dict[str, list[dict]]) -> list[dict]:
@@ -110,7 +119,8 @@ def _fmt(value, spec):
 
 def write_figure(env: str, runs: dict[str, list[dict]], path: Path) -> None:
     """(a) mean and (b) max undiscounted return per iteration, one line per algorithm (mean
-    over seeds, band from min to max). Env steps on x when the algorithms' batches differ."""
+    over seeds, band from min to max). Env steps on x when the algorithms' batches differ;
+    an iteration where no episode finished carries the previous value."""
     import matplotlib
 
     matplotlib.use("Agg")
