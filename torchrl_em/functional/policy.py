@@ -10,7 +10,6 @@ import torch
 from tensordict import NestedKey, TensorDictBase
 from torch import distributions as D
 
-
 #: Validity mask of padded trajectories (as in :mod:`torchrl_em.data`).
 _MASK_KEY: NestedKey = ("collector", "mask")
 
