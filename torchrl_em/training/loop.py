@@ -183,7 +183,8 @@ def train(
             result.rows.append(row)
             if writer is not None:
                 writer.write(row)
-            bar.set_postfix(ret=f"{row['mean_return']:.1f}", avg100=f"{tracker.average:.1f}")
+            if returns.numel():  # iterations where no episode ended keep the last value shown
+                bar.set_postfix(ret=f"{row['mean_return']:.1f}", avg100=f"{tracker.average:.1f}")
             if checkpoint_every and iteration % checkpoint_every == 0:
                 state = _checkpoint_state(
                     config,
