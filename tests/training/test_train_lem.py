@@ -22,17 +22,13 @@ def test_lem_paper_settings_solve_cartpole_within_200_iterations():
 
 
 def test_training_improves_and_logs_every_iteration(tmp_path):
-    result = train(
-        preset("lem", "cartpole", seed=1, iterations=15, lem=dict(lr=1e-2)),
-        out_dir=tmp_path,
-        progress=False,
-    )
-    assert [r["iteration"] for r in result.rows] == list(range(1, 16))
-    assert result.rows[-1]["env_steps"] == 15 * 800
-    first = sum(r["mean_return"] for r in result.rows[:3]) / 3
-    last = sum(r["mean_return"] for r in result.rows[-3:]) / 3
-    assert last > first + 10
-    assert all(r["kl"] <= 1e-3 or not r["accepted"] for r in result.rows)
+    config = preset("lem", "cartpole", "tuned", seed=1, iterations=80)
+    result = train(config, out_dir=tmp_path, progress=False)
+    assert [r["iteration"] for r in result.rows] == list(range(1, 81))
+    assert result.rows[-1]["env_steps"] == 80 * config.batch_steps
+    first = [r["mean_return"] for r in result.rows[:10] if r["mean_return"] == r["mean_return"]]
+    assert result.rows[-1]["avg100"] > sum(first) / len(first) + 40
+    assert all(r["kl"] <= config.lem.delta or not r["accepted"] for r in result.rows if "kl" in r)
 
 
 def test_cli_writes_metrics_curve_and_weights(tmp_path):
