@@ -5,7 +5,8 @@ Reinforcement Learning" (Chen, Peng, Zhang).
 """
 
 from torchrl_em.data import EpisodeAssembler, EpisodeRepository
-from torchrl_em.envs import make_env
+from torchrl_em.envs import JointActionDiscretizer, make_env
+from torchrl_em.experiments import reproduce
 from torchrl_em.functional import lambertw
 from torchrl_em.models import make_categorical_actor
 from torchrl_em.objectives import LEMLoss
@@ -34,6 +35,7 @@ __all__ = [
     "EpisodeRepository",
     "EpisodeRepositoryHook",
     "EpisodeUpdateStepper",
+    "JointActionDiscretizer",
     "LEMLoss",
     "TrainConfig",
     "conjugate_gradient",
@@ -43,6 +45,7 @@ __all__ = [
     "make_env",
     "preset",
     "register_episode_repository",
+    "reproduce",
     "train",
     "trust_region_step",
 ]

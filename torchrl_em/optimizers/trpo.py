@@ -9,7 +9,6 @@ import torch
 from tensordict import NestedKey, TensorDict, TensorDictBase
 from tensordict.nn import TensorDictModule
 from torch import nn
-from torchrl.modules import MLP
 from torchrl.objectives.value import GAE
 
 from torchrl_em.data.episodes import MASK_KEY
@@ -18,6 +17,7 @@ from torchrl_em.functional.policy import (
     detached_distribution,
     policy_distribution,
 )
+from torchrl_em.models import tanh_mlp
 from torchrl_em.optimizers.trust_region import flat_concat, policy_kl_functions, trust_region_step
 
 VALUE_KEY = "state_value"
@@ -27,8 +27,9 @@ def make_value_network(
     obs_dim: int, hidden: Sequence[int] = (32, 32), *, observation_key: NestedKey = "observation"
 ) -> TensorDictModule:
     """A tanh MLP ``V(s)`` writing ``"state_value"`` (``[..., 1]``)."""
-    net = MLP(in_features=obs_dim, out_features=1, num_cells=list(hidden), activation_class=nn.Tanh)
-    return TensorDictModule(net, in_keys=[observation_key], out_keys=[VALUE_KEY])
+    return TensorDictModule(
+        tanh_mlp(obs_dim, 1, hidden), in_keys=[observation_key], out_keys=[VALUE_KEY]
+    )
 
 
 class TRPO:
