@@ -59,6 +59,10 @@ def test_cli_writes_metrics_curve_and_weights(tmp_path):
         (["--mu", "1"], "mu must be"),
         (["--hidden", "a,b"], "comma-separated"),
         (["--env", "pong"], "invalid choice"),
+        (["--workers", "0"], "workers must be >= 1"),
+        (["--checkpoint-every", "-1"], "checkpoint_every must be >= 0"),
+        (["--batch-steps", "801"], "must divide batch_steps"),
+        (["--algo", "cbem", "--kernel", "rbf"], "kernel"),
     ],
 )
 def test_cli_rejects_bad_input(args, message, tmp_path):
