@@ -121,13 +121,10 @@ class EpisodeRepositoryHook(TrainerHookBase):
         }
 
     def state_dict(self) -> dict[str, Any]:
-        state = getattr(self.repository, "state_dict", None)
-        return {"mu": self.mu, "repository": state() if state is not None else {}}
+        return {"mu": self.mu, "repository": self.repository.state_dict()}
 
     def load_state_dict(self, state_dict: dict[str, Any]) -> None:
-        load = getattr(self.repository, "load_state_dict", None)
-        if load is not None and state_dict.get("repository"):
-            load(state_dict["repository"])
+        self.repository.load_state_dict(state_dict["repository"])
 
     def register(self, trainer: Trainer, name: str = "episode_repository") -> None:
         """Install :meth:`extend`, :meth:`sample` and :meth:`log` on ``trainer``."""
