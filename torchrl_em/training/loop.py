@@ -25,7 +25,7 @@ from torchrl_em.functional.returns import undiscounted_returns
 from torchrl_em.training.algorithms import Algorithm, build_algorithm
 from torchrl_em.training.checkpoint import CheckpointError, load_checkpoint, save_checkpoint
 from torchrl_em.training.config import TrainConfig
-from torchrl_em.training.metrics import MetricsWriter, SolveTracker, plot_curve
+from torchrl_em.training.metrics import MetricsWriter, SolveTracker, plot_curve, update_status
 
 CHECKPOINT_FILE = "checkpoint.pt"
 
@@ -166,6 +166,7 @@ def train(
             if workers > 1:
                 collector.update_policy_weights_()
             t2 = time.perf_counter()
+            diagnostics = {k: _scalar(v) for k, v in diagnostics.items()}
             solved = tracker.check(iteration, env_steps)
             row = {
                 "iteration": iteration,
@@ -175,10 +176,11 @@ def train(
                 "episodes": returns.numel(),
                 "avg100": tracker.average,
                 "solved": solved,
+                "status": update_status(diagnostics),
                 "seconds": t2 - start,
                 "collect_seconds": t1 - t0,
                 "update_seconds": t2 - t1,
-                **{k: _scalar(v) for k, v in diagnostics.items()},
+                **diagnostics,
             }
             result.rows.append(row)
             if writer is not None:

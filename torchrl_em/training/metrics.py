@@ -16,6 +16,7 @@ COLUMNS = [
     "episodes",
     "avg100",
     "solved",
+    "status",
     "kl",
     "lambda",
     "tries",
@@ -28,6 +29,35 @@ COLUMNS = [
     "collect_seconds",
     "update_seconds",
 ]
+
+
+#: Outcomes of an iteration's update, the ``status`` column of ``metrics.csv``.
+STATUSES = (
+    "accepted",  # a constrained update (LEM, CBEM, TRPO) met its KL bound and was applied
+    "rejected",  # no try met the bound: the parameters were left unchanged
+    "skipped_degenerate",  # no direction (equal returns, zero or non-finite step): untouched
+    "diverged",  # a try gave non-finite parameters or KL: rolled back
+    "kept_over_delta",  # applied although over delta (LEM on_failure="keep_last", the paper)
+    "updated",  # an unconstrained first-order update (PPO, REINFORCE, DQN)
+    "waiting",  # no update ran (too few episodes, or DQN before learning_starts)
+)
+
+
+def update_status(diagnostics: dict) -> str:
+    """The :data:`STATUSES` entry of one update from its diagnostics (``{}``: no update)."""
+    if not diagnostics:
+        return "waiting"
+    if diagnostics.get("diverged"):
+        return "diverged"
+    if diagnostics.get("skipped"):
+        return "skipped_degenerate"
+    if "accepted" in diagnostics:
+        if diagnostics["accepted"]:
+            return "accepted"
+        return "kept_over_delta" if diagnostics.get("applied") else "rejected"
+    if "updates" in diagnostics and "buffer" in diagnostics:  # DQN
+        return "updated" if diagnostics.get("loss") == diagnostics.get("loss") else "waiting"
+    return "updated"
 
 
 class SolveTracker:
