@@ -1,10 +1,21 @@
-"""Wiring into ``torchrl.trainers.Trainer``: LEM / CBEM as an ``OptimizationStepper`` and
-the hook that keeps the whole-episode repository ``D`` filled."""
+"""Wiring into ``torchrl.trainers``: the algorithm trainers (``LEMTrainer``,
+``CBEMTrainer``, ``TRPOTrainer``, as ``torchrl.trainers.algorithms``' ``PPOTrainer``), LEM /
+CBEM as an ``OptimizationStepper``, and the hook that keeps the whole-episode repository
+``D`` filled. Hydra configs: :mod:`torchrl_em.trainers.configs`."""
 
+from torchrl_em.trainers.algorithms import CBEMTrainer, EpisodeTrainer, LEMTrainer, TRPOTrainer
 from torchrl_em.trainers.steppers import (
     EpisodeRepositoryHook,
     EpisodeUpdateStepper,
     register_episode_repository,
 )
 
-__all__ = ["EpisodeRepositoryHook", "EpisodeUpdateStepper", "register_episode_repository"]
+__all__ = [
+    "CBEMTrainer",
+    "EpisodeRepositoryHook",
+    "EpisodeTrainer",
+    "EpisodeUpdateStepper",
+    "LEMTrainer",
+    "TRPOTrainer",
+    "register_episode_repository",
+]

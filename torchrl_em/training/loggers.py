@@ -1,0 +1,97 @@
+"""TorchRL loggers for training runs, and TorchRL's own console output kept off the bar.
+
+:func:`make_logger` builds one of ``torchrl.record.loggers``' loggers (CSV, TensorBoard,
+W&B, MLflow) by name; :class:`RowLogger` sends each ``metrics.csv`` row of
+:func:`torchrl_em.training.train` to it, indexed by env steps (TorchRL's trainers index
+by collected frames too). :func:`quiet_torchrl_info` lowers TorchRL's console logger to
+warnings, so its INFO lines ("Initialized LazyTensorStorage with ...") no longer land in
+the middle of a progress bar; warnings and errors still print.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import os
+from pathlib import Path
+
+from torchrl.record.loggers import Logger, get_logger
+
+#: ``--logger`` choices: the backends of ``torchrl.record.loggers.get_logger``.
+LOGGERS = ("csv", "tensorboard", "wandb", "mlflow")
+
+#: ``metrics.csv`` columns that are bookkeeping, not metrics: not sent to the logger.
+_NOT_LOGGED = {"iteration", "env_steps", "status"}
+
+
+def make_logger(kind: str, log_dir: str | Path, exp_name: str = "torchrl_em") -> Logger:
+    """``torchrl.record.loggers.get_logger(kind, ...)`` writing under ``log_dir``.
+
+    ``csv`` writes ``log_dir/exp_name/scalars/<name>.csv``, ``tensorboard`` an events
+    file under ``log_dir/exp_name``, ``wandb`` a run in ``log_dir`` (``WANDB_MODE=offline``
+    keeps it local), ``mlflow`` a run in the tracking store ``log_dir/mlruns``.
+
+    Examples:
+        >>> import tempfile
+        >>> from torchrl_em.training.loggers import make_logger
+        >>> logger = make_logger("csv", tempfile.mkdtemp())
+        >>> type(logger).__name__
+        'CSVLogger'
+    """
+    if kind not in LOGGERS:
+        raise ValueError(f"unknown logger {kind!r}; choose one of {list(LOGGERS)}")
+    if kind == "mlflow":
+        log_dir = Path(log_dir, "mlruns")
+    extra = {"wandb_kwargs": {"project": "torchrl-em"}} if kind == "wandb" else {}
+    return get_logger(kind, logger_name=str(log_dir), experiment_name=exp_name, **extra)
+
+
+class RowLogger:
+    """Logs the numeric cells of each training row through a TorchRL ``Logger``.
+
+    The step is the row's ``env_steps``; NaN cells (no episode finished, no update) are
+    skipped, so a curve in TensorBoard carries no false zeros.
+
+    Examples:
+        >>> import tempfile
+        >>> from pathlib import Path
+        >>> from torchrl.record.loggers import CSVLogger
+        >>> from torchrl_em.training.loggers import RowLogger
+        >>> folder = tempfile.mkdtemp()
+        >>> RowLogger(CSVLogger("run", log_dir=folder)).log(
+        ...     {"iteration": 1, "env_steps": 800, "mean_return": 21.5, "kl": float("nan")})
+        >>> sorted(p.name for p in Path(folder, "run", "scalars").iterdir())
+        ['mean_return.csv']
+    """
+
+    def __init__(self, logger: Logger) -> None:
+        self.logger = logger
+
+    def log(self, row: dict) -> None:
+        step = int(row["env_steps"])
+        for key, value in row.items():
+            if key in _NOT_LOGGED or isinstance(value, str) or value is None:
+                continue
+            value = float(value)
+            if math.isfinite(value):
+                self.logger.log_scalar(key, value, step=step)
+
+
+def quiet_torchrl_info() -> None:
+    """Show only TorchRL's warnings and errors on the console (not its INFO lines).
+
+    Leaves the level alone when the user chose one through ``RL_LOGGING_LEVEL`` (TorchRL's
+    own switch).
+
+    Examples:
+        >>> import logging
+        >>> from torchrl_em.training.loggers import quiet_torchrl_info
+        >>> quiet_torchrl_info()
+        >>> logging.getLogger("torchrl").getEffectiveLevel() <= logging.WARNING
+        True
+    """
+    if "RL_LOGGING_LEVEL" in os.environ:
+        return
+    torchrl_logger = logging.getLogger("torchrl")
+    if torchrl_logger.getEffectiveLevel() < logging.WARNING:
+        torchrl_logger.setLevel(logging.WARNING)
