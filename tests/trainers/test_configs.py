@@ -1,0 +1,116 @@
+"""Hydra configs of the trainers: each instantiates (through examples/hydra's YAML, composed
+with TorchRL's collector and logger configs) to a trainer that trains, and bad fields fail
+with a clear error."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+import torch
+
+pytest.importorskip("hydra", reason='the Hydra configs need the extra: pip install "torchrl-em[hydra]"')
+
+from hydra import compose, initialize_config_dir  # noqa: E402
+from hydra.errors import ConfigCompositionException  # noqa: E402
+from hydra.utils import instantiate  # noqa: E402
+
+from torchrl_em.trainers import CBEMTrainer, LEMTrainer, TRPOTrainer  # noqa: E402
+from torchrl_em.trainers.configs import (  # noqa: E402
+    CBEMTrainerConfig,
+    EMEnvConfig,
+    LEMTrainerConfig,
+    TRPOTrainerConfig,
+)
+
+CONFIG_DIR = Path(__file__).resolve().parents[2] / "examples" / "hydra" / "config"
+
+
+@pytest.fixture(autouse=True)
+def one_thread():
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(threads)
+
+
+def config(*overrides: str, log_dir: Path):
+    with initialize_config_dir(config_dir=str(CONFIG_DIR), version_base="1.3"):
+        return compose(
+            config_name="config",
+            overrides=[
+                "logger.exp_name=test",  # the YAML names runs by ${hydra:...} choices
+                f"logger.log_dir={log_dir}",
+                "trainer.progress_bar=false",
+                *overrides,
+            ],
+        )
+
+
+@pytest.mark.parametrize(
+    "name, cls",
+    [("lem", LEMTrainer), ("cbem", CBEMTrainer), ("trpo", TRPOTrainer)],
+)
+def test_each_config_instantiates_to_a_trainer_that_trains(name, cls, tmp_path):
+    cfg = config(f"trainer={name}", "trainer.total_frames=2400", log_dir=tmp_path)
+    trainer = instantiate(cfg.trainer)
+    assert type(trainer) is cls
+    assert trainer.collector.policy is trainer.policy  # the collector runs what is trained
+    before = [p.detach().clone() for p in trainer.policy.parameters()]
+    trainer.train()
+    assert trainer.collected_frames == 2400 and len(trainer.returns) == 3
+    assert trainer._optim_count == 3
+    moved = any(
+        not torch.equal(a, p) for a, p in zip(before, trainer.policy.parameters(), strict=True)
+    )
+    assert moved  # the updates changed the very policy the collector runs
+    logged = {p.stem for p in (tmp_path / "test" / "scalars").glob("*.csv")}
+    assert {"episode_return", "kl"} <= logged  # through TorchRL's CSVLogger config
+
+
+def test_lunarlander_env_and_the_collector_run_the_trainers_policy(tmp_path):
+    cfg = config(
+        "trainer=cbem", "env=lunarlander", "trainer.total_frames=800", log_dir=tmp_path
+    )
+    assert cfg.env.name == "lunarlander" and cfg.trainer.max_steps == 200
+    trainer = instantiate(cfg.trainer)
+    assert trainer.policy.module[0].module[0].in_features == 8  # LunarLander's 8 observations
+    trainer.train()
+    assert trainer.collected_frames == 800
+
+
+def test_an_unknown_field_is_a_clear_error(tmp_path):
+    with pytest.raises(ConfigCompositionException, match="lr_typo"):
+        config("trainer.lr_typo=1", log_dir=tmp_path)
+
+
+def test_a_wrong_type_is_a_clear_error(tmp_path):
+    with pytest.raises(ConfigCompositionException, match="mu"):
+        config("trainer.mu=many", log_dir=tmp_path)
+
+
+def test_a_bad_value_is_a_clear_error(tmp_path):
+    cfg = config("trainer.mu=1", log_dir=tmp_path)
+    with pytest.raises(Exception, match="mu must be >= 2"):
+        instantiate(cfg.trainer)
+
+
+def test_an_unknown_env_name_is_a_clear_error():
+    with pytest.raises(ValueError, match="unknown env 'pong'"):
+        EMEnvConfig(name="pong")
+
+
+def test_a_collector_that_is_not_partial_is_refused(tmp_path):
+    cfg = config("collector._partial_=false", log_dir=tmp_path)
+    with pytest.raises(Exception, match="collector config must be partial"):
+        instantiate(cfg.trainer)
+
+
+def test_configs_are_registered_beside_torchrls():
+    from hydra.core.config_store import ConfigStore
+
+    repo = ConfigStore.instance().repo
+    assert {"lem.yaml", "cbem.yaml", "trpo.yaml", "ppo.yaml"} <= set(repo["trainer"])
+    assert {"cartpole.yaml", "lunarlander.yaml", "gym.yaml"} <= set(repo["env"])
+    for cls in (LEMTrainerConfig, CBEMTrainerConfig, TRPOTrainerConfig):
+        assert cls._target_.startswith("torchrl_em.trainers.configs._make_")

@@ -1,0 +1,229 @@
+"""Hydra configs of the algorithm trainers, beside TorchRL's own (``PPOTrainerConfig`` ...).
+
+``LEMTrainerConfig``, ``CBEMTrainerConfig`` and ``TRPOTrainerConfig`` are dataclasses with a
+``_target_``, as in ``torchrl.trainers.algorithms.configs.trainers``; ``EMEnvConfig`` builds
+:func:`torchrl_em.envs.make_env`. :func:`register_configs` stores them in Hydra's
+``ConfigStore`` next to TorchRL's groups (importing this module does it, after importing
+TorchRL's configs, which register theirs), so one YAML composes both::
+
+    defaults:
+      - env: cartpole          # ours: cartpole | lunarlander | bipedalwalker
+      - collector: sync        # TorchRL's CollectorConfig
+      - logger: csv            # TorchRL's CSVLoggerConfig (tensorboard, wandb, ...)
+      - trainer: lem           # ours: lem | cbem | trpo
+      - _self_
+
+and ``hydra.utils.instantiate(cfg.trainer).train()`` runs it (``examples/hydra/train.py``).
+
+The collector config must be partial (``_partial_: true``): the trainer builds the
+categorical policy from the env's specs (``hidden`` sizes) and hands it to the collector,
+so that the collector runs the very module the update trains. Hydra itself rejects a key a
+config does not declare and a value of the wrong type; the trainers raise ``ValueError`` for
+bad values (``mu: 1``, ``delta: 0``).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any
+
+import torch
+from omegaconf import MISSING
+from torchrl.collectors import BaseCollector
+from torchrl.trainers.algorithms import configs as torchrl_configs  # registers TorchRL's
+from torchrl.trainers.algorithms.configs.envs import EnvConfig
+from torchrl.trainers.algorithms.configs.trainers import TrainerConfig
+
+from torchrl_em.envs.make import ENVS
+from torchrl_em.models import make_categorical_actor
+from torchrl_em.objectives.lem import LEMLoss
+from torchrl_em.trainers.algorithms import CBEMTrainer, LEMTrainer, TRPOTrainer
+
+__all__ = [
+    "CBEMTrainerConfig",
+    "EMEnvConfig",
+    "EpisodeTrainerConfig",
+    "LEMTrainerConfig",
+    "TRPOTrainerConfig",
+    "register_configs",
+]
+
+
+@dataclass
+class EMEnvConfig(EnvConfig):
+    """:func:`torchrl_em.envs.make_env` as a Hydra node (TorchRL's ``EnvConfig`` base).
+
+    Partial by default: it instantiates to an env *factory*, which the collector calls for
+    its env and the trainer for a probe of the specs.
+
+    Attributes:
+        name: ``cartpole``, ``lunarlander`` or ``bipedalwalker``.
+        num_envs: copies stepped together in one process.
+        max_steps: ``T``, the episode cap (Table I: 200).
+        seed: seed of the copies (``None``: unseeded).
+    """
+
+    name: str = "cartpole"
+    num_envs: int = 8
+    max_steps: int = 200
+    seed: int | None = 0
+    _target_: str = "torchrl_em.envs.make_env"
+    _partial_: bool = True
+
+    def __post_init__(self) -> None:  # TorchRL's EnvConfig would reset _partial_ to False
+        if self.name not in ENVS:
+            raise ValueError(f"unknown env {self.name!r}; choose one of {sorted(ENVS)}")
+
+
+@dataclass
+class EpisodeTrainerConfig(TrainerConfig):
+    """Fields shared by the whole-episode trainers (:class:`~torchrl_em.trainers.EpisodeTrainer`).
+
+    Attributes:
+        env: an env factory (``EMEnvConfig``), probed for the policy's input and output sizes.
+        collector: a *partial* TorchRL collector config (it receives ``policy=``).
+        total_frames: env steps to collect.
+        logger: a TorchRL logger config, or ``None``.
+        hidden: tanh hidden sizes of the softmax policy (Table I: 32x32 CartPole, 150x150).
+        mu, capacity, max_steps, min_episodes: the repository ``D`` (episodes per update,
+            size, ``T``, episodes before the first update).
+        progress_bar, seed, log_interval, save_trainer_interval, save_trainer_file,
+        checkpoint, frame_skip: as in ``torchrl.trainers.Trainer``.
+    """
+
+    env: Any = MISSING
+    collector: Any = MISSING
+    total_frames: int = MISSING
+    logger: Any = None
+    hidden: list[int] = field(default_factory=lambda: [32, 32])
+    mu: int = 20
+    capacity: int | None = None
+    max_steps: int = 200
+    min_episodes: int = 2
+    progress_bar: bool = True
+    seed: int | None = None
+    log_interval: int = 0
+    save_trainer_interval: int = 10000
+    save_trainer_file: Any = None
+    checkpoint: Any = None
+    frame_skip: int = 1
+
+    def __post_init__(self) -> None:
+        """Nothing to check here: the trainers validate their values."""
+
+
+@dataclass
+class LEMTrainerConfig(EpisodeTrainerConfig):
+    """Hydra config of :class:`~torchrl_em.trainers.LEMTrainer` (Algorithm 2).
+
+    Defaults: the tuned CartPole step (lr and delta 1e-2; Table I has 1e-3). ``optimizer``
+    may be a partial TorchRL optimizer config (``optimizer: adam``); default Adam(lr).
+    """
+
+    gamma: float = 0.99
+    return_transform: str | None = None
+    optimizer: Any = None
+    lr: float = 1e-2
+    delta: float = 1e-2
+    epochs: int = 1
+    lambda_init: float = 1.0
+    lambda_factor: float = 10.0
+    max_tries: int = 10
+    on_failure: str = "keep_last"
+    _target_: str = "torchrl_em.trainers.configs._make_lem_trainer"
+
+
+@dataclass
+class CBEMTrainerConfig(EpisodeTrainerConfig):
+    """Hydra config of :class:`~torchrl_em.trainers.CBEMTrainer` (Algorithm 1).
+
+    Default ``delta`` 1e-2 learns CartPole in a few batches (Table I: 1e-4).
+    """
+
+    delta: float = 1e-2
+    gamma: float = 0.99
+    kernel: str = "fisher"
+    fisher_damping: float = 1.0
+    noise: float = 1.0
+    cg_iterations: int = 10
+    cg_damping: float = 1e-3
+    backtrack_factor: float = 0.8
+    max_backtracks: int = 15
+    hessian_subsample: int = 1
+    _target_: str = "torchrl_em.trainers.configs._make_cbem_trainer"
+
+
+@dataclass
+class TRPOTrainerConfig(EpisodeTrainerConfig):
+    """Hydra config of :class:`~torchrl_em.trainers.TRPOTrainer` (the GAE baseline).
+
+    On-policy: keep ``capacity`` = ``mu`` (the default ``None`` means so).
+    """
+
+    delta: float = 1e-2
+    gamma: float = 0.99
+    gae_lambda: float = 0.97
+    value_lr: float = 1e-3
+    value_epochs: int = 5
+    value_minibatches: int = 16
+    value_hidden: list[int] = field(default_factory=lambda: [32, 32])
+    cg_iterations: int = 10
+    cg_damping: float = 1e-3
+    backtrack_factor: float = 0.8
+    max_backtracks: int = 15
+    hessian_subsample: int = 1
+    _target_: str = "torchrl_em.trainers.configs._make_trpo_trainer"
+
+
+def _policy_and_collector(kwargs: dict):
+    """Pop ``env``, ``collector``, ``hidden``; return (actor, collector running it)."""
+    make_env, collector, hidden = kwargs.pop("env"), kwargs.pop("collector"), kwargs.pop("hidden")
+    probe = make_env()
+    actor = make_categorical_actor(probe, tuple(hidden))
+    probe.close()
+    if isinstance(collector, BaseCollector):
+        collector.shutdown()
+        raise ValueError(
+            "the collector config must be partial (collector._partial_=true): the trainer "
+            "builds the policy and the collector must run that very module"
+        )
+    return actor, collector(policy=actor)
+
+
+def _make_lem_trainer(**kwargs) -> LEMTrainer:
+    actor, collector = _policy_and_collector(kwargs)
+    loss = LEMLoss(
+        actor, gamma=kwargs.pop("gamma"), return_transform=kwargs.pop("return_transform")
+    )
+    optimizer = kwargs.pop("optimizer")
+    if optimizer is not None and not isinstance(optimizer, torch.optim.Optimizer):
+        optimizer = optimizer(loss.parameters())  # a partial optimizer config
+    return LEMTrainer(collector=collector, loss_module=loss, optimizer=optimizer, **kwargs)
+
+
+def _make_cbem_trainer(**kwargs) -> CBEMTrainer:
+    actor, collector = _policy_and_collector(kwargs)
+    return CBEMTrainer(collector=collector, actor_network=actor, **kwargs)
+
+
+def _make_trpo_trainer(**kwargs) -> TRPOTrainer:
+    actor, collector = _policy_and_collector(kwargs)
+    kwargs["value_hidden"] = tuple(kwargs["value_hidden"])
+    return TRPOTrainer(collector=collector, actor_network=actor, **kwargs)
+
+
+def register_configs() -> None:
+    """Store our nodes in Hydra's ``ConfigStore``: ``env`` (cartpole, lunarlander,
+    bipedalwalker) and ``trainer`` (lem, cbem, trpo), beside TorchRL's groups."""
+    from hydra.core.config_store import ConfigStore
+
+    store = ConfigStore.instance()
+    for name in ENVS:
+        store.store(group="env", name=name, node=EMEnvConfig(name=name))
+    store.store(group="trainer", name="lem", node=LEMTrainerConfig)
+    store.store(group="trainer", name="cbem", node=CBEMTrainerConfig)
+    store.store(group="trainer", name="trpo", node=TRPOTrainerConfig)
+
+
+assert torchrl_configs is not None  # imported for its side effect: TorchRL's groups exist
+register_configs()
