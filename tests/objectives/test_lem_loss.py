@@ -46,8 +46,8 @@ def test_gradient_at_theta_is_eq26_direction(lmbda):
     direction = _eq26_direction(actor, td, lmbda)
     cosine = torch.nn.functional.cosine_similarity(negative_grad, direction, dim=0)
     assert cosine > 0.9999
-    # and the scale is exactly (2 / mu) of eq. 26's sum
-    torch.testing.assert_close(negative_grad, direction * 2 / td.shape[0], rtol=1e-4, atol=1e-7)
+    # and the scale is exactly eq. 26's sum (the loss is eq. 24 halved)
+    torch.testing.assert_close(negative_grad, direction, rtol=1e-4, atol=1e-6)
 
 
 def test_loss_matches_eq24_explicitly():
@@ -65,7 +65,7 @@ def test_loss_matches_eq24_explicitly():
         2.0
     )  # eq. 23-24 as written
     psi = (d - c).mean()
-    torch.testing.assert_close(out["loss_lem"], ((d - c - psi) ** 2).mean())
+    torch.testing.assert_close(out["loss_lem"], 0.5 * ((d - c - psi) ** 2).sum())
     torch.testing.assert_close(out["psi"], psi.detach())
     assert out.batch_size == torch.Size([])
     assert not out["psi"].requires_grad

@@ -125,3 +125,161 @@ def test_bad_settings_raise(kwargs, message):
     loss = LEMLoss(make_actor())
     with pytest.raises(ValueError, match=message):
         LEM(loss, torch.optim.Adam(loss.parameters()), **kwargs)
+
+
+def _independent_kl(before, after, td) -> float:
+    """D1 recomputed in float64 on copies of the policies before and after an update."""
+    mask = td["collector", "mask"]
+    td64 = td.clone()
+    td64["observation"] = td["observation"].double()
+    with torch.no_grad():
+        p = policy_distribution(copy.deepcopy(before).double(), td64)
+        q = policy_distribution(copy.deepcopy(after).double(), td64)
+    return mean_state_kl(type(p)(logits=p.logits), q, mask).item()
+
+
+@pytest.mark.parametrize("optimizer_name", ["adam", "sgd"])
+@pytest.mark.parametrize("on_failure", ["backtrack", "reject"])
+def test_every_applied_update_obeys_delta(optimizer_name, on_failure):
+    """Property: over random small policies and batches, with lrs from timid to reckless,
+    every update the optimizer applies has an independently measured D1 <= delta; the
+    property must be exercised (enough applied updates, and failed searches too)."""
+    applied = overshoots = 0
+    for case in range(24):
+        torch.manual_seed(case)
+        actor = make_actor(hidden=int(torch.randint(4, 17, ()).item()))
+        td = make_trajectories(mu=8, T=10, seed=100 + case, reward_scale=float(1 + case % 5))
+        delta = [1e-4, 1e-3, 1e-2][case % 3]
+        lr = [1e-3, 3e-2, 1.0, 30.0][case % 4]
+        loss = LEMLoss(actor)
+        cls = torch.optim.Adam if optimizer_name == "adam" else torch.optim.SGD
+        lem = LEM(loss, cls(loss.parameters(), lr=lr), delta=delta, on_failure=on_failure)
+        for _ in range(3):  # a warmed-up optimizer state after the first update
+            before = copy.deepcopy(actor)
+            out = lem.step(td)
+            kl = _independent_kl(before, actor, td)
+            if out["applied"]:
+                applied += 1
+                assert out["accepted"], "an applied step must be an accepted one"
+                assert kl <= delta * (1 + 1e-4), (case, kl, delta)
+                assert out["kl"].item() == pytest.approx(kl, rel=1e-3, abs=1e-9)
+            else:
+                assert kl < 1e-30, "an update that was not applied left the policy unchanged"
+            # the bound had work to do: a lambda try or the whole search overshot delta
+            overshoots += int(out["tries"].item() > 1 or out["backtracks"].item() > 0)
+            overshoots += int(out["kl_search"].item() > delta)
+    assert applied >= 30, applied
+    assert overshoots >= 10, overshoots
+
+
+def test_backtracking_keeps_a_fraction_of_the_last_try_under_adam():
+    """Adam at a large lr: no lambda meets delta; the kept step is a fraction of the last
+    try's, within delta, and the search stopped once lambda no longer shrank the KL."""
+    actor, td = _setup()
+    loss = LEMLoss(actor)
+    lem = LEM(loss, torch.optim.Adam(loss.parameters(), lr=0.3), delta=1e-4)
+    out = lem.step(td)
+    assert out["kl_search"].item() > 1e-4
+    assert out["tries"].item() < lem.max_tries  # stop_when_flat
+    assert out["accepted"] and out["applied"] and out["backtracks"].item() >= 1
+    assert 0 < out["step_fraction"].item() < 1
+    assert 0 < out["kl"].item() <= 1e-4
+
+
+def test_shared_gradient_equals_one_loss_pass_per_try():
+    """The one-forward path (eq. 26 linear in the modified rewards) gives the same update
+    as running the loss forward/backward for every lambda try."""
+    for name, lr in (("sgd", 5.0), ("adam", 0.05)):
+        results = []
+        for shared in (True, False):
+            actor, td = _setup()
+            actor.double()  # float64: Adam turns float32 rounding of tiny gradients into steps
+            td["observation"] = td["observation"].double()
+            td["next", "reward"] = td["next", "reward"].double()
+            loss = LEMLoss(actor)
+            cls = torch.optim.Adam if name == "adam" else torch.optim.SGD
+            lem = LEM(loss, cls(loss.parameters(), lr=lr), delta=1e-3, shared_gradient=shared)
+            outs = [lem.step(td) for _ in range(3)]
+            results.append((outs, [p.detach().clone() for p in actor.parameters()]))
+        (outs_a, params_a), (outs_b, params_b) = results
+        assert sum(o["tries"].item() for o in outs_a) >= 4  # several lambdas were tried
+        for a, b in zip(outs_a, outs_b, strict=True):
+            assert a["tries"].item() == b["tries"].item()
+            assert a["lambda"].item() == b["lambda"].item()
+            assert a["kl"].item() == pytest.approx(b["kl"].item(), rel=1e-4, abs=1e-10)
+        for p, q in zip(params_a, params_b, strict=True):
+            torch.testing.assert_close(p, q, rtol=1e-5, atol=1e-6)
+
+
+def test_sgd_step_is_eq26_with_alpha_equal_to_lr():
+    """theta' = theta + alpha sum_i grad log Pr(xi_i) R_hat(xi_i, lambda) (eq. 26)."""
+    actor, td = _setup()
+    alpha, lmbda = 0.01, 10.0
+    theta = torch.cat([p.detach().reshape(-1).clone() for p in actor.parameters()])
+    mask = td["collector", "mask"]
+    from torchrl_em.functional import trajectory_log_prob
+    from torchrl_em.functional.returns import discounted_returns
+
+    r_hat = LEMLoss.modified_rewards(discounted_returns(td["next", "reward"], mask, 0.99), lmbda)
+    direction = torch.zeros_like(theta)
+    for i in range(td.shape[0]):
+        actor.zero_grad()
+        trajectory_log_prob(
+            policy_distribution(actor, td[i : i + 1]), td["action"][i : i + 1], mask[i : i + 1]
+        ).sum().backward()
+        direction += torch.cat([p.grad.reshape(-1) for p in actor.parameters()]) * r_hat[i]
+    loss = LEMLoss(actor)
+    out = LEM(
+        loss, torch.optim.SGD(loss.parameters(), lr=alpha), delta=10.0, lambda_init=lmbda
+    ).step(td)
+    assert out["accepted"] and out["tries"].item() == 1
+    theta_new = torch.cat([p.detach().reshape(-1) for p in actor.parameters()])
+    assert direction.norm() > 0
+    torch.testing.assert_close(theta_new, theta + alpha * direction, rtol=1e-5, atol=1e-7)
+
+
+def test_equal_returns_batch_is_skipped_and_touches_nothing():
+    actor, td = _setup()
+    td["next", "reward"] = torch.zeros_like(td["next", "reward"])  # every return is 0
+    loss = LEMLoss(actor)
+    optimizer = torch.optim.Adam(loss.parameters(), lr=0.1)
+    lem = LEM(loss, optimizer, delta=1e-2)
+    lem.step(make_trajectories(mu=10, T=12, seed=5, reward_scale=5.0))  # Adam has momentum now
+    theta = [p.detach().clone() for p in actor.parameters()]
+    state = copy.deepcopy(optimizer.state_dict())
+    out = lem.step(td)
+    assert out["skipped"] and not out["applied"] and not out["accepted"]
+    assert out["tries"].item() == 0 and out["kl"].item() == 0.0
+    for p, q in zip(actor.parameters(), theta, strict=True):
+        assert torch.equal(p, q)  # bit-identical, although Adam's momentum is non-zero
+    after = optimizer.state_dict()["state"]
+    for k, v in state["state"].items():
+        assert torch.equal(after[k]["exp_avg"], v["exp_avg"])
+        assert int(after[k]["step"]) == int(v["step"])
+    from torchrl_em.training.metrics import update_status
+
+    assert update_status({k: v.item() for k, v in out.items()}) == "skipped_degenerate"
+
+
+def test_lambda_scale_returns_is_relative_to_the_spread():
+    loss = LEMLoss(make_actor())
+    lem = LEM(loss, torch.optim.Adam(loss.parameters()), lambda_init=0.5, lambda_scale="returns")
+    lambdas = lem.lambdas(torch.tensor([10.0, 30.0, 50.0]))
+    assert lambdas[0] == pytest.approx(20.0) and lambdas[1] == pytest.approx(200.0)
+    assert len(lambdas) == lem.max_tries
+
+
+@pytest.mark.parametrize(
+    "kwargs, message",
+    [
+        (dict(lambda_scale="relative"), "lambda_scale"),
+        (dict(flat_ratio=1.0), "flat_ratio"),
+        (dict(backtrack_factor=1.0), "backtrack_factor"),
+        (dict(max_backtracks=0), "max_backtracks"),
+        (dict(lambda_init=float("inf")), "lambda_init"),
+    ],
+)
+def test_bad_bound_settings_raise(kwargs, message):
+    loss = LEMLoss(make_actor())
+    with pytest.raises(ValueError, match=message):
+        LEM(loss, torch.optim.Adam(loss.parameters()), **kwargs)

@@ -75,11 +75,16 @@ def mean_state_kl(
     ``reference`` is the policy at the start of the update; padding is masked out.
     For categorical policies the KL is computed from log-softmaxed logits, which stays
     finite (and twice differentiable) where a probability underflows to 0 in float32;
-    ``torch.distributions.kl_divergence`` returns inf there.
+    ``torch.distributions.kl_divergence`` returns inf there. It is summed as
+    ``sum_a p_a (d_a + expm1(-d_a))`` with ``d = log p - log q``: equal to ``sum_a p_a d_a``
+    (since ``sum_a p_a e^-d_a = sum_a q_a = 1``) but with terms that are all ``>= 0`` and
+    ``O(d^2)``, so the small KLs of a trust region (1e-4) are not lost to cancellation in
+    float32 (``sum_a p_a d_a`` adds ``O(d)`` terms of both signs).
     """
     if isinstance(reference, D.Categorical) and isinstance(new, D.Categorical):
         log_p, log_q = reference.logits, new.logits  # normalised log-probs, [mu, T, A]
-        kl = (log_p.exp() * (log_p - log_q)).sum(-1)  # [mu, T]
+        d = log_p - log_q
+        kl = (log_p.exp() * (d + torch.expm1(-d))).sum(-1)  # [mu, T]
     else:
         kl = D.kl_divergence(reference, new)  # [mu, T]
     n_valid = mask.sum()

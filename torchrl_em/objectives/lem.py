@@ -52,6 +52,17 @@ def lem_target(returns: torch.Tensor, lmbda: float) -> torch.Tensor:
     return lambertw(x.clamp_min(-1.0 / math.e)) - 1.0
 
 
+def _require(tensordict: TensorDictBase, key: NestedKey, name: str) -> torch.Tensor:
+    """``tensordict[key]``, or a ``ValueError`` naming the missing key and ``set_keys``."""
+    value = tensordict.get(key, None)
+    if value is None:
+        raise ValueError(
+            f"LEMLoss: the input has no {name} entry {key!r}; add it, or point the loss at "
+            f"another key with loss.set_keys({name}=...)"
+        )
+    return value
+
+
 class LEMLoss(LossModule):
     """Lagrangian EM trajectory loss (paper eq. 24 with the normalisation of eq. 25).
 
@@ -59,12 +70,14 @@ class LEMLoss(LossModule):
     target ``c_i = W(e R_i / lambda) - 1``::
 
         Psi  = mean_i (d_i - c_i)                      # eq. 25
-        loss = mean_i (d_i - c_i - Psi)^2              # eq. 24 (mean instead of sum)
+        loss = 1/2 sum_i (d_i - c_i - Psi)^2           # eq. 24, halved
 
-    At ``theta' = theta`` its negative gradient is ``(2 / mu) sum_i grad log Pr(xi_i)
-    (W_i - mean_j W_j)``, the update direction of eq. 26. A small ``lambda`` compresses
-    returns logarithmically; a large one makes ``W(x) ~ x``: REINFORCE with a mean
-    baseline scaled by ``e / lambda``.
+    At ``theta' = theta`` its negative gradient is exactly eq. 26's
+    ``sum_i grad log Pr(xi_i) R_hat(xi_i, lambda)`` with the modified reward
+    ``R_hat = c_i - mean_j c_j = W_i - mean_j W_j`` (:meth:`modified_rewards`), so one
+    ``torch.optim.SGD(lr=alpha)`` step is eq. 26 with its ``alpha`` literally (the 1/2 is
+    what makes the scale exact). A small ``lambda`` compresses returns logarithmically; a
+    large one makes ``W(x) ~ x``: REINFORCE with a mean baseline scaled by ``e / lambda``.
 
     ``log Pr_theta`` are the *reference* log-probs at the start of the update, read from
     ``reference_log_prob`` (per step, ``[mu, T]``); when absent the current policy's
@@ -199,9 +212,13 @@ class LEMLoss(LossModule):
         returns = tensordict.get(keys.trajectory_return, None)
         if returns is not None:
             returns = returns.reshape(*tensordict.shape[:2], -1)[:, 0, 0]
+            if not returns.is_floating_point():  # integer returns: the policy's float dtype
+                returns = returns.to(self._float_dtype())
         else:
-            mask = tensordict.get(keys.mask)
-            reward = tensordict.get(keys.reward)
+            mask = _require(tensordict, keys.mask, "mask")
+            reward = _require(tensordict, keys.reward, "reward")
+            if not reward.is_floating_point():  # integer rewards: gamma must not truncate
+                reward = reward.to(self._float_dtype())
             if reward.dim() == mask.dim() + 1:
                 reward = reward.squeeze(-1)
             if self.return_fn is not None:
@@ -209,6 +226,31 @@ class LEMLoss(LossModule):
             else:
                 returns = discounted_returns(reward, mask, self.gamma)
         return returns.detach()
+
+    def _float_dtype(self) -> torch.dtype:
+        """The policy's floating dtype (torch's default when it has no float parameter)."""
+        for value in self.actor_network_params.values(True, True):
+            if value.is_floating_point():
+                return value.dtype
+        return torch.get_default_dtype()
+
+    def transformed_returns(self, tensordict: TensorDictBase) -> torch.Tensor:
+        """:meth:`trajectory_returns` after ``return_transform`` ``[mu]``; raises on
+        non-finite returns (never a NaN target)."""
+        returns = self.trajectory_returns(tensordict)
+        if not torch.isfinite(returns).all():
+            raise ValueError("LEM: the batch holds non-finite (NaN or inf) trajectory returns")
+        if self.return_transform is not None:
+            returns = self.return_transform(returns)
+        return returns
+
+    @staticmethod
+    def modified_rewards(returns: torch.Tensor, lmbda: float) -> torch.Tensor:
+        """Eq. 26's ``R_hat(xi_i, lambda) = c_i - mean_j c_j = W(e R_i / lambda) - mean_j
+        W(e R_j / lambda)`` ``[mu]``: the weights of the trajectory scores in the LEM step
+        (``Psi`` of eq. 25 at ``theta' = theta`` is ``-mean_j c_j``)."""
+        target = lem_target(returns, lmbda)
+        return target - target.mean()
 
     def forward(self, tensordict: TensorDictBase, *, lmbda: float | None = None) -> TensorDict:
         """Eq. 24-25 on a ``[mu, T]`` batch; ``lmbda`` overrides :attr:`lmbda` for this call."""
@@ -221,7 +263,7 @@ class LEMLoss(LossModule):
         with self.actor_network_params.to_module(self.actor_network):
             dist = policy_distribution(self.actor_network, tensordict, logits_key=keys.logits)
         check_categorical(dist)
-        action = tensordict.get(keys.action)
+        action = _require(tensordict, keys.action, "action")
         log_prob_new = trajectory_log_prob(dist, action, mask)  # [mu]
         reference = tensordict.get(keys.reference_log_prob, None)
         if reference is None:
@@ -230,16 +272,12 @@ class LEMLoss(LossModule):
             reference = reference.reshape(mask.shape)
             log_prob_ref = torch.where(mask, reference, torch.zeros_like(reference)).sum(-1)
 
-        returns = self.trajectory_returns(tensordict)
-        if not torch.isfinite(returns).all():
-            raise ValueError("LEM: the batch holds non-finite (NaN or inf) trajectory returns")
-        if self.return_transform is not None:
-            returns = self.return_transform(returns)
+        returns = self.transformed_returns(tensordict)
         target = lem_target(returns, lmbda).to(log_prob_new.dtype)  # [mu]
 
         residual = log_prob_new - log_prob_ref.detach() - target  # d_i - c_i
         psi = residual.mean()  # eq. 25
-        loss = (residual - psi).pow(2).mean()  # eq. 24
+        loss = 0.5 * (residual - psi).pow(2).sum()  # eq. 24, halved (gradient = eq. 26)
         return TensorDict(
             {
                 "loss_lem": loss,

@@ -1,4 +1,5 @@
-"""LEM's update: first-order steps on the LEM loss inside a lambda search (Algorithm 2)."""
+"""LEM's update: first-order steps on the LEM loss inside a lambda search (Algorithm 2),
+with the KL bound of eq. 4 / 13 enforced whatever the optimizer."""
 
 from __future__ import annotations
 
@@ -14,10 +15,17 @@ from torchrl_em.functional.policy import (
     detached_distribution,
     mean_state_kl,
     policy_distribution,
+    trajectory_log_prob,
 )
 from torchrl_em.objectives.lem import LEMLoss
+from torchrl_em.optimizers.trust_region import backtracking_line_search, flat_concat
 
 REFERENCE_LOG_PROB = "reference_log_prob"
+
+#: What :meth:`LEM.step` does when no lambda of the search meets ``delta``.
+ON_FAILURE = ("backtrack", "reject", "keep_last")
+#: How ``lambda_init`` is read: as lambda itself, or relative to the spread of the returns.
+LAMBDA_SCALES = ("absolute", "returns")
 
 
 class LEM:
@@ -25,19 +33,44 @@ class LEM:
 
     One :meth:`step` on ``mu`` padded trajectories:
 
-    1. evaluate the reference policy ``pi_theta`` (detached log-probs and logits);
-    2. ``lambda = lambda_init``; take ``epochs`` optimizer steps on the LEM loss (eq. 24;
-       ``epochs=1`` with ``torch.optim.SGD`` is eq. 26 literally);
-    3. measure the mean state KL ``D1(theta, theta')`` (eq. 13); if it exceeds ``delta``,
+    1. a batch whose returns are all equal has eq. 26's direction 0: it is skipped
+       (``skipped=True``) and neither the parameters nor the optimizer state change
+       (Adam's momentum would otherwise still move them);
+    2. evaluate the reference policy ``pi_theta`` (detached log-probs and logits);
+    3. ``lambda = lambda_init`` (times the spread of the batch's returns with
+       ``lambda_scale="returns"``); take ``epochs`` optimizer steps on the LEM loss (eq. 24;
+       ``epochs=1`` with ``torch.optim.SGD(lr=alpha)`` is eq. 26 with that ``alpha``);
+    4. measure the mean state KL ``D1(theta, theta')`` (eq. 13); if it exceeds ``delta``,
        restore ``theta`` and the optimizer state, multiply lambda by ``lambda_factor`` and
        retry, at most ``max_tries`` times;
-    4. if no lambda satisfied ``delta``: ``on_failure="keep_last"`` keeps the last try (the
-       paper), ``"reject"`` restores ``theta``.
+    5. if no lambda met ``delta``: ``on_failure="backtrack"`` (default) shrinks the last
+       try's change ``theta' - theta`` with the trust-region engine's line search
+       (:func:`~torchrl_em.optimizers.trust_region.backtracking_line_search`) until the
+       measured ``D1 <= delta``, and restores ``theta`` if no fraction passes;
+       ``"reject"`` restores ``theta``; ``"keep_last"`` keeps the last try over ``delta``
+       (the paper, literally).
 
-    With plain SGD a larger lambda shrinks the step (the target ``W(eR/lambda) - 1``
-    flattens towards ``e R / lambda - 1``). With Adam, which normalises the gradient's
-    scale, lambda mostly changes how trajectories are weighted (log-compressed for small
-    lambda, linear for large), less the step length; the KL check still bounds the step.
+    **Why the search alone does not bound the step under Adam.** With plain SGD a larger
+    lambda shrinks the step: the target ``W(eR/lambda) - 1`` flattens towards
+    ``e R / lambda - 1``, so the gradient, and the SGD step, scale like ``1 / lambda``
+    (measured: KL 1.02 -> 0.06 -> 1.5e-5). Adam divides each coordinate by its running
+    gradient scale, so multiplying the gradient by ``1 / lambda`` barely changes the step:
+    from a fresh Adam state the first step is ``lr * sign(g)`` whatever lambda is, and from a
+    warmed-up state the KL of one try levels off once the new gradient is small next to the
+    stored second moment. The search then climbs to huge lambdas and the paper's "keep the
+    last try" applies a step lambda no longer controls. The bound is therefore enforced on
+    the step itself: after the search, the last try's change is backtracked until
+    ``D1 <= delta``; every applied update (``status`` accepted) meets the bound. With
+    ``stop_when_flat`` the search stops as soon as growing lambda no longer shrinks the KL
+    (Adam's regime), saving the remaining tries. Resetting Adam's moments per try does not
+    help: a fresh Adam step ignores lambda entirely.
+
+    **One pass for every lambda.** At ``theta' = theta`` the LEM gradient is linear in eq.
+    26's modified rewards: ``grad = -sum_i R_hat_i(lambda) grad log Pr(xi_i)``. With
+    ``epochs=1`` the per-trajectory log-probs are computed once with their graph kept and
+    each try's gradient is one backward pass with the weights ``-R_hat(lambda)``
+    (``shared_gradient=True``); only the KL of each try needs a forward. ``epochs > 1``
+    (later steps are at ``theta' != theta``) runs the loss per step.
 
     Args:
         loss_module: the :class:`~torchrl_em.objectives.LEMLoss`.
@@ -52,7 +85,20 @@ class LEM:
         lambda_init (float): first lambda (> 0), 1 in the paper.
         lambda_factor (float): growth factor of lambda between tries (> 1), 10 in the paper.
         max_tries (int): lambda tries per update (>= 1), 10 in the paper.
-        on_failure (str): ``"keep_last"`` or ``"reject"`` (see above).
+        on_failure (str): ``"backtrack"``, ``"reject"`` or ``"keep_last"`` (see above).
+        lambda_scale (str): ``"absolute"`` (the paper: lambda is ``lambda_init * factor^k``)
+            or ``"returns"``: lambda is that times the spread ``max R - min R`` of the
+            batch's (transformed) returns, so that ``e R / lambda`` spans the same range
+            whatever the reward scale and the search starts where it matters.
+        stop_when_flat (bool): with ``on_failure="backtrack"``, end the search early when a
+            try's KL is not below ``flat_ratio`` times the previous try's (default True;
+            the other modes always run the paper's whole search).
+        flat_ratio (float): see ``stop_when_flat`` (in (0, 1), default 0.9).
+        backtrack_factor (float), max_backtracks (int): the line search of ``"backtrack"``
+            (0.5 and 20: KL shrinks like the square of the fraction, so this handles
+            overshoots up to ~1e11 x delta).
+        shared_gradient (bool): one forward for every lambda's first step (see above);
+            False runs the loss per try (the reference path; same numbers).
     """
 
     def __init__(
@@ -65,20 +111,34 @@ class LEM:
         lambda_init: float = 1.0,
         lambda_factor: float = 10.0,
         max_tries: int = 10,
-        on_failure: Literal["keep_last", "reject"] = "keep_last",
+        on_failure: Literal["backtrack", "reject", "keep_last"] = "backtrack",
+        lambda_scale: Literal["absolute", "returns"] = "absolute",
+        stop_when_flat: bool = True,
+        flat_ratio: float = 0.9,
+        backtrack_factor: float = 0.5,
+        max_backtracks: int = 20,
+        shared_gradient: bool = True,
     ) -> None:
         if not (delta > 0 and math.isfinite(delta)):
             raise ValueError(f"delta must be positive and finite, got {delta}")
         if epochs < 1:
             raise ValueError(f"epochs must be >= 1, got {epochs}")
-        if not lambda_init > 0:
-            raise ValueError(f"lambda_init must be positive, got {lambda_init}")
-        if not lambda_factor > 1:
-            raise ValueError(f"lambda_factor must be > 1, got {lambda_factor}")
+        if not (lambda_init > 0 and math.isfinite(lambda_init)):
+            raise ValueError(f"lambda_init must be positive and finite, got {lambda_init}")
+        if not (lambda_factor > 1 and math.isfinite(lambda_factor)):
+            raise ValueError(f"lambda_factor must be > 1 and finite, got {lambda_factor}")
         if max_tries < 1:
             raise ValueError(f"max_tries must be >= 1, got {max_tries}")
-        if on_failure not in ("keep_last", "reject"):
-            raise ValueError(f"on_failure must be 'keep_last' or 'reject', got {on_failure!r}")
+        if on_failure not in ON_FAILURE:
+            raise ValueError(f"on_failure must be one of {ON_FAILURE}, got {on_failure!r}")
+        if lambda_scale not in LAMBDA_SCALES:
+            raise ValueError(f"lambda_scale must be one of {LAMBDA_SCALES}, got {lambda_scale!r}")
+        if not 0 < flat_ratio < 1:
+            raise ValueError(f"flat_ratio must lie in (0, 1), got {flat_ratio}")
+        if not 0 < backtrack_factor < 1:
+            raise ValueError(f"backtrack_factor must lie in (0, 1), got {backtrack_factor}")
+        if max_backtracks < 1:
+            raise ValueError(f"max_backtracks must be >= 1, got {max_backtracks}")
         self.loss_module = loss_module
         self.optimizer = optimizer
         self.delta = delta
@@ -87,6 +147,12 @@ class LEM:
         self.lambda_factor = lambda_factor
         self.max_tries = max_tries
         self.on_failure = on_failure
+        self.lambda_scale = lambda_scale
+        self.stop_when_flat = stop_when_flat
+        self.flat_ratio = flat_ratio
+        self.backtrack_factor = backtrack_factor
+        self.max_backtracks = max_backtracks
+        self.shared_gradient = shared_gradient
         self._params = [p for group in optimizer.param_groups for p in group["params"]]
 
     def state_dict(self) -> dict:
@@ -103,22 +169,55 @@ class LEM:
                 loss.actor_network, trajectories, logits_key=loss.tensor_keys.logits
             )
 
-    def _state_kl(self, reference, trajectories: TensorDictBase, mask) -> float:
+    def _state_kl(self, reference, trajectories: TensorDictBase, mask) -> torch.Tensor:
         with torch.no_grad():
-            return mean_state_kl(reference, self._policy(trajectories), mask).item()
+            return mean_state_kl(reference, self._policy(trajectories), mask)
+
+    def _reference_log_prob_graph(self, trajectories, mask):
+        """``(log Pr_theta(xi_i) [mu], leaves)``: the log-probs as a function of detached
+        copies of ``theta`` (in the order of the optimizer's parameters), whose graph stays
+        valid while the optimizer changes the real parameters in place between tries."""
+        loss = self.loss_module
+        by_id = {id(t): k for k, t in loss.actor_network_params.items(True, True)}
+        keys = [by_id[id(p)] for p in self._params]
+        leaves = [p.detach().clone().requires_grad_(True) for p in self._params]
+        copies = TensorDict(dict(zip(keys, leaves, strict=True)), batch_size=[])
+        with torch.enable_grad(), copies.to_module(loss.actor_network):
+            dist = policy_distribution(
+                loss.actor_network, trajectories, logits_key=loss.tensor_keys.logits
+            )
+            log_prob = trajectory_log_prob(dist, trajectories.get(loss.tensor_keys.action), mask)
+        return log_prob, leaves
+
+    def lambdas(self, returns: torch.Tensor) -> list[float]:
+        """The lambda of each try: ``lambda_init * lambda_factor^k`` (times the spread of
+        ``returns`` with ``lambda_scale="returns"``)."""
+        base = self.lambda_init
+        if self.lambda_scale == "returns":
+            base *= float(returns.max() - returns.min())
+        return [base * self.lambda_factor**k for k in range(self.max_tries)]
 
     def step(self, trajectories: TensorDictBase) -> TensorDict:
         """One update of Algorithm 2 on ``[mu, T]`` trajectories; returns diagnostics.
 
-        Diagnostics: ``kl`` (D1 of the kept parameters, 0 if rejected), ``lambda`` (of
-        the last try), ``tries``, ``accepted`` (a try satisfied ``delta``), ``applied``
-        (parameters changed), ``diverged`` (a try gave non-finite parameters or KL; it
-        was rolled back), ``loss``.
+        Diagnostics: ``kl`` (D1 of the kept parameters, 0 if unchanged), ``lambda`` (of
+        the last try), ``tries``, ``accepted`` (the applied update meets ``delta``),
+        ``applied`` (parameters changed), ``skipped`` (equal returns: nothing done),
+        ``diverged`` (a try gave non-finite parameters or KL; rolled back), ``backtracks``
+        and ``step_fraction`` (of the last try's change kept; 1 without backtracking),
+        ``kl_search`` (D1 of the last lambda try), ``loss`` (before the last try's step).
         """
         keys = self.loss_module.tensor_keys
         mask = validate_trajectories(
             trajectories, mask_key=keys.mask, reward_key=keys.reward, who="LEM"
         )
+        returns = self.loss_module.transformed_returns(trajectories)  # [mu]
+        spread = (returns.max() - returns.min()).abs()
+        if not spread > 1e-6 * returns.abs().max().clamp_min(1.0):
+            # R_hat = W_i - mean W is 0 for every lambda: no direction (eq. 26).
+            return _diagnostics(skipped=True)
+        lambdas = self.lambdas(returns)
+
         with torch.no_grad():
             reference = detached_distribution(self._policy(trajectories))
             trajectories = trajectories.copy()
@@ -135,41 +234,123 @@ class LEM:
                     p.copy_(saved)
             self.optimizer.load_state_dict(copy.deepcopy(saved_state))
 
-        lmbda, kl, loss_value = self.lambda_init, math.nan, math.nan
-        accepted = diverged = False
-        for tries in range(1, self.max_tries + 1):
-            lmbda = self.lambda_init * self.lambda_factor ** (tries - 1)
-            for _ in range(self.epochs):
-                self.optimizer.zero_grad(set_to_none=True)
-                loss = self.loss_module(trajectories, lmbda=lmbda)["loss_lem"]
-                loss.backward()
-                self.optimizer.step()
-                loss_value = loss.item()
-            kl = self._state_kl(reference, trajectories, mask)
+        log_prob = None  # [mu], graph kept: every lambda's first step from one forward
+        if self.shared_gradient:
+            log_prob = self._reference_log_prob_graph(trajectories, mask)
+
+        kl, kl_previous, loss_value = math.nan, math.inf, math.nan
+        lmbda, accepted, diverged, tries = lambdas[0], False, False, 0
+        for tries, lmbda in enumerate(lambdas, start=1):
+            if tries > 1:
+                restore()
+            loss_value = self._take_steps(trajectories, returns, lmbda, log_prob)
+            kl = self._state_kl(reference, trajectories, mask).item()
             diverged = not (
                 math.isfinite(kl) and all(torch.isfinite(p).all() for p in self._params)
             )
             if diverged:
-                restore()  # a diverging update is never applied, whatever on_failure says
                 break
             if kl <= self.delta:
                 accepted = True
                 break
-            if tries < self.max_tries or self.on_failure == "reject":
-                restore()
-        applied = accepted or (self.on_failure == "keep_last" and not diverged)
+            flat = kl > self.flat_ratio * kl_previous
+            if flat and self.stop_when_flat and self.on_failure == "backtrack":
+                break  # growing lambda no longer shrinks the step (Adam): stop searching
+            kl_previous = kl
+        del log_prob
+
+        kl_search, fraction, backtracks = kl, 1.0, 0
+        if diverged:
+            restore()  # a diverging update is never applied, whatever on_failure says
+        elif not accepted and self.on_failure == "reject":
+            restore()
+        elif not accepted and self.on_failure == "backtrack":
+            change = flat_concat(
+                [p.detach() - s for p, s in zip(self._params, saved_params, strict=True)]
+            )
+            tried_state = copy.deepcopy(self.optimizer.state_dict())
+            restore()
+            search = backtracking_line_search(
+                self._params,
+                change,
+                lambda: self._state_kl(reference, trajectories, mask),
+                delta=self.delta,
+                backtrack_factor=self.backtrack_factor,
+                max_backtracks=self.max_backtracks,
+            )
+            accepted = bool(search["accepted"])
+            backtracks = int(search["backtracks"])
+            if accepted:  # keep the moments of the try whose change is (partly) applied
+                self.optimizer.load_state_dict(tried_state)
+                kl, fraction = float(search["kl"]), float(search["step_fraction"])
+        applied = not diverged and (accepted or self.on_failure == "keep_last")
         if not applied:
-            kl = 0.0
+            kl, fraction = 0.0, 0.0
         self.optimizer.zero_grad(set_to_none=True)
-        return TensorDict(
-            {
-                "kl": torch.tensor(kl),
-                "lambda": torch.tensor(lmbda),
-                "tries": torch.tensor(tries),
-                "accepted": torch.tensor(accepted),
-                "applied": torch.tensor(applied),
-                "diverged": torch.tensor(diverged),
-                "loss": torch.tensor(loss_value),
-            },
-            batch_size=[],
+        return _diagnostics(
+            kl=kl,
+            lmbda=lmbda,
+            tries=tries,
+            accepted=accepted,
+            applied=applied,
+            diverged=diverged,
+            backtracks=backtracks,
+            step_fraction=fraction,
+            kl_search=kl_search,
+            loss=loss_value,
         )
+
+    def _take_steps(self, trajectories, returns, lmbda: float, log_prob) -> float:
+        """``epochs`` optimizer steps on the LEM loss at ``lmbda``; returns the first loss."""
+        first_loss = math.nan
+        for epoch in range(self.epochs):
+            self.optimizer.zero_grad(set_to_none=True)
+            if epoch == 0 and log_prob is not None:
+                # eq. 26 at theta' = theta: grad of the loss = -sum_i R_hat_i grad log Pr_i
+                log_prob_sum, leaves = log_prob
+                weights = LEMLoss.modified_rewards(returns, lmbda).to(log_prob_sum.dtype)
+                grads = torch.autograd.grad(
+                    log_prob_sum, leaves, grad_outputs=-weights, retain_graph=True
+                )
+                for p, g in zip(self._params, grads, strict=True):
+                    p.grad = g
+                loss = 0.5 * weights.pow(2).sum()  # eq. 24 halved, at theta' = theta
+            else:
+                loss = self.loss_module(trajectories, lmbda=lmbda)["loss_lem"]
+                loss.backward()
+            self.optimizer.step()
+            if epoch == 0:
+                first_loss = loss.item()
+        return first_loss
+
+
+def _diagnostics(
+    *,
+    kl: float = 0.0,
+    lmbda: float = math.nan,
+    tries: int = 0,
+    accepted: bool = False,
+    applied: bool = False,
+    diverged: bool = False,
+    skipped: bool = False,
+    backtracks: int = 0,
+    step_fraction: float = 0.0,
+    kl_search: float = math.nan,
+    loss: float = math.nan,
+) -> TensorDict:
+    return TensorDict(
+        {
+            "kl": torch.tensor(kl),
+            "lambda": torch.tensor(lmbda),
+            "tries": torch.tensor(tries),
+            "accepted": torch.tensor(accepted),
+            "applied": torch.tensor(applied),
+            "diverged": torch.tensor(diverged),
+            "skipped": torch.tensor(skipped),
+            "backtracks": torch.tensor(backtracks),
+            "step_fraction": torch.tensor(step_fraction),
+            "kl_search": torch.tensor(kl_search),
+            "loss": torch.tensor(loss),
+        },
+        batch_size=[],
+    )

@@ -36,6 +36,7 @@ def build_lem(config: TrainConfig, actor, env: EnvBase) -> LEM:
         lambda_factor=settings.lambda_factor,
         max_tries=settings.max_tries,
         on_failure=settings.on_failure,
+        lambda_scale=settings.lambda_scale,
     )
 
 
@@ -46,6 +47,7 @@ def build_cbem(config: TrainConfig, actor, env: EnvBase) -> CBEM:
         delta=settings.delta,
         gamma=config.gamma,
         kernel=settings.kernel,
+        hyperparameters=settings.hyperparameters,
         fisher_damping=settings.fisher_damping,
         noise=settings.noise,
         cg_iterations=settings.cg_iterations,
