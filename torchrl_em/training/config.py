@@ -19,7 +19,12 @@ class LEMConfig:
             literally: one plain gradient step; learns very slowly, see ALGORITHMS.md).
         epochs: optimizer steps on the LEM loss per lambda try (1 to ~20).
         lambda_init, lambda_factor, max_tries: the lambda search (1, x10, 10 tries).
-        on_failure: ``"keep_last"`` (the paper) or ``"reject"`` when no lambda fits delta.
+        on_failure: when no lambda fits delta: ``"backtrack"`` (default: shrink the last
+            try's change until the KL meets delta, so every applied step obeys the bound
+            under any optimizer), ``"reject"``, or ``"keep_last"`` (the paper literally;
+            with Adam it applies steps over delta, see :class:`torchrl_em.optimizers.LEM`).
+        lambda_scale: ``"absolute"`` (the paper's lambda = 1, 10, 100, ...) or
+            ``"returns"`` (lambda relative to the spread of the batch's returns).
         return_transform: ``None``, ``"shift"`` or ``"minmax"`` (needed where returns
             can be negative, e.g. LunarLander).
     """
@@ -31,7 +36,8 @@ class LEMConfig:
     lambda_init: float = 1.0
     lambda_factor: float = 10.0
     max_tries: int = 10
-    on_failure: str = "keep_last"
+    on_failure: str = "backtrack"
+    lambda_scale: str = "absolute"
     return_transform: str | None = None
 
 
@@ -42,7 +48,13 @@ class CBEMConfig:
     Attributes:
         delta: trust-region size on the mean state KL (eq. 15). Table I: 1e-4. The main
             knob: 1e-4 to 1e-2; larger steps learn faster until they overshoot.
-        kernel: ``"fisher"`` (eq. 9-12) or ``"identity"`` (``C = I``, the ablation).
+        kernel: ``"fisher"`` (eq. 9-12), ``"identity"`` (``C = I``, the ablation) or
+            ``"fisher+initial_state"`` (extension, off in every preset: plus an RBF
+            kernel over the first observation, a fitted control variate).
+        hyperparameters: ``"fixed"`` (``fisher_damping`` and ``noise`` below, the
+            paper) or ``"fitted"`` (kernel scale, noise and damping per update by the
+            GP's marginal likelihood). ``"fixed"`` stays the default: the fitted one did
+            not measure better (benchmarks/README.md, gradient quality and ablation).
         fisher_damping: ``eps`` of the damped sampled Fisher ``U U^T / mu + eps I``,
             relative to ``trace(M) / (mu P)`` (scale-free; 1e-3 to 1e2, default 1).
         noise: ``sigma`` of eq. 12, relative to ``mu`` (scale-free; 1e-2 to 1e2,
@@ -58,6 +70,7 @@ class CBEMConfig:
 
     delta: float = 1e-4
     kernel: str = "fisher"
+    hyperparameters: str = "fixed"
     fisher_damping: float = 1.0
     noise: float = 1.0
     cg_iterations: int = 10
@@ -261,6 +274,10 @@ class TrainConfig:
     def validate(self) -> None:
         """Raise ``ValueError`` naming the first bad setting."""
         checks = [
+            (
+                0 <= self.seed < 2**32,
+                f"seed must lie in [0, 2**32) (numpy and gymnasium seeds), got {self.seed}",
+            ),
             (self.iterations >= 1, f"iterations must be >= 1, got {self.iterations}"),
             (self.batch_steps >= 1, f"batch_steps (b) must be >= 1, got {self.batch_steps}"),
             (self.mu >= 2, f"mu must be >= 2 (the update uses batch means), got {self.mu}"),
@@ -268,7 +285,7 @@ class TrainConfig:
             (0 < self.gamma <= 1, f"gamma must lie in (0, 1], got {self.gamma}"),
             (self.num_envs >= 1, f"num_envs must be >= 1, got {self.num_envs}"),
             (
-                self.batch_steps % self.num_envs == 0,
+                self.num_envs >= 1 and self.batch_steps % self.num_envs == 0,
                 f"num_envs ({self.num_envs}) must divide batch_steps ({self.batch_steps})",
             ),
             (all(h >= 1 for h in self.hidden), f"hidden sizes must be >= 1, got {self.hidden}"),
