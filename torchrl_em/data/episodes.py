@@ -88,13 +88,14 @@ class EpisodeAssembler:
         row_start.append(offset)
         flat = torch.cat(pieces, 0) if len(pieces) > 1 else pieces[0]  # [S]
         done = flat.get(DONE_KEY).reshape(-1)  # [S]
+        device = done.device  # index tensors live beside the data (CPU or CUDA)
 
         starts_row = torch.zeros_like(done)
-        starts_row[torch.tensor(row_start[:-1])] = True
+        starts_row[torch.tensor(row_start[:-1], device=device)] = True
         is_start = starts_row.clone()
         is_start[1:] |= done[:-1]
         start_idx = is_start.nonzero().squeeze(-1)  # [n_segments]
-        end_idx = torch.cat([start_idx[1:], torch.tensor([flat.shape[0]])])  # exclusive
+        end_idx = torch.cat([start_idx[1:], torch.tensor([flat.shape[0]], device=device)])  # exclusive
         complete = done[end_idx - 1]
         lengths = end_idx - start_idx
         too_long = lengths > self.max_steps
@@ -105,7 +106,7 @@ class EpisodeAssembler:
             )
 
         # What each environment leaves unfinished goes to the next batch.
-        row_end = torch.tensor(row_start[1:])
+        row_end = torch.tensor(row_start[1:], device=device)
         for env in range(n_envs):
             last = start_idx[(start_idx < row_end[env]).nonzero().max()]
             unfinished = not done[row_end[env] - 1]
@@ -116,14 +117,14 @@ class EpisodeAssembler:
         start_idx, lengths = start_idx[complete], lengths[complete]
         # Order by the batch step at which each episode ended (rows hold a carried-over
         # prefix of varying length before the batch's own L steps).
-        row_bounds = torch.tensor(row_start)
+        row_bounds = torch.tensor(row_start, device=device)
         row_of = torch.bucketize(start_idx, row_bounds[1:], right=True)
         batch_begin = row_bounds[1:] - length  # where each row's own steps begin
         end_step = start_idx + lengths - 1 - batch_begin[row_of]
         order = torch.argsort(end_step, stable=True)
         start_idx, lengths = start_idx[order], lengths[order]
 
-        steps = torch.arange(self.max_steps)
+        steps = torch.arange(self.max_steps, device=device)
         mask = steps < lengths[:, None]  # [E, T]
         index = torch.where(mask, start_idx[:, None] + steps, start_idx[:, None])
         episodes = flat[index]  # [E, T]
@@ -134,7 +135,7 @@ class EpisodeAssembler:
 
 def _zero_where_not(x: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
     m = mask.reshape(mask.shape + (1,) * (x.dim() - mask.dim()))
-    return torch.where(m, x, torch.zeros((), dtype=x.dtype))
+    return torch.where(m, x, torch.zeros((), dtype=x.dtype, device=x.device))
 
 
 class EpisodeRepository:
@@ -143,18 +144,20 @@ class EpisodeRepository:
     Args:
         capacity: number of episodes kept (the oldest is overwritten first).
         max_steps: ``T``.
+        device: where the stored episodes live; ``"auto"`` (default) keeps them on the
+            device of the first batch (CPU, or CUDA when the collector yields CUDA data).
 
     ``sample(mu)`` draws ``mu`` distinct episodes (fewer while the repository holds
     fewer), a fresh draw each call.
     """
 
-    def __init__(self, capacity: int, max_steps: int):
+    def __init__(self, capacity: int, max_steps: int, *, device: torch.device | str = "auto"):
         if capacity <= 0:
             raise ValueError(f"repository capacity must be positive, got {capacity}")
         self.capacity = capacity
         self.assembler = EpisodeAssembler(max_steps)
         self._sampler = SamplerWithoutReplacement()
-        self.buffer = ReplayBuffer(storage=LazyTensorStorage(capacity), sampler=self._sampler)
+        self.buffer = ReplayBuffer(storage=LazyTensorStorage(capacity, device=device), sampler=self._sampler)
 
     def __len__(self) -> int:
         return len(self.buffer)
