@@ -147,9 +147,28 @@ def test_argument_validation():
         dict(gamma=0.0),
         dict(gae_lambda=1.5),
         dict(value_minibatches=0),
+        dict(fvp="exact"),
     ):
         with pytest.raises(ValueError):
             TRPO(actor, **kwargs)
+
+
+@pytest.mark.parametrize("seed", range(3))
+def test_gauss_newton_and_double_backprop_give_the_same_update(seed):
+    """The default Gauss-Newton Fisher-vector product changes no result beyond rounding
+    (float64: in float32, CG on a nearly singular A amplifies rounding to ~1e-3)."""
+    after = {}
+    for fvp in ("double_backprop", "gauss_newton"):
+        torch.manual_seed(seed)
+        actor = make_actor(hidden=12).double()
+        value_net = make_value_network(4, (8,)).double()
+        td = make_trajectories(mu=8, T=10, seed=seed, reward_scale=3.0)
+        td = td.apply(lambda x: x.double() if x.is_floating_point() else x)
+        out = TRPO(actor, value_net, delta=1e-2, fvp=fvp).step(td)
+        assert out["applied"]
+        after[fvp] = torch.cat([p.detach().reshape(-1) for p in actor.parameters()])
+    a, b = after.values()
+    assert (a - b).norm() / a.norm() < 1e-6
 
 
 @pytest.mark.learning

@@ -15,6 +15,13 @@ from torchrl_em.optimizers import (
     flat_concat,
     trust_region_step,
 )
+from torchrl_em.optimizers.trust_region import (
+    FVP_METHODS,
+    PolicyStateKL,
+    categorical_fisher_product,
+    policy_kl_functions,
+    state_fisher_product,
+)
 
 MASK = ("collector", "mask")
 
@@ -129,6 +136,112 @@ def test_fisher_vector_product_equals_explicit_kl_hessian(damping):
         )
         expected = H @ v + damping * v
         assert (fvp(v) - expected).norm() / expected.norm() < 1e-10
+
+
+def _double(td):
+    return td.apply(lambda x: x.double() if x.is_floating_point() else x)
+
+
+@pytest.mark.parametrize("probabilistic", [True, False])
+@pytest.mark.parametrize("damping", [0.0, 1e-2])
+def test_gauss_newton_fvp_equals_double_backprop(probabilistic, damping):
+    """J^T F J v (Gauss-Newton form) equals the double-backprop KL Hessian product."""
+    cases = 0
+    for seed in range(4):
+        torch.manual_seed(seed)
+        actor = make_actor(hidden=6, probabilistic=probabilistic).double()
+        td = _double(make_trajectories(mu=6, T=8, seed=seed))  # padded, random lengths
+        assert not td.get(MASK).all()
+        params = _params(actor)
+        reference, _ = _kl_setup(actor, td)
+        kl, _ = policy_kl_functions(actor, td, td.get(MASK), reference)
+        assert isinstance(kl, PolicyStateKL)
+        plain = kl.fisher_vector_product(params, damping=damping, method="double_backprop")
+        fast = kl.fisher_vector_product(params, damping=damping, method="gauss_newton")
+        for k in range(3):
+            v = torch.randn(
+                sum(p.numel() for p in params),
+                generator=torch.Generator().manual_seed(10 * seed + k),
+                dtype=torch.float64,
+            )
+            expected = plain(v)
+            assert (fast(v) - expected).norm() / expected.norm() < 1e-6
+            cases += 1
+    assert cases == 12
+
+
+def test_gauss_newton_fvp_of_a_subsampled_hessian_matches():
+    torch.manual_seed(0)
+    actor = make_actor(hidden=6).double()
+    td = _double(make_trajectories(mu=9, T=8, seed=2))
+    params = _params(actor)
+    reference, _ = _kl_setup(actor, td)
+    _, curvature = policy_kl_functions(actor, td, td.get(MASK), reference, hessian_subsample=3)
+    assert curvature.mask.shape[0] == 3
+    v = torch.randn(sum(p.numel() for p in params), dtype=torch.float64)
+    expected = curvature.fisher_vector_product(params, damping=1e-3, method="double_backprop")(v)
+    got = curvature.fisher_vector_product(params, damping=1e-3, method="gauss_newton")(v)
+    assert (got - expected).norm() / expected.norm() < 1e-6
+
+
+def test_categorical_fisher_is_the_softmax_hessian():
+    logits = torch.randn(5, 4, dtype=torch.float64)
+    p = torch.softmax(logits, -1)
+    product = categorical_fisher_product(logits)
+    for s in range(5):
+        H = torch.autograd.functional.hessian(
+            lambda z, s=s: (p[s] * (p[s].log() - torch.log_softmax(z, -1))).sum(), logits[s]
+        )
+        u = torch.randn(5, 4, dtype=torch.float64)
+        assert torch.allclose(product(u)[s], H @ u[s], atol=1e-12)
+    with pytest.raises(TypeError, match="categorical"):
+        state_fisher_product(D.Normal(torch.zeros(3), torch.ones(3)))
+
+
+@pytest.mark.parametrize("seed", range(3))
+def test_trust_region_step_is_the_same_with_either_fvp(seed):
+    """Same update (to 1e-6) from the Gauss-Newton and the double-backprop products; the
+    step scale uses CG's residual instead of an 11th product, checked against one."""
+    results = {}
+    for method in FVP_METHODS:
+        torch.manual_seed(seed)
+        actor = make_actor(hidden=8).double()
+        td = _double(make_trajectories(mu=8, T=10, seed=seed))
+        reference, _ = _kl_setup(actor, td)
+        kl, _ = policy_kl_functions(actor, td, td.get(MASK), reference, fvp=method)
+        g = torch.randn(
+            sum(p.numel() for p in _params(actor)),
+            generator=torch.Generator().manual_seed(seed),
+            dtype=torch.float64,
+        )
+        out = trust_region_step(_params(actor), g, kl, delta=1e-3)
+        assert out["applied"]
+        results[method] = (flat_concat([p.detach() for p in actor.parameters()]), out)
+    (a, out_a), (b, out_b) = results.values()
+    assert (a - b).norm() / a.norm() < 1e-6
+    assert out_a["step_scale"].item() == pytest.approx(out_b["step_scale"].item(), rel=1e-6)
+    # Delta^T A Delta from CG's residual equals an explicit product.
+    torch.manual_seed(seed)
+    actor = make_actor(hidden=8).double()
+    td = _double(make_trajectories(mu=8, T=10, seed=seed))
+    reference, kl_fn = _kl_setup(actor, td)
+    fvp = fisher_vector_product(kl_fn, _params(actor), damping=1e-3)
+    x, _ = conjugate_gradient(fvp, g, iterations=10)
+    shs_explicit = x.dot(fvp(x)).item()
+    assert 2 * 1e-3 / shs_explicit == pytest.approx(out_a["step_scale"].item() ** 2, rel=1e-5)
+
+
+def test_fvp_choice_is_validated():
+    actor = make_actor()
+    td = make_trajectories()
+    reference, kl_fn = _kl_setup(actor, td)
+    g = torch.ones(sum(p.numel() for p in _params(actor)))
+    with pytest.raises(ValueError, match="fvp"):
+        policy_kl_functions(actor, td, td.get(MASK), reference, fvp="exact")
+    with pytest.raises(ValueError, match="PolicyStateKL"):
+        trust_region_step(_params(actor), g, kl_fn, delta=1e-3, fvp="gauss_newton")
+    with pytest.raises(ValueError, match="fvp"):
+        trust_region_step(_params(actor), g, kl_fn, delta=1e-3, fvp="exact")
 
 
 # ------------------------------------------------------------------ full step

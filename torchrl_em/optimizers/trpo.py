@@ -18,7 +18,12 @@ from torchrl_em.functional.policy import (
     policy_distribution,
 )
 from torchrl_em.models import tanh_mlp
-from torchrl_em.optimizers.trust_region import flat_concat, policy_kl_functions, trust_region_step
+from torchrl_em.optimizers.trust_region import (
+    FVP_METHODS,
+    flat_concat,
+    policy_kl_functions,
+    trust_region_step,
+)
 
 VALUE_KEY = "state_value"
 
@@ -68,6 +73,10 @@ class TRPO:
         cg_iterations, cg_damping, backtrack_factor, max_backtracks, hessian_subsample:
             the engine's
             settings, as for :class:`~torchrl_em.optimizers.CBEM`.
+        fvp (str): Fisher-vector products of the KL Hessian: ``"gauss_newton"`` (default,
+            :func:`~torchrl_em.optimizers.trust_region.gauss_newton_fisher_vector_product`)
+            or ``"double_backprop"`` (the classic TRPO product; same numbers up to
+            rounding, slower).
         action_key, mask_key, observation_key: batch keys.
     """
 
@@ -89,6 +98,7 @@ class TRPO:
         backtrack_factor: float = 0.8,
         max_backtracks: int = 15,
         hessian_subsample: int = 1,
+        fvp: str = "gauss_newton",
         action_key: NestedKey = "action",
         mask_key: NestedKey = MASK_KEY,
         observation_key: NestedKey = "observation",
@@ -117,6 +127,9 @@ class TRPO:
         if hessian_subsample < 1:
             raise ValueError(f"hessian_subsample must be >= 1, got {hessian_subsample}")
         self.hessian_subsample = hessian_subsample
+        if fvp not in FVP_METHODS:
+            raise ValueError(f"fvp must be one of {FVP_METHODS}, got {fvp!r}")
+        self.fvp = fvp
         self.action_key = action_key
         self.mask_key = mask_key
         self.observation_key = observation_key
@@ -187,7 +200,12 @@ class TRPO:
             return (ratio * advantage).sum() / n_valid
 
         kl_fn, curvature_kl_fn = policy_kl_functions(
-            self.actor, trajectories, mask, reference, hessian_subsample=self.hessian_subsample
+            self.actor,
+            trajectories,
+            mask,
+            reference,
+            hessian_subsample=self.hessian_subsample,
+            fvp=self.fvp,
         )
 
         with torch.enable_grad():

@@ -32,7 +32,8 @@ import math
 from collections.abc import Callable, Sequence
 
 import torch
-from tensordict import TensorDict
+from tensordict import TensorDict, TensorDictBase
+from torch import nn
 
 from torchrl_em.functional.policy import mean_state_kl, policy_distribution
 
@@ -76,6 +77,14 @@ def conjugate_gradient(
     >>> x
     tensor([0.0909, 0.6364], dtype=torch.float64)
     """
+    x, r = _conjugate_gradient(matvec, b, iterations=iterations, residual_tol=residual_tol)
+    return x, r.dot(r).clamp_min(0).sqrt()
+
+
+def _conjugate_gradient(matvec, b, *, iterations: int, residual_tol: float):
+    """:func:`conjugate_gradient`'s iteration; returns ``x`` and the residual vector
+    ``r = b - A x`` (kept by the recursion), so that ``x^T A x = x . (b - r)`` costs no
+    extra product."""
     if iterations < 1:
         raise ValueError(f"CG needs at least one iteration, got {iterations}")
     x = torch.zeros_like(b)
@@ -95,7 +104,7 @@ def conjugate_gradient(
         rr_new = r.dot(r)
         p = r + (rr_new / rr) * p
         rr = rr_new
-    return x, rr.clamp_min(0).sqrt()
+    return x, r
 
 
 def fisher_vector_product(
@@ -239,6 +248,7 @@ def trust_region_step(
     cg_residual_tol: float = 1e-10,
     backtrack_factor: float = 0.8,
     max_backtracks: int = 15,
+    fvp: str | None = None,
 ) -> TensorDict:
     """One trust-region update of ``params`` along ``gradient`` (eq. 14-16, Algorithm 1).
 
@@ -268,6 +278,11 @@ def trust_region_step(
         cg_residual_tol (float): CG stops once ``|r|^2`` is below it.
         backtrack_factor (float), max_backtracks (int): see
             :func:`backtracking_line_search` (0.8 and 15 in the paper).
+        fvp (str, optional): how ``A v`` is computed: ``"double_backprop"``
+            (:func:`fisher_vector_product`, works for any ``kl_fn``) or
+            ``"gauss_newton"`` (:func:`gauss_newton_fisher_vector_product`, needs a
+            :class:`PolicyStateKL`; ~2x cheaper, equal up to rounding). ``None``: the
+            KL's own choice (:class:`PolicyStateKL`), else double backprop.
 
     Returns:
         A batch-less TensorDict: ``accepted`` (a try met the constraints), ``applied``
@@ -283,14 +298,16 @@ def trust_region_step(
     grad_norm = gradient.norm()
     if not (torch.isfinite(gradient).all() and grad_norm > 0):
         return skipped_diagnostics(grad_norm)
-    fvp = fisher_vector_product(curvature_kl_fn or kl_fn, params, damping=cg_damping)
-    step_dir, residual = conjugate_gradient(
+    fvp = _fisher_product(curvature_kl_fn or kl_fn, params, damping=cg_damping, method=fvp)
+    step_dir, residual = _conjugate_gradient(
         fvp, gradient, iterations=cg_iterations, residual_tol=cg_residual_tol
-    )  # Delta [P]
-    cg_residual = residual / grad_norm
+    )  # Delta [P], r = g - A Delta [P]
+    cg_residual = residual.norm() / grad_norm
     if not (torch.isfinite(step_dir).all() and step_dir.norm() > 0):
         return skipped_diagnostics(grad_norm, cg_residual)
-    shs = step_dir.dot(fvp(step_dir))  # Delta^T A Delta
+    # Delta^T A Delta = Delta . (g - r): CG's residual saves the 11th product (rllab
+    # spends one more Fisher-vector product here; the two agree up to rounding).
+    shs = step_dir.dot(gradient - residual)
     if not (torch.isfinite(shs) and shs > 0):
         return skipped_diagnostics(grad_norm, cg_residual)
     beta = torch.sqrt(2 * delta / shs)
@@ -316,6 +333,21 @@ def trust_region_step(
     return result
 
 
+def _fisher_product(kl_fn, params, *, damping: float, method: str | None):
+    """The Fisher-vector product of ``kl_fn``'s Hessian by ``method`` (see
+    :func:`trust_region_step`)."""
+    if method is not None and method not in FVP_METHODS:
+        raise ValueError(f"fvp must be one of {FVP_METHODS}, got {method!r}")
+    if isinstance(kl_fn, PolicyStateKL):
+        return kl_fn.fisher_vector_product(params, damping=damping, method=method)
+    if method == "gauss_newton":
+        raise ValueError(
+            "fvp='gauss_newton' needs the KL as a PolicyStateKL (policy_kl_functions); "
+            "a plain kl_fn only supports 'double_backprop'"
+        )
+    return fisher_vector_product(kl_fn, params, damping=damping)
+
+
 def skipped_diagnostics(
     grad_norm: torch.Tensor, cg_residual: torch.Tensor | float = math.nan
 ) -> TensorDict:
@@ -338,22 +370,153 @@ def skipped_diagnostics(
     )
 
 
-def policy_kl_functions(actor, trajectories, mask, reference, *, hessian_subsample: int = 1):
+#: Fisher-vector product of :func:`policy_kl_functions`' KLs when none is named.
+DEFAULT_FVP = "gauss_newton"
+FVP_METHODS = ("double_backprop", "gauss_newton")
+
+
+def categorical_fisher_product(logits: torch.Tensor) -> Callable[[torch.Tensor], torch.Tensor]:
+    """``u -> F u`` per state, ``F = diag(p) - p p^T``: the Fisher of ``softmax(logits)``
+    in logit space, i.e. the Hessian of ``KL(p || softmax(z'))`` in ``z'`` at ``z' = z``.
+
+    ``logits [N, A]`` (normalised or not); ``u [N, A]``. ``F 1 = 0``: a constant shift of
+    a state's logits changes nothing, so raw and log-softmaxed logits give the same
+    Gauss-Newton product.
+    """
+    p = torch.softmax(logits.detach(), dim=-1)  # [N, A]
+
+    def product(u: torch.Tensor) -> torch.Tensor:
+        return p * u - p * (p * u).sum(-1, keepdim=True)  # [N, A]
+
+    return product
+
+
+def state_fisher_product(dist: torch.distributions.Distribution):
+    """The per-state Fisher of ``dist``'s parameters, as ``(parameters [N, k], u -> F u)``.
+
+    Categorical only (the paper's policies). A Gaussian policy would return
+    ``(concat(loc, log_scale), u -> u * (1 / sigma^2, 2))`` here; nothing else in
+    :func:`gauss_newton_fisher_vector_product` depends on the distribution.
+    """
+    if isinstance(dist, (torch.distributions.Categorical, torch.distributions.OneHotCategorical)):
+        return dist.logits, categorical_fisher_product(dist.logits)
+    raise TypeError(
+        f"the Gauss-Newton Fisher-vector product supports categorical policies only, got a "
+        f"{type(dist).__name__}; use fvp='double_backprop'"
+    )
+
+
+def gauss_newton_fisher_vector_product(
+    actor: nn.Module,
+    states: TensorDictBase,
+    params: Sequence[torch.Tensor],
+    *,
+    damping: float = 1e-3,
+) -> Callable[[torch.Tensor], torch.Tensor]:
+    """``v -> (A + damping I) v`` for ``A`` the Hessian of ``D1`` at ``theta' = theta`` (eq. 14),
+    in Gauss-Newton form, without double backprop through the KL.
+
+    ``D1 = 1/N sum_s KL(pi_theta(.|s) || pi_theta'(.|s))`` over the ``N`` (valid) states.
+    Its Hessian at ``theta' = theta`` is ``1/N sum_s J_s^T F_s J_s`` exactly: ``J_s`` is the
+    Jacobian of state ``s``'s distribution parameters (logits) in ``theta``, ``F_s`` their
+    Fisher (:func:`state_fisher_product`: ``diag(p_s) - p_s p_s^T``), and the term with
+    second derivatives of the logits drops out because the KL's gradient in the logits,
+    ``p' - p``, is 0 there. The same as :func:`fisher_vector_product` up to rounding.
+
+    One forward pass is kept for every product; a product is ``J v`` by the double-vjp
+    trick (the derivative of the linear map ``u -> J^T u`` in ``u``, which reuses the
+    stored activations) followed by one vjp ``J^T (F J v) / N``; no KL graph is built.
+    Cost per product against double backprop: ``benchmarks/bench_cbem_update.py``.
+
+    Args:
+        actor: the TensorDict actor.
+        states: ``[N]`` TensorDict of the states (the actor's inputs), padding removed.
+        params: the parameters ``theta`` to differentiate in (flat vectors follow their
+            order).
+
+    Keyword Args:
+        damping (float): ``lambda`` of ``A + lambda I`` (>= 0), as in
+            :func:`fisher_vector_product`.
+    """
+    if damping < 0:
+        raise ValueError(f"damping must be >= 0, got {damping}")
+    params = list(params)
+    n_states = states.shape[0]
+    if n_states == 0:
+        raise ValueError("gauss_newton_fisher_vector_product: no state to measure the KL on")
+    with torch.enable_grad():
+        z, fisher = state_fisher_product(policy_distribution(actor, states))  # z [N, k]
+        if not z.requires_grad:  # the policy does not depend on params: no curvature
+            return lambda v: damping * v.detach()
+        u = torch.zeros_like(z, requires_grad=True)
+        grads = torch.autograd.grad(z, params, u, create_graph=True, allow_unused=True)
+    used = [i for i, g in enumerate(grads) if g is not None]
+    sizes = [p.numel() for p in params]
+
+    def fvp(v: torch.Tensor) -> torch.Tensor:
+        v = v.detach().to(z.dtype)
+        pieces = [t.view_as(p) for t, p in zip(v.split(sizes), params, strict=True)]
+        with torch.enable_grad():
+            (jv,) = torch.autograd.grad(
+                [grads[i] for i in used], u, [pieces[i] for i in used], retain_graph=True
+            )  # J v, [N, k]
+            jt = torch.autograd.grad(
+                z, params, fisher(jv) / n_states, retain_graph=True, allow_unused=True
+            )  # J^T F J v / N
+        return flat_concat(_zeros_for_unused(jt, params)) + damping * v  # [P]
+
+    return fvp
+
+
+class PolicyStateKL:
+    """``D1(theta, theta')`` (eq. 13) of ``actor`` from ``reference`` on the valid states of
+    ``trajectories``, evaluated at the actor's current parameters when called; it also
+    builds its Hessian's Fisher-vector products (:meth:`fisher_vector_product`)."""
+
+    def __init__(self, actor, trajectories, mask, reference, *, fvp: str | None = None):
+        fvp = DEFAULT_FVP if fvp is None else fvp
+        if fvp not in FVP_METHODS:
+            raise ValueError(f"fvp must be one of {FVP_METHODS}, got {fvp!r}")
+        self.actor, self.trajectories, self.mask, self.reference = (
+            actor,
+            trajectories,
+            mask,
+            reference,
+        )
+        self.fvp = fvp
+
+    def __call__(self) -> torch.Tensor:
+        return mean_state_kl(
+            self.reference, policy_distribution(self.actor, self.trajectories), self.mask
+        )
+
+    def fisher_vector_product(self, params, *, damping: float, method: str | None = None):
+        """``v -> (A + damping I) v`` by ``method`` (default: this KL's ``fvp``):
+        :func:`gauss_newton_fisher_vector_product` or :func:`fisher_vector_product`."""
+        method = method or self.fvp
+        if method == "double_backprop":
+            return fisher_vector_product(self, params, damping=damping)
+        in_keys = getattr(self.actor, "in_keys", None)
+        states = self.trajectories.select(*in_keys) if in_keys else self.trajectories
+        return gauss_newton_fisher_vector_product(
+            self.actor, states[self.mask], params, damping=damping
+        )
+
+
+def policy_kl_functions(
+    actor, trajectories, mask, reference, *, hessian_subsample: int = 1, fvp: str | None = None
+):
     """Closures for :func:`trust_region_step`: the measured mean state KL ``D1`` (eq. 13)
     of ``actor`` from ``reference`` on every valid state, and the KL whose Hessian ``A``
     CG uses (eq. 14): the same, or with ``hessian_subsample > 1`` the KL on every k-th
-    trajectory only (``None`` then means "same as the first")."""
-
-    def kl_fn() -> torch.Tensor:
-        return mean_state_kl(reference, policy_distribution(actor, trajectories), mask)
-
+    trajectory only (``None`` then means "same as the first"). Both are
+    :class:`PolicyStateKL`; ``fvp`` (``"gauss_newton"``, the default
+    :data:`DEFAULT_FVP`, or ``"double_backprop"``) picks how their Hessian's products are
+    computed."""
+    kl_fn = PolicyStateKL(actor, trajectories, mask, reference, fvp=fvp)
     if hessian_subsample <= 1 or mask.shape[0] <= hessian_subsample:
         return kl_fn, None
     every = slice(None, None, hessian_subsample)
-    sub, sub_mask = trajectories[every], mask[every]
     sub_reference = type(reference)(logits=reference.logits[every])
-
-    def curvature_kl_fn() -> torch.Tensor:
-        return mean_state_kl(sub_reference, policy_distribution(actor, sub), sub_mask)
-
+    curvature_kl_fn = PolicyStateKL(actor, trajectories[every], mask[every], sub_reference, fvp=fvp)
     return kl_fn, curvature_kl_fn
