@@ -28,7 +28,13 @@ def test_training_improves_and_logs_every_iteration(tmp_path):
     assert result.rows[-1]["env_steps"] == 80 * config.batch_steps
     first = [r["mean_return"] for r in result.rows[:10] if r["mean_return"] == r["mean_return"]]
     assert result.rows[-1]["avg100"] > sum(first) / len(first) + 40
-    assert all(r["kl"] <= config.lem.delta or not r["accepted"] for r in result.rows if "kl" in r)
+    # the status column of a real run: every applied update met the bound (issue 8)
+    statuses = [r["status"] for r in result.rows]
+    assert set(statuses) <= {"accepted", "rejected", "skipped_degenerate", "waiting"}, statuses
+    accepted = [r for r in result.rows if r["status"] == "accepted"]
+    assert len(accepted) >= 60
+    assert all(0 < r["kl"] <= config.lem.delta for r in accepted)
+    assert all(r.get("kl", 0) == 0 for r in result.rows if r["status"] != "accepted")
 
 
 def test_cli_writes_metrics_curve_and_weights(tmp_path):
