@@ -8,6 +8,7 @@ import sys
 
 from torchrl_em.envs.make import ENVS
 from torchrl_em.training.config import ALGO_CONFIGS, PRESETS
+from torchrl_em.tuning.command import add_parser as add_tune_parser
 
 #: Algorithm options: flag -> (help, type). A flag applies to the chosen --algo's section.
 ALGO_OPTIONS: dict[str, tuple[str, type]] = {
@@ -127,6 +128,7 @@ def build_parser() -> argparse.ArgumentParser:
         help="iterations between checkpoints (default 10)",
     )
     reproduce.add_argument("--no-progress", action="store_true", help="hide the progress bars")
+    add_tune_parser(commands)  # torchrl-em tune: options and logic in torchrl_em/tuning/
     common = train.add_argument_group("run settings (default: the preset's)")
     common.add_argument("--iterations", type=int, help="training iterations")
     common.add_argument("--batch-steps", type=int, help="b: environment steps per iteration")
@@ -246,6 +248,10 @@ def main(argv: list[str] | None = None) -> int:
             parser.error(str(error))
         print(table.read_text())
         print(f"wrote {table} and {table.with_suffix('.png')}")
+    elif args.command == "tune":
+        from torchrl_em.tuning.command import run as run_tune
+
+        return run_tune(args, parser, argv)
     return 0
 
 

@@ -12,6 +12,9 @@ from torchrl_em.training.metrics import read_metrics
 
 ALL_ALGOS = ("cbem", "lem", "trpo", "dqn", "reinforce", "ppo")
 RESULT_FILE = "result.json"
+#: Default reporting seeds: below torchrl_em.tuning.seeds.TUNING_SEED_MIN (1000), so
+#: never a seed the tuner ran on (it refuses seeds below 1000).
+REPORTING_SEEDS = (0, 1, 2)
 
 
 def run_config(
@@ -30,7 +33,7 @@ def run_config(
 def reproduce(
     env: str,
     algos=ALL_ALGOS,
-    seeds=(0, 1, 2),
+    seeds=REPORTING_SEEDS,
     out_dir: str | Path = "reproduce",
     *,
     preset_name: str = "paper",

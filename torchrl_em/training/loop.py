@@ -11,6 +11,7 @@ from __future__ import annotations
 import json
 import math
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -75,6 +76,7 @@ def train(
     workers: int = 1,
     checkpoint_every: int = 0,
     resume: bool = False,
+    callback: Callable[[dict], None] | None = None,
 ) -> TrainResult:
     """Train ``config.algo`` on ``config.env``; write metrics, curve and weights to ``out_dir``.
 
@@ -91,6 +93,8 @@ def train(
             ``workers == 1`` the resumed run is identical to an uninterrupted one (the
             environments are replayed to their saved state); with several workers the
             environments restart from fresh episodes, so it is not.
+        callback: called with each iteration's metrics row after it is written (e.g.
+            the tuner's pruning check); an exception it raises stops the run.
     """
     config.validate()
     if workers < 1:
@@ -185,6 +189,8 @@ def train(
             result.rows.append(row)
             if writer is not None:
                 writer.write(row)
+            if callback is not None:
+                callback(row)
             if returns.numel():  # iterations where no episode ended keep the last value shown
                 bar.set_postfix(ret=f"{row['mean_return']:.1f}", avg100=f"{tracker.average:.1f}")
             if checkpoint_every and iteration % checkpoint_every == 0:

@@ -1,0 +1,33 @@
+"""Every draw of every search space is a valid configuration."""
+
+import optuna
+import pytest
+
+from torchrl_em.training.config import preset
+from torchrl_em.tuning.space import SCALES, SPACES, suggest
+from torchrl_em.tuning.study import TuneSettings, trial_overrides
+
+
+@pytest.mark.parametrize("algo", sorted(SPACES))
+@pytest.mark.parametrize("env", sorted(SCALES))
+def test_random_draws_build_valid_configs(algo, env):
+    study = optuna.create_study(sampler=optuna.samplers.RandomSampler(seed=0))
+    settings = TuneSettings(algo=algo, env=env, trials=1, budget=10_000, progress=False)
+    built = 0
+    for _ in range(25):
+        trial = study.ask()
+        overrides = trial_overrides(trial, settings)
+        config = preset(algo, env, "paper", **overrides)
+        assert config.batch_steps % config.num_envs == 0
+        assert config.iterations * config.batch_steps >= settings.budget
+        assert config.repository_capacity >= config.mu
+        built += 1
+    assert built == 25
+
+
+def test_unknown_algo_or_env_is_refused():
+    trial = optuna.create_study().ask()
+    with pytest.raises(ValueError, match="no search space for algo"):
+        suggest(trial, "dqn", "cartpole")
+    with pytest.raises(ValueError, match="no search space for env"):
+        suggest(trial, "lem", "pong")

@@ -1,0 +1,199 @@
+"""``torchrl-em tune`` end to end on CartPole: outputs, resuming, failed and pruned trials."""
+
+import csv
+import json
+import math
+
+import optuna
+import pytest
+
+import torchrl_em.tuning.study as study_module
+from torchrl_em.cli import build_parser, config_from_args, main
+from torchrl_em.experiments.reproduce import REPORTING_SEEDS
+from torchrl_em.training.config import preset
+from torchrl_em.training.loop import TrainResult
+from torchrl_em.tuning.seeds import DEFAULT_TUNING_SEEDS, TUNING_SEED_MIN, check_tuning_seeds
+from torchrl_em.tuning.study import TuneSettings, open_study, tune
+
+
+def read_trials(out):
+    with (out / "trials.csv").open() as f:
+        return list(csv.DictReader(f))
+
+
+def tune_args(out, *extra, trials=2, budget=800):
+    return ["tune", "--algo", "lem", "--trials", str(trials), "--budget", str(budget)] + [
+        "--out",
+        str(out),
+        "--no-progress",
+        *extra,
+    ]
+
+
+def test_tune_writes_outputs_and_a_rerun_resumes_the_study(tmp_path, capsys):
+    out = tmp_path / "study"
+    assert main(tune_args(out, "--seeds", "1000")) == 0
+    first = read_trials(out)
+    assert [r["state"] for r in first] == ["COMPLETE", "COMPLETE"]
+    assert all(0 <= float(r["value"]) <= 1 for r in first)
+    assert (out / "study.png").stat().st_size > 10_000
+    best = json.loads((out / "best.json").read_text())
+    assert best["tuning_seeds"] == [1000] and best["completed"] == 2
+    assert best["value"] == max(float(r["value"]) for r in first)
+    assert best["tune_command"].startswith("torchrl-em tune --algo lem --trials 2")
+    # the best trial's train command rebuilds exactly the configuration it ran
+    args = build_parser().parse_args(best["train_command"].replace("SEED", "1000").split()[1:])
+    ran = preset("lem", "cartpole", "paper", seed=1000, **best["preset_overrides"])
+    assert config_from_args(args) == ran and best["not_expressible_as_train_flags"] == []
+
+    # the same study continues: two trials kept as they were, one more run
+    assert main(tune_args(out, "--seeds", "1000", trials=3)) == 0
+    again = read_trials(out)
+    assert len(again) == 3 and again[:2] == first
+    # at its target a rerun runs nothing
+    assert main(tune_args(out, "--seeds", "1000", trials=3)) == 0
+    assert len(read_trials(out)) == 3
+    # a different study in the same storage is refused, not silently mixed
+    with pytest.raises(SystemExit):
+        main(tune_args(out, "--seeds", "1000", trials=4, budget=1600))
+    assert "was started with" in capsys.readouterr().err
+
+
+def fake_train(curve):
+    """A stand-in for ``train``: feeds ``curve(config)``'s rows to the callback."""
+
+    def train(config, *, progress, stop_when_solved, callback):
+        rows = []
+        for i, avg in enumerate(curve(config), start=1):
+            row = {"iteration": i, "env_steps": i * config.batch_steps, "episodes": 2}
+            row.update(mean_return=avg, avg100=avg)
+            rows.append(row)
+            callback(row)
+        return TrainResult(rows=rows, solved_at=None, seconds=0.0, actor=None)
+
+    return train
+
+
+def settings(tmp_path, **kw):
+    values = dict(algo="lem", env="cartpole", trials=3, budget=800, out=tmp_path, progress=False)
+    return TuneSettings(**{**values, **kw})
+
+
+def test_crashing_and_non_finite_runs_are_failed_trials_with_their_error(tmp_path, monkeypatch):
+    def crash(config, **kw):
+        raise RuntimeError("collector exploded")
+
+    monkeypatch.setattr(study_module, "train", crash)
+    study = tune(settings(tmp_path / "crash", trials=2))
+    assert [t.state for t in study.trials] == [optuna.trial.TrialState.FAIL] * 2
+    rows = read_trials(tmp_path / "crash")
+    assert [r["error"] for r in rows] == ["RuntimeError: collector exploded"] * 2
+    assert not (tmp_path / "crash" / "best.json").exists()
+    assert (tmp_path / "crash" / "study.png").exists()
+
+    monkeypatch.setattr(study_module, "train", fake_train(lambda c: [10.0, math.nan, 20.0]))
+    tune(settings(tmp_path / "nan", trials=1))
+    (row,) = read_trials(tmp_path / "nan")
+    assert row["state"] == "FAIL" and "non-finite mean return nan" in row["error"]
+
+
+def test_invalid_configuration_from_the_space_is_a_failed_trial(tmp_path, monkeypatch):
+    real = study_module.suggest
+
+    def bad_space(trial, algo, env):
+        return {**real(trial, algo, env), "mu": 50, "capacity": 10}
+
+    monkeypatch.setattr(study_module, "suggest", bad_space)
+    tune(settings(tmp_path, trials=1))
+    (row,) = read_trials(tmp_path)
+    assert row["state"] == "FAIL" and "larger than the repository capacity" in row["error"]
+
+
+def test_median_pruner_stops_trials_behind_the_median(tmp_path, monkeypatch):
+    # good trials (lr > 1e-3) are solved from the start, the others never learn
+    def curve(config):
+        return [195.0 if config.lem.lr > 1e-3 else 0.0] * config.iterations
+
+    real = study_module.suggest
+    one_batch = lambda trial, algo, env: {**real(trial, algo, env), "batch_steps": 96}  # noqa: E731
+    monkeypatch.setattr(study_module, "suggest", one_batch)
+    monkeypatch.setattr(study_module, "train", fake_train(curve))
+    study = tune(settings(tmp_path, trials=16, startup_trials=2, sampler_seed=3, storage="memory"))
+    states = {t.number: t.state for t in study.trials}
+    pruned = [t for t in study.trials if t.state == optuna.trial.TrialState.PRUNED]
+    complete = [t for t in study.trials if t.state == optuna.trial.TrialState.COMPLETE]
+    assert len(states) == 16 and len(pruned) >= 3, states
+    assert all(t.params["lr"] <= 1e-3 for t in pruned)  # only the poor ones
+    assert max(t.value for t in complete) == pytest.approx(1 - 96 / 800)  # solved at once
+    assert sum(r["state"] == "PRUNED" for r in read_trials(tmp_path)) == len(pruned)
+
+
+def test_a_trial_left_running_by_a_killed_process_is_failed_on_resume(tmp_path, monkeypatch):
+    monkeypatch.setattr(study_module, "train", fake_train(lambda c: [50.0] * c.iterations))
+    tuned = settings(tmp_path, trials=2)
+    open_study(tuned).ask()  # starts a trial, then "the process dies"
+    study = tune(tuned)
+    first = study.trials[0]
+    assert first.state == optuna.trial.TrialState.FAIL
+    assert first.user_attrs["error"].startswith("interrupted")
+    assert study.trials[1].state == optuna.trial.TrialState.COMPLETE and len(study.trials) == 2
+
+
+def test_tuning_seeds_never_overlap_the_reporting_seeds(capsys):
+    assert min(DEFAULT_TUNING_SEEDS) >= TUNING_SEED_MIN > max(REPORTING_SEEDS)
+    reproduce = build_parser().parse_args(["reproduce"])
+    assert max(int(s) for s in reproduce.seeds.split(",")) < TUNING_SEED_MIN
+    with pytest.raises(ValueError, match=r"seeds \[0, 4\] are reporting seeds"):
+        check_tuning_seeds([0, 1000, 4])
+    with pytest.raises(ValueError, match="repeat"):
+        check_tuning_seeds([1000, 1000])
+    with pytest.raises(SystemExit):
+        main(
+            [
+                "tune",
+                "--algo",
+                "cbem",
+                "--trials",
+                "1",
+                "--budget",
+                "100",
+                "--out",
+                "x",
+                "--seeds",
+                "3",
+            ]
+        )
+    assert "reporting seeds" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize(
+    "args, message",
+    [
+        (["--trials", "0"], "trials must be >= 1"),
+        (["--budget", "0"], "budget must be >= 1"),
+        (["--seeds", "a,b"], "comma-separated integers"),
+        (["--base-preset", "nope"], "no preset 'nope'"),
+    ],
+)
+def test_bad_input_is_refused_before_any_trial(tmp_path, capsys, args, message):
+    argv = ["tune", "--algo", "lem", "--trials", "1", "--budget", "100", "--out", str(tmp_path)]
+    with pytest.raises(SystemExit):
+        main([*argv, *args])
+    assert message in capsys.readouterr().err
+    assert not (tmp_path / "study.db").exists()
+
+
+def test_every_tune_option_has_a_help_line():
+    parser = build_parser()
+    (commands,) = [a for a in parser._actions if a.dest == "command"]
+    tune_parser = commands.choices["tune"]
+    options = [a for a in tune_parser._actions if a.option_strings and a.dest != "help"]
+    expected = {
+        "--algo", "--env", "--trials", "--budget", "--seeds", "--out", "--storage",
+        "--study-name", "--base-preset", "--max-steps", "--sampler-seed",
+        "--reports-per-seed", "--startup-trials", "--no-prune", "--no-progress",
+    }  # fmt: skip
+    assert {a.option_strings[0] for a in options} == expected
+    assert all(a.help and len(a.help) > 10 for a in options)
+    text = tune_parser.format_help()
+    assert all(flag in text for flag in expected)

@@ -1,0 +1,198 @@
+"""What a study leaves in ``OUT/``: ``trials.csv``, ``best.json`` and ``study.png``."""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+from pathlib import Path
+
+#: ``TrainConfig`` fields with a ``torchrl-em train`` flag of the same name.
+COMMON_FLAGS = (
+    "iterations",
+    "batch_steps",
+    "mu",
+    "capacity",
+    "max_steps",
+    "gamma",
+    "hidden",
+    "num_envs",
+)
+
+
+def write_outputs(study, settings) -> dict[str, Path]:
+    """Write the three outputs (``best.json`` only once a trial completed); returns paths."""
+    out = Path(settings.out)
+    out.mkdir(parents=True, exist_ok=True)
+    paths = {"trials": write_trials(study, out / "trials.csv"), "plot": out / "study.png"}
+    plot_study(study, paths["plot"])
+    best = best_summary(study, settings)
+    if best is not None:
+        paths["best"] = out / "best.json"
+        paths["best"].write_text(json.dumps(best, indent=2) + "\n")
+    return paths
+
+
+def write_trials(study, path: Path) -> Path:
+    """One row per trial: number, state, value, duration, params, per-seed scores and
+    solve points, the last reported value (pruned trials), the error (failed ones)."""
+    trials = study.get_trials(deepcopy=False)
+    params = sorted({name for t in trials for name in t.params})
+    attrs = sorted({name for t in trials for name in t.user_attrs} - {"overrides", "error"})
+    columns = ["number", "state", "value", "datetime_start", "duration_s", "last_report"]
+    columns += [f"params_{n}" for n in params] + attrs + ["error"]
+    with Path(path).open("w", newline="") as f:
+        writer = csv.DictWriter(f, fieldnames=columns)
+        writer.writeheader()
+        for t in trials:
+            duration = t.duration.total_seconds() if t.duration is not None else None
+            last = (
+                t.intermediate_values[max(t.intermediate_values)] if t.intermediate_values else None
+            )
+            row = {
+                "number": t.number,
+                "state": t.state.name,
+                "value": t.value,
+                "datetime_start": t.datetime_start.isoformat() if t.datetime_start else None,
+                "duration_s": round(duration, 2) if duration is not None else None,
+                "last_report": last,
+                "error": t.user_attrs.get("error"),
+                **{f"params_{n}": t.params.get(n) for n in params},
+                **{n: t.user_attrs.get(n) for n in attrs},
+            }
+            writer.writerow({k: "" if v is None else v for k, v in row.items()})
+    return path
+
+
+def train_command(algo: str, env: str, base_preset: str, overrides: dict, seed: str = "SEED"):
+    """The ``torchrl-em train`` command of ``overrides``, and the settings it cannot express
+    (no such flag), which need a preset in ``config.py``."""
+    from torchrl_em.cli import ALGO_OPTIONS
+
+    parts = ["torchrl-em", "train", "--algo", algo, "--env", env, "--preset", base_preset]
+    parts += ["--seed", seed]
+    missing = []
+    for key in COMMON_FLAGS:
+        if key in overrides:
+            value = overrides[key]
+            text = ",".join(str(h) for h in value) if key == "hidden" else str(value)
+            parts += ["--" + key.replace("_", "-"), text]
+    for key, value in overrides.get(algo, {}).items():
+        if key in ALGO_OPTIONS:
+            parts += ["--" + key.replace("_", "-"), str(value)]
+        else:
+            missing.append(f"{algo}.{key}={value!r}")
+    return " ".join(parts), missing
+
+
+def best_summary(study, settings) -> dict | None:
+    """The best completed trial: value, params, preset overrides, commands, per-seed data."""
+    from optuna.trial import TrialState
+
+    try:
+        best = study.best_trial
+    except ValueError:
+        return None
+    overrides = best.user_attrs["overrides"]
+    command, missing = train_command(settings.algo, settings.env, settings.base_preset, overrides)
+    counts = {}
+    for trial in study.get_trials(deepcopy=False):
+        counts[trial.state.name] = counts.get(trial.state.name, 0) + 1
+    per_seed = {
+        seed: {
+            "score": best.user_attrs.get(f"score_seed{seed}"),
+            "solve_env_steps": best.user_attrs.get(f"solve_steps_seed{seed}"),
+            "seconds": best.user_attrs.get(f"seconds_seed{seed}"),
+        }
+        for seed in settings.seeds
+    }
+    return {
+        "study": settings.name,
+        "storage": settings.storage_url,
+        "tune_command": study.user_attrs.get("command") or settings.command,
+        "objective": (
+            "mean over the tuning seeds of the normalised area under the 100-episode-mean "
+            "curve over the budget (torchrl_em/tuning/objective.py); maximised, in [0, 1]"
+        ),
+        "algo": settings.algo,
+        "env": settings.env,
+        "budget_env_steps": settings.budget,
+        "tuning_seeds": list(settings.seeds),
+        "trials": counts,
+        "completed": sum(t.state == TrialState.COMPLETE for t in study.trials),
+        "best_trial": best.number,
+        "value": best.value,
+        "params": best.params,
+        "per_seed": per_seed,
+        "git_commit": best.user_attrs.get("git_commit"),
+        "preset_overrides": overrides,
+        "train_command": command,
+        "not_expressible_as_train_flags": missing,
+    }
+
+
+def plot_study(study, path: Path) -> Path:
+    """(a) optimisation history (value per trial, best so far; pruned at their last
+    reported value, failed at the bottom) and (b) fANOVA parameter importances."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    from optuna.trial import TrialState
+
+    trials = study.get_trials(deepcopy=False)
+    fig, (history, importance) = plt.subplots(1, 2, figsize=(11, 4))
+    marks = {
+        TrialState.COMPLETE: ("o", "C0", "complete"),
+        TrialState.PRUNED: ("x", "0.5", "pruned (last report)"),
+        TrialState.FAIL: ("v", "C3", "failed"),
+    }
+    for state, (marker, color, label) in marks.items():
+        xs, ys = [], []
+        for t in trials:
+            if t.state != state:
+                continue
+            if state == TrialState.COMPLETE:
+                y = t.value
+            elif state == TrialState.PRUNED and t.intermediate_values:
+                y = t.intermediate_values[max(t.intermediate_values)]
+            else:
+                y = 0.0
+            xs.append(t.number)
+            ys.append(y)
+        if xs:
+            history.scatter(xs, ys, marker=marker, color=color, label=f"{label} ({len(xs)})")
+    best, xs, ys = -math.inf, [], []
+    for t in trials:
+        if t.state == TrialState.COMPLETE:
+            best = max(best, t.value)
+        if best > -math.inf:
+            xs.append(t.number)
+            ys.append(best)
+    if xs:
+        history.step(xs, ys, where="post", color="C1", label="best so far")
+    history.set(xlabel="trial", ylabel="objective (normalised curve area)", title="(a) history")
+    history.set_ylim(-0.05, 1.05)
+    history.legend(loc="lower right", fontsize=8)
+
+    importance.set_title("(b) parameter importances (fANOVA)")
+    try:
+        import optuna
+
+        values = optuna.importance.get_param_importances(study)
+    except (ValueError, RuntimeError) as error:
+        values, reason = {}, str(error)
+    else:
+        reason = "needs completed trials with varied parameters"
+    if values:
+        names = list(values)[::-1]
+        importance.barh(names, [values[n] for n in names], color="C0")
+        importance.set_xlabel("importance")
+    else:
+        importance.text(0.5, 0.5, reason[:80], ha="center", va="center", wrap=True)
+        importance.set_axis_off()
+    fig.suptitle(f"study {study.study_name}: {len(trials)} trials")
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path

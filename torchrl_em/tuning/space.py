@@ -1,0 +1,142 @@
+"""Search spaces of ``torchrl-em tune``: one per algorithm, scaled per environment.
+
+A space turns an Optuna trial into overrides of :func:`torchrl_em.training.config.preset`
+(the same dict shape as a :data:`~torchrl_em.training.config.PRESETS` entry), so the
+best trial pastes into ``config.py`` as a new preset. Only settings the algorithms
+already have are searched: nothing beyond the paper is switched on here.
+
+Shared by every algorithm: the batch ``b`` (``batch_steps``), the environment copies
+(``num_envs``, dividing ``b``), the discount ``gamma`` and the hidden widths. LEM and
+CBEM add the repository (``mu`` trajectories per update, ``capacity`` as a multiple of
+``mu``) and their KL bound ``delta`` (eq. 13 / 15); LEM its Adam step ``lr`` (eq. 26) and
+``epochs``; CBEM the Fisher damping ``eps`` (eq. 9-12), the noise ``sigma`` (eq. 12) and
+the Hessian subsample of CG (eq. 16). TRPO and PPO are searched the same way, so the
+baselines get the same tuning effort.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+
+
+#: Per-environment choices of the shared settings (multiples of every ``num_envs``).
+@dataclass(frozen=True)
+class Scale:
+    """Ranges of the shared settings for one environment."""
+
+    batch_steps: tuple[int, ...]
+    num_envs: tuple[int, ...]
+    mu: tuple[int, ...]
+    hidden: tuple[str, ...]
+
+
+SCALES: dict[str, Scale] = {
+    "cartpole": Scale(
+        batch_steps=(96, 192, 384, 800),
+        num_envs=(4, 8, 16),
+        mu=(5, 10, 20, 40),
+        hidden=("32x32", "64x64"),
+    ),
+    "lunarlander": Scale(
+        batch_steps=(2048, 4096, 8192, 16384),
+        num_envs=(16, 32, 64),
+        mu=(40, 80, 160, 320),
+        hidden=("64x64", "150x150"),
+    ),
+}
+SCALES["bipedalwalker"] = SCALES["lunarlander"]
+
+GAMMAS = (0.95, 0.98, 0.99, 0.995, 0.999, 1.0)
+
+
+def hidden_sizes(text: str) -> tuple[int, ...]:
+    """``"64x64"`` -> ``(64, 64)`` (Optuna's categorical values must be plain scalars)."""
+    return tuple(int(h) for h in text.split("x"))
+
+
+def _shared(trial, env: str, *, repository: bool) -> dict:
+    scale = SCALES[env]
+    settings = dict(
+        batch_steps=trial.suggest_categorical("batch_steps", scale.batch_steps),
+        num_envs=trial.suggest_categorical("num_envs", scale.num_envs),
+        gamma=trial.suggest_categorical("gamma", GAMMAS),
+        hidden=hidden_sizes(trial.suggest_categorical("hidden", scale.hidden)),
+    )
+    if repository:
+        mu = trial.suggest_categorical("mu", scale.mu)
+        factor = trial.suggest_categorical("capacity_factor", (1, 2, 4))
+        settings.update(mu=mu, capacity=mu * factor)
+    return settings
+
+
+def lem_space(trial, env: str) -> dict:
+    """LEM (Algorithm 2): ``delta`` (eq. 13), Adam's ``lr`` on eq. 24-26, ``epochs``."""
+    settings = _shared(trial, env, repository=True)
+    settings["lem"] = dict(
+        delta=trial.suggest_float("delta", 1e-4, 1e-1, log=True),
+        lr=trial.suggest_float("lr", 1e-4, 3e-2, log=True),
+        epochs=trial.suggest_int("epochs", 1, 10),
+    )
+    return settings
+
+
+def cbem_space(trial, env: str) -> dict:
+    """CBEM (Algorithm 1): ``delta`` (eq. 15), damping ``eps`` and noise ``sigma`` of the
+    Bayesian gradient (eq. 9-12), the KL-Hessian subsample of CG (eq. 16)."""
+    settings = _shared(trial, env, repository=True)
+    settings["cbem"] = dict(
+        delta=trial.suggest_float("delta", 1e-4, 3e-2, log=True),
+        fisher_damping=trial.suggest_float("fisher_damping", 1e-3, 1e2, log=True),
+        noise=trial.suggest_float("noise", 1e-2, 1e2, log=True),
+        hessian_subsample=trial.suggest_categorical("hessian_subsample", (1, 2, 5)),
+    )
+    return settings
+
+
+def trpo_space(trial, env: str) -> dict:
+    """TRPO+GAE: ``delta``, GAE's lambda and the value network's fit. On-policy, so the
+    repository holds exactly the ``mu`` episodes of an update (capacity = mu)."""
+    settings = _shared(trial, env, repository=False)
+    mu = trial.suggest_categorical("mu", SCALES[env].mu)
+    settings.update(mu=mu, capacity=mu)
+    settings["trpo"] = dict(
+        delta=trial.suggest_float("delta", 1e-3, 5e-2, log=True),
+        gae_lambda=trial.suggest_categorical("gae_lambda", (0.9, 0.95, 0.97, 0.99, 1.0)),
+        value_lr=trial.suggest_float("value_lr", 1e-4, 1e-2, log=True),
+        value_epochs=trial.suggest_int("value_epochs", 1, 20),
+    )
+    return settings
+
+
+def ppo_space(trial, env: str) -> dict:
+    """PPO (TorchRL's ``ClipPPOLoss`` + GAE), rl-baselines3-zoo's ranges."""
+    settings = _shared(trial, env, repository=False)
+    settings["ppo"] = dict(
+        lr=trial.suggest_float("lr", 1e-4, 3e-3, log=True),
+        anneal_lr=trial.suggest_categorical("anneal_lr", (False, True)),
+        gae_lambda=trial.suggest_categorical("gae_lambda", (0.8, 0.9, 0.95, 0.98, 1.0)),
+        clip_epsilon=trial.suggest_categorical("clip_epsilon", (0.1, 0.2, 0.3)),
+        epochs=trial.suggest_int("epochs", 3, 20),
+        minibatch_size=trial.suggest_categorical("minibatch_size", (64, 128, 256)),
+        entropy_coeff=trial.suggest_categorical("entropy_coeff", (0.0, 1e-3, 1e-2)),
+    )
+    return settings
+
+
+#: ``algo -> space(trial, env) -> preset overrides``.
+SPACES: dict[str, Callable] = {
+    "lem": lem_space,
+    "cbem": cbem_space,
+    "trpo": trpo_space,
+    "ppo": ppo_space,
+}
+
+
+def suggest(trial, algo: str, env: str) -> dict:
+    """Preset overrides for ``algo`` on ``env`` drawn from its space."""
+    if algo not in SPACES:
+        raise ValueError(f"no search space for algo {algo!r}; choose one of {sorted(SPACES)}")
+    if env not in SCALES:
+        raise ValueError(f"no search space for env {env!r}; choose one of {sorted(SCALES)}")
+    return SPACES[algo](trial, env)
