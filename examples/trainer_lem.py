@@ -1,8 +1,8 @@
-"""LEM (paper Algorithm 2) trained by a stock ``torchrl.trainers.Trainer`` on CartPole.
+"""LEM (paper Algorithm 2) on CartPole with ``LEMTrainer``, a TorchRL algorithm trainer.
 
-The Trainer collects ``b`` steps per batch; an ``EpisodeRepositoryHook`` keeps the whole
-episodes they complete (the repository ``D``) and hands ``mu`` of them to the
-``EpisodeUpdateStepper``, which runs LEM's lambda search (eq. 24-26, KL <= delta).
+``LEMTrainer`` is a ``torchrl.trainers.Trainer``: each batch of ``b`` steps feeds the whole
+episodes it completes into the repository ``D``; ``mu`` of them go to LEM's lambda search
+(eq. 24-26, mean state KL <= delta).
 
     python examples/trainer_lem.py --iterations 30 [--log-dir logs]
 """
@@ -12,49 +12,40 @@ import argparse
 import torch
 from torchrl.collectors import Collector
 from torchrl.record.loggers import CSVLogger
-from torchrl.trainers import Trainer
 
-from torchrl_em.data import EpisodeRepository
 from torchrl_em.envs import make_env
 from torchrl_em.models import make_categorical_actor
 from torchrl_em.objectives import LEMLoss
-from torchrl_em.optimizers import LEM
-from torchrl_em.trainers import EpisodeUpdateStepper, register_episode_repository
+from torchrl_em.trainers import LEMTrainer
 
 if __name__ == "__main__":
-    parser = argparse.ArgumentParser(description="LEM on CartPole through torchrl's Trainer")
+    parser = argparse.ArgumentParser(description="LEM on CartPole with LEMTrainer")
     parser.add_argument("--iterations", type=int, default=30, help="collected batches")
     parser.add_argument("--log-dir", default=None, help="write CSV logs under this folder")
     args = parser.parse_args()
     torch.set_num_threads(1)  # collection-bound: one thread is much faster here
     torch.manual_seed(0)
-    T, b, mu = 200, 800, 20  # episode cap, steps per batch, episodes per update
+    T, b = 200, 800  # episode cap, steps per batch
 
     env = make_env("cartpole", num_envs=8, max_steps=T, seed=0)
     actor = make_categorical_actor(env, hidden=(32, 32))  # softmax(MLP(s)), Table I
     collector = Collector(
         env, actor, frames_per_batch=b, total_frames=-1, auto_register_policy_transforms=False
     )
-    loss = LEMLoss(actor, gamma=0.99)  # eq. 24-25, target W(e R / lambda) - 1
-    lem = LEM(loss, torch.optim.Adam(loss.parameters(), lr=1e-2), delta=1e-2)  # Algorithm 2
-
-    trainer = Trainer(
+    trainer = LEMTrainer(
         collector=collector,
         total_frames=b * args.iterations,
-        frame_skip=1,
-        optim_steps_per_batch=1,  # one LEM update (a whole lambda search) per batch
-        loss_module=loss,
-        optimization_stepper=EpisodeUpdateStepper(lem),  # LEM owns its optimizer
+        loss_module=LEMLoss(actor, gamma=0.99),  # eq. 24-25, target W(e R / lambda) - 1
+        lr=1e-2,  # Adam; Table I: 1e-3
+        delta=1e-2,  # KL bound of the lambda search; Table I: 1e-3
+        mu=20,  # episodes per update
+        max_steps=T,
         logger=CSVLogger("trainer_lem", log_dir=args.log_dir) if args.log_dir else None,
-        log_interval=0,  # log every batch
         progress_bar=False,
-    )
-    episodes = register_episode_repository(
-        trainer, EpisodeRepository(capacity=mu, max_steps=T), mu=mu
     )
     trainer.train()
 
-    returns = [h["episode_return"] for h in episodes.history]  # one mean per batch
+    returns = trainer.returns  # mean return of the episodes each batch completed
     for i in range(0, len(returns), 5):
         print(f"batch {i + 1:3d}  mean return {returns[i]:6.1f}")
     print(f"frames {trainer.collected_frames}  batches {len(returns)}")

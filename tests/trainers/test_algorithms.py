@@ -68,15 +68,26 @@ def test_trainer_improves_the_cartpole_return(algo):
     assert trainer._optim_count == 15  # one update per batch
 
 
-def test_progress_bar_run_keeps_torchrl_info_lines_off_the_console(capsys, monkeypatch):
+def test_progress_bar_run_keeps_torchrl_info_lines_off_the_console(monkeypatch, capsys):
     monkeypatch.delenv("RL_LOGGING_LEVEL", raising=False)
     torchrl_logger = logging.getLogger("torchrl")
-    monkeypatch.setattr(torchrl_logger, "level", logging.INFO)
-    build("lem", batches=2, progress_bar=True).train()
-    err = capsys.readouterr().err
-    assert "Initialized LazyTensorStorage" not in err
-    assert "episode_return" in err  # the bar shows the returns
+    before = torchrl_logger.level
+    torchrl_logger.setLevel(logging.INFO)  # TorchRL's default (setLevel clears the cache)
+    messages = []
+    handler = logging.Handler()
+    handler.emit = lambda record: messages.append((record.levelno, record.getMessage()))
+    torchrl_logger.addHandler(handler)
+    try:
+        build("lem", batches=2, progress_bar=False).train()
+        assert any("LazyTensorStorage" in m for _, m in messages)  # TorchRL's INFO line
+        messages.clear()
+        build("lem", batches=2, progress_bar=True).train()
+    finally:
+        torchrl_logger.removeHandler(handler)
+        torchrl_logger.setLevel(before)
+    assert not [m for level, m in messages if level < logging.WARNING]
     assert torchrl_logger.isEnabledFor(logging.WARNING)  # warnings still print
+    assert "episode_return" in capsys.readouterr().err  # the bar shows the returns
 
 
 def test_unified_checkpoint_restores_policy_repository_and_update(tmp_path):

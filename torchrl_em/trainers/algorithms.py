@@ -159,8 +159,8 @@ class LEMTrainer(EpisodeTrainer):
         loss_module (LEMLoss): the LEM loss over the collector's policy.
         optimizer (torch.optim.Optimizer, optional): default ``Adam(loss.parameters(), lr)``.
         lr (float): learning rate ``alpha`` of eq. 26 for the default optimizer (Table I 1e-3).
-        delta, epochs, lambda_init, lambda_factor, max_tries, on_failure: the lambda search
-            (:class:`~torchrl_em.optimizers.LEM`; Table I: delta 1e-3).
+        delta, epochs, lambda_init, lambda_factor, max_tries, on_failure, lambda_scale: the
+            lambda search (:class:`~torchrl_em.optimizers.LEM`; Table I: delta 1e-3).
         **kwargs: :class:`EpisodeTrainer`'s (``collector``, ``total_frames``, ``mu``, ...).
 
     Examples:
@@ -195,7 +195,8 @@ class LEMTrainer(EpisodeTrainer):
         lambda_init: float = 1.0,
         lambda_factor: float = 10.0,
         max_tries: int = 10,
-        on_failure: str = "keep_last",
+        on_failure: str = "backtrack",
+        lambda_scale: str = "absolute",
         **kwargs,
     ) -> None:
         if not isinstance(loss_module, LEMLoss):
@@ -213,6 +214,7 @@ class LEMTrainer(EpisodeTrainer):
             lambda_factor=lambda_factor,
             max_tries=max_tries,
             on_failure=on_failure,
+            lambda_scale=lambda_scale,
         )
         super().__init__(update=update, policy=loss_module.actor_network, **kwargs)
 

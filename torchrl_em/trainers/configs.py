@@ -129,7 +129,8 @@ class LEMTrainerConfig(EpisodeTrainerConfig):
     lambda_init: float = 1.0
     lambda_factor: float = 10.0
     max_tries: int = 10
-    on_failure: str = "keep_last"
+    on_failure: str = "backtrack"
+    lambda_scale: str = "absolute"
     _target_: str = "torchrl_em.trainers.configs._make_lem_trainer"
 
 

@@ -12,7 +12,9 @@ from __future__ import annotations
 
 import logging
 import math
+import numbers
 import os
+from collections.abc import Callable
 from pathlib import Path
 
 from torchrl.record.loggers import Logger, get_logger
@@ -50,7 +52,10 @@ class RowLogger:
     """Logs the numeric cells of each training row through a TorchRL ``Logger``.
 
     The step is the row's ``env_steps``; NaN cells (no episode finished, no update) are
-    skipped, so a curve in TensorBoard carries no false zeros.
+    skipped, so a curve in TensorBoard carries no false zeros. The logger's files are
+    flushed after every row (a killed run keeps what it logged). Pass a zero-argument
+    factory instead of a logger to open it only at the first row (``torchrl-em train``
+    does, so that its ``--out`` is still empty when the run starts).
 
     Examples:
         >>> import tempfile
@@ -64,17 +69,39 @@ class RowLogger:
         ['mean_return.csv']
     """
 
-    def __init__(self, logger: Logger) -> None:
-        self.logger = logger
+    def __init__(self, logger: Logger | Callable[[], Logger]) -> None:
+        self._logger = logger if isinstance(logger, Logger) else None
+        self._factory = None if isinstance(logger, Logger) else logger
+
+    @property
+    def logger(self) -> Logger:
+        if self._logger is None:
+            self._logger = self._factory()
+        return self._logger
 
     def log(self, row: dict) -> None:
         step = int(row["env_steps"])
         for key, value in row.items():
-            if key in _NOT_LOGGED or isinstance(value, str) or value is None:
+            if key in _NOT_LOGGED or not isinstance(value, numbers.Real):
                 continue
             value = float(value)
             if math.isfinite(value):
                 self.logger.log_scalar(key, value, step=step)
+        flush = getattr(getattr(self.logger, "experiment", None), "flush", None)
+        if callable(flush):
+            flush()
+
+    __call__ = log
+
+
+def row_logger(kind: str | None, out_dir: str | Path) -> RowLogger | None:
+    """``torchrl-em train --logger KIND``: a :class:`RowLogger` writing under
+    ``out_dir/KIND`` (opened at the first row), or ``None`` for no ``--logger``."""
+    if kind is None:
+        return None
+    if kind not in LOGGERS:
+        raise ValueError(f"unknown logger {kind!r}; choose one of {list(LOGGERS)}")
+    return RowLogger(lambda: make_logger(kind, out_dir, exp_name=kind))
 
 
 def quiet_torchrl_info() -> None:

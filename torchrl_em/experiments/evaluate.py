@@ -1,0 +1,254 @@
+"""``torchrl-em evaluate``: the returns of a trained policy, greedy and sampling, and a video.
+
+A run directory written by :func:`torchrl_em.training.train` holds ``config.json`` and
+``policy.pt``. :func:`evaluate_run` rebuilds the policy from them, runs ``episodes``
+episodes with the greedy policy (the mode of the softmax, ``ExplorationType.DETERMINISTIC``)
+and as many with the sampling policy (``ExplorationType.RANDOM``, the one the run trained
+with), each on fresh environment seeds (10,000 and up, apart from training's), and reports
+the undiscounted return (eq. 1 with ``gamma = 1``): mean, std, min, max. With ``video`` it
+records one greedy episode from ``rgb_array`` frames (TorchRL's ``GymWrapper(from_pixels=True)``;
+CartPole, LunarLander and BipedalWalker render headless) and writes it with imageio
+(``.gif`` always; ``.mp4`` needs ``imageio-ffmpeg``).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import importlib.util
+import json
+import math
+import os
+from dataclasses import dataclass
+from pathlib import Path
+
+import gymnasium as gym
+import torch
+from tensordict import TensorDictBase
+from torchrl.envs import GymWrapper, TransformedEnv
+from torchrl.envs.utils import ExplorationType, set_exploration_type
+from tqdm.auto import tqdm
+
+from torchrl_em.envs.discretize import JointActionDiscretizer
+from torchrl_em.envs.make import env_spec, make_env
+from torchrl_em.training.algorithms import build_algorithm
+from torchrl_em.training.config import ALGO_CONFIGS, TrainConfig
+from torchrl_em.training.loggers import quiet_torchrl_info
+
+__all__ = ["EvaluationResult", "ReturnStats", "evaluate_run", "load_run", "write_video"]
+
+#: Environment seeds of the evaluation episodes start here (training uses small seeds).
+EVAL_SEED = 10_000
+VIDEO_SUFFIXES = (".gif", ".mp4")
+
+
+@dataclass
+class ReturnStats:
+    """Undiscounted returns of the evaluation episodes."""
+
+    returns: list[float]
+
+    @property
+    def mean(self) -> float:
+        return sum(self.returns) / len(self.returns)
+
+    @property
+    def std(self) -> float:
+        mean = self.mean
+        return math.sqrt(sum((r - mean) ** 2 for r in self.returns) / len(self.returns))
+
+    @property
+    def min(self) -> float:
+        return min(self.returns)
+
+    @property
+    def max(self) -> float:
+        return max(self.returns)
+
+    def line(self, name: str) -> str:
+        return (
+            f"{name:<9} {len(self.returns)} episodes  mean {self.mean:8.2f}  std {self.std:7.2f}"
+            f"  min {self.min:8.2f}  max {self.max:8.2f}"
+        )
+
+
+@dataclass
+class EvaluationResult:
+    greedy: ReturnStats
+    sampling: ReturnStats
+    video: Path | None = None
+
+    def report(self) -> str:
+        lines = [self.greedy.line("greedy"), self.sampling.line("sampling")]
+        if self.video is not None:
+            lines.append(f"video     {self.video} ({self.video.stat().st_size} bytes)")
+        return "\n".join(lines)
+
+
+def config_from_dict(data: dict) -> TrainConfig:
+    """The :class:`TrainConfig` that ``config.json`` (``TrainConfig.to_dict()``) holds."""
+    data = dict(data)
+    sections = {}
+    for name, cls in ALGO_CONFIGS.items():
+        known = {f.name for f in dataclasses.fields(cls)}
+        section = data.pop(name, {}) or {}
+        unknown = set(section) - known
+        if unknown:
+            raise ValueError(f"config.json: unknown {name} settings {sorted(unknown)}")
+        sections[name] = cls(**section)
+    known = {f.name for f in dataclasses.fields(TrainConfig)}
+    unknown = set(data) - known
+    if unknown:
+        raise ValueError(f"config.json: unknown settings {sorted(unknown)}")
+    return TrainConfig(**data, **sections)
+
+
+def load_run(run_dir: str | Path) -> tuple[TrainConfig, torch.nn.Module]:
+    """``(config, policy)`` of a run directory (``config.json`` and ``policy.pt``)."""
+    run = Path(run_dir)
+    for name in ("config.json", "policy.pt"):
+        if not (run / name).is_file():
+            raise ValueError(
+                f"{run} has no {name}: pass the --out directory of a finished torchrl-em train run"
+            )
+    config = config_from_dict(json.loads((run / "config.json").read_text()))
+    probe = make_env(config.env, num_envs=1, max_steps=config.max_steps)
+    policy = build_algorithm(config, probe).policy
+    probe.close()
+    policy.load_state_dict(torch.load(run / "policy.pt", weights_only=True))
+    return config, policy
+
+
+def first_episode_returns(rollout: TensorDictBase) -> torch.Tensor:
+    """Undiscounted return of each row's first episode in a rollout ``[n, steps]``."""
+    done = rollout.get(("next", "done")).squeeze(-1)  # [n, steps]
+    reward = rollout.get(("next", "reward")).squeeze(-1)
+    before_first_end = (done.long().cumsum(-1) - done.long()) == 0  # up to the first done
+    if not done.any(-1).all():
+        raise RuntimeError("an evaluation episode did not finish within max_steps")
+    return (reward * before_first_end).sum(-1)
+
+
+def run_episodes(
+    config: TrainConfig,
+    policy,
+    episodes: int,
+    exploration: ExplorationType,
+    *,
+    chunk: int = 16,
+    seed: int = EVAL_SEED,
+    progress: bool = True,
+    desc: str = "",
+) -> ReturnStats:
+    """``episodes`` episodes of ``policy`` in copies of the run's env, ``chunk`` at a time."""
+    returns: list[float] = []
+    with tqdm(total=episodes, desc=desc, disable=not progress) as bar:
+        while len(returns) < episodes:
+            n = min(chunk, episodes - len(returns))
+            env = make_env(
+                config.env, num_envs=n, max_steps=config.max_steps, seed=seed + len(returns)
+            )
+            with torch.no_grad(), set_exploration_type(exploration):
+                rollout = env.rollout(
+                    config.max_steps, policy, break_when_any_done=False, auto_reset=True
+                )
+            env.close()
+            returns.extend(first_episode_returns(rollout).tolist())
+            bar.update(n)
+    return ReturnStats(returns)
+
+
+def record_frames(config: TrainConfig, policy, *, seed: int = EVAL_SEED) -> torch.Tensor:
+    """RGB frames ``[steps, H, W, 3]`` (uint8) of one greedy episode."""
+    spec = env_spec(config.env)
+    os.environ.setdefault("SDL_VIDEODRIVER", "dummy")  # headless pygame, no display warning
+    base = gym.make(spec.gym_id, render_mode="rgb_array", max_episode_steps=config.max_steps)
+    env = GymWrapper(base, categorical_action_encoding=True, from_pixels=True, pixels_only=False)
+    if spec.discretize:
+        env = TransformedEnv(env, JointActionDiscretizer())
+    env.set_seed(seed)
+    with torch.no_grad(), set_exploration_type(ExplorationType.DETERMINISTIC):
+        rollout = env.rollout(config.max_steps, policy)
+    env.close()
+    return rollout.get("pixels")
+
+
+def write_video(frames: torch.Tensor, path: str | Path, *, fps: int = 25, stride: int = 2) -> Path:
+    """Write ``frames`` (every ``stride``-th, at half size) to a ``.gif`` or ``.mp4`` file."""
+    path = Path(path)
+    if path.suffix not in VIDEO_SUFFIXES:
+        raise ValueError(f"--video must end in one of {VIDEO_SUFFIXES}, got {path.name!r}")
+    if importlib.util.find_spec("imageio") is None:
+        raise ValueError('writing a video needs imageio: pip install "torchrl-em[video]"')
+    if path.suffix == ".mp4" and importlib.util.find_spec("imageio_ffmpeg") is None:
+        raise ValueError("an .mp4 video needs imageio-ffmpeg (pip install imageio-ffmpeg); .gif works without")
+    import imageio.v3 as iio
+
+    clip = frames[::stride, ::2, ::2].numpy()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    if path.suffix == ".gif":
+        iio.imwrite(path, clip, duration=1000 / fps, loop=0)
+    else:
+        iio.imwrite(path, clip, fps=fps)
+    return path
+
+
+def evaluate_run(
+    run_dir: str | Path,
+    *,
+    episodes: int = 100,
+    video: str | Path | None = None,
+    progress: bool = True,
+) -> EvaluationResult:
+    """Greedy and sampling returns over ``episodes`` episodes each; a video if asked.
+
+    Examples:
+        >>> from torchrl_em.experiments.evaluate import ReturnStats
+        >>> print(ReturnStats([200.0, 180.0]).line("greedy"))
+        greedy    2 episodes  mean   190.00  std   10.00  min   180.00  max   200.00
+    """
+    if episodes < 1:
+        raise ValueError(f"episodes must be >= 1, got {episodes}")
+    if video is not None and Path(video).suffix not in VIDEO_SUFFIXES:
+        raise ValueError(f"--video must end in one of {VIDEO_SUFFIXES}, got {Path(video).name!r}")
+    quiet_torchrl_info()
+    torch.set_num_threads(1)
+    config, policy = load_run(run_dir)
+    greedy = run_episodes(
+        config, policy, episodes, ExplorationType.DETERMINISTIC, progress=progress, desc="greedy"
+    )
+    sampling = run_episodes(
+        config, policy, episodes, ExplorationType.RANDOM, progress=progress, desc="sampling"
+    )
+    written = write_video(record_frames(config, policy), video) if video is not None else None
+    return EvaluationResult(greedy, sampling, written)
+
+
+def add_parser(commands) -> None:
+    """The ``torchrl-em evaluate`` subcommand (its logic: :func:`evaluate_run`)."""
+    evaluate = commands.add_parser(
+        "evaluate",
+        help="returns of a trained policy (greedy and sampling), and a video",
+        description=(
+            "Load --run's policy.pt and config.json, run the greedy and the sampling policy "
+            "for --episodes episodes each, print mean/std/min/max of the return, and with "
+            "--video write one greedy episode (.gif, or .mp4 with imageio-ffmpeg)."
+        ),
+    )
+    evaluate.add_argument("--run", required=True, help="the --out directory of a train run")
+    evaluate.add_argument(
+        "--episodes", type=int, default=100, help="episodes per policy (default 100)"
+    )
+    evaluate.add_argument("--video", default=None, help="write one greedy episode: out.gif|out.mp4")
+    evaluate.add_argument("--no-progress", action="store_true", help="hide the progress bars")
+
+
+def run_command(args, parser) -> int:
+    """Run ``torchrl-em evaluate`` from parsed arguments; print the statistics."""
+    try:
+        result = evaluate_run(
+            args.run, episodes=args.episodes, video=args.video, progress=not args.no_progress
+        )
+    except ValueError as error:
+        parser.error(str(error))
+    print(result.report())
+    return 0
