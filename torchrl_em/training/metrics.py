@@ -126,28 +126,67 @@ def read_metrics(path: Path) -> list[dict]:
 
 def plot_curve(
     rows: list[dict], path: Path, *, title: str = "", threshold: float | None = None
-) -> None:
-    """The paper's figure layout: (a) mean and (b) max undiscounted return per iteration."""
+):
+    """The paper's figure layout, (a) mean and (b) max undiscounted return, over env steps.
+
+    The x-axis counts environment steps (runs with different batch sizes compare by eye),
+    with the iteration on a secondary axis at the top. An iteration in which no episode
+    finished shows the last value instead of a gap. Panel (a) also draws the 100-episode
+    mean (``avg100``, the solve criterion) and marks the first solved iteration. Returns
+    the (closed) matplotlib figure.
+    """
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
+    import numpy as np
 
-    iterations = [r["iteration"] for r in rows]
-    fig, axes = plt.subplots(1, 2, figsize=(10, 3.8), sharey=True)
+    def carried(key: str) -> np.ndarray:
+        values = np.array([r.get(key, math.nan) for r in rows], dtype=float)
+        index = np.where(np.isnan(values), 0, np.arange(len(values)))
+        np.maximum.accumulate(index, out=index)
+        return values[index]  # NaN only before the first finished episode
+
+    steps = np.array([r["env_steps"] for r in rows], dtype=float)
+    iterations = np.array([r["iteration"] for r in rows], dtype=float)
+    solved = next((r for r in rows if r.get("solved") and r["solved"] == r["solved"]), None)
+    fig, axes = plt.subplots(1, 2, figsize=(10, 4.2), sharey=True)
     for ax, key, label in zip(
         axes, ("mean_return", "max_return"), ("(a) mean return", "(b) max return"), strict=True
     ):
-        ax.plot(iterations, [r[key] for r in rows], lw=1.4)
+        ax.plot(steps, carried(key), lw=1.2, label=key.replace("_", " ") + " per iteration")
         if threshold is not None:
             ax.axhline(threshold, color="grey", ls="--", lw=0.8, label=f"solved ({threshold:g})")
-            ax.legend(loc="lower right", fontsize=8)
-        ax.set_xlabel("iteration")
+        ax.set_xlabel("environment steps")
         ax.set_title(label)
         ax.grid(alpha=0.3)
+        if len(rows) > 1 and np.all(np.diff(steps) > 0):
+            top = ax.secondary_xaxis(
+                "top",
+                functions=(
+                    lambda x: np.interp(x, steps, iterations),
+                    lambda i: np.interp(i, iterations, steps),
+                ),
+            )
+            top.set_xlabel("iteration", fontsize=8)
+            top.tick_params(labelsize=7)
+    axes[0].plot(steps, carried("avg100"), color="C1", lw=1.6, label="100-episode mean")
+    if solved is not None:
+        axes[0].plot(
+            [solved["env_steps"]],
+            [solved["avg100"]],
+            "o",
+            color="C3",
+            label=f"solved: {int(solved['env_steps']):,} steps (it. {int(solved['iteration'])})",
+        )
+        for ax in axes:
+            ax.axvline(solved["env_steps"], color="C3", ls=":", lw=0.8)
+    for ax in axes:
+        ax.legend(loc="lower right", fontsize=7)
     axes[0].set_ylabel("undiscounted return per episode")
     if title:
         fig.suptitle(title)
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)
+    return fig
