@@ -58,8 +58,18 @@ class Reinforce:
         max_grad_norm (float | None): clip the policy's gradient norm (``None``: no clip).
 
     Example:
-        >>> update = Reinforce(actor, critic, lr=1e-3)
-        >>> update.step(batch)["loss"]  # one policy step, value_steps baseline steps
+        >>> from torchrl.envs.utils import ExplorationType, set_exploration_type
+        >>> from torchrl_em.baselines import Reinforce
+        >>> from torchrl_em.envs import make_env
+        >>> from torchrl_em.models import make_categorical_actor, make_state_value_network
+        >>> env = make_env("cartpole", num_envs=4, seed=0)
+        >>> actor = make_categorical_actor(env)
+        >>> update = Reinforce(actor, make_state_value_network(env), lr=1e-3)
+        >>> with set_exploration_type(ExplorationType.RANDOM):
+        ...     batch = env.rollout(50, actor, break_when_any_done=False)  # [envs, steps]
+        >>> info = update.step(batch)  # one policy step, value_steps baseline steps
+        >>> bool(info["loss"].isfinite())
+        True
     """
 
     def __init__(
