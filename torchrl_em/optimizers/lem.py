@@ -174,9 +174,10 @@ class LEM:
             return mean_state_kl(reference, self._policy(trajectories), mask)
 
     def _reference_log_prob_graph(self, trajectories, mask):
-        """``(log Pr_theta(xi_i) [mu], leaves)``: the log-probs as a function of detached
-        copies of ``theta`` (in the order of the optimizer's parameters), whose graph stays
-        valid while the optimizer changes the real parameters in place between tries."""
+        """``(log Pr_theta(xi_i) [mu], leaves, pi_theta)``: the log-probs as a function of
+        detached copies of ``theta`` (in the order of the optimizer's parameters), whose
+        graph stays valid while the optimizer changes the real parameters in place between
+        tries, and the policy of that same forward (the reference, once detached)."""
         loss = self.loss_module
         by_id = {id(t): k for k, t in loss.actor_network_params.items(True, True)}
         keys = [by_id[id(p)] for p in self._params]
@@ -187,7 +188,7 @@ class LEM:
                 loss.actor_network, trajectories, logits_key=loss.tensor_keys.logits
             )
             log_prob = trajectory_log_prob(dist, trajectories.get(loss.tensor_keys.action), mask)
-        return log_prob, leaves
+        return log_prob, leaves, dist
 
     def lambdas(self, returns: torch.Tensor) -> list[float]:
         """The lambda of each try: ``lambda_init * lambda_factor^k`` (times the spread of
@@ -218,8 +219,15 @@ class LEM:
             return _diagnostics(skipped=True)
         lambdas = self.lambdas(returns)
 
+        log_prob = None  # [mu], graph kept: every lambda's first step from one forward
+        if self.shared_gradient:
+            log_prob, leaves, dist = self._reference_log_prob_graph(trajectories, mask)
+            log_prob = (log_prob, leaves)
+        else:
+            with torch.no_grad():
+                dist = self._policy(trajectories)
         with torch.no_grad():
-            reference = detached_distribution(self._policy(trajectories))
+            reference = detached_distribution(dist)  # pi_theta, detached
             trajectories = trajectories.copy()
             trajectories.set(
                 keys.reference_log_prob, reference.log_prob(trajectories.get(keys.action))
@@ -234,9 +242,6 @@ class LEM:
                     p.copy_(saved)
             self.optimizer.load_state_dict(copy.deepcopy(saved_state))
 
-        log_prob = None  # [mu], graph kept: every lambda's first step from one forward
-        if self.shared_gradient:
-            log_prob = self._reference_log_prob_graph(trajectories, mask)
 
         kl, kl_previous, loss_value = math.nan, math.inf, math.nan
         lmbda, accepted, diverged, tries = lambdas[0], False, False, 0
