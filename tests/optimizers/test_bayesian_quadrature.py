@@ -1,13 +1,31 @@
 """Per-trajectory scores ``U`` and the Bayesian-quadrature gradient (eq. 8-12)."""
 
+import math
+
 import pytest
 import torch
 
 from tests.conftest import make_actor, make_trajectories
 from torchrl_em.functional import policy_distribution, trajectory_log_prob
 from torchrl_em.optimizers import bayesian_quadrature_gradient, trajectory_scores
+from torchrl_em.optimizers.bayesian_quadrature import (
+    bayesian_quadrature,
+    fisher_kernel_eigenvalues,
+    fit_bq_hyperparameters,
+    restricted_log_evidence,
+)
 
 MASK = ("collector", "mask")
+
+
+@pytest.fixture(autouse=True)
+def _one_thread():
+    """One BLAS thread: eigh and CG on small matrices run ~10x slower oversubscribed on
+    the shared 2-core CI machine."""
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(threads)
 
 
 def _to_double(td):
@@ -144,3 +162,184 @@ def test_bayesian_gradient_degenerate_and_bad_inputs():
         bayesian_quadrature_gradient(U, torch.zeros(5), kernel="rbf")
     with pytest.raises(ValueError, match="fisher_damping"):
         bayesian_quadrature_gradient(U, torch.zeros(5), fisher_damping=0.0)
+
+
+# --- Fitted hyperparameters (marginal likelihood) --------------------------------------
+
+
+def _spread_scores(mu=200, P=400, seed=0):
+    """Scores whose Gram matrix has eigenvalues over 8 decades, so that ``K``'s eigenvalues
+    cover ``(0, mu)`` and ``c``, ``sigma`` and ``eps`` are all identifiable."""
+    g = torch.Generator().manual_seed(seed)
+    left, _ = torch.linalg.qr(torch.randn(mu, mu, generator=g, dtype=torch.float64))
+    right, _ = torch.linalg.qr(torch.randn(P, mu, generator=g, dtype=torch.float64))
+    U = left @ torch.diag(torch.logspace(-2, 2, mu, dtype=torch.float64)) @ right.T
+    M = U @ U.T
+    m, V = torch.linalg.eigh(M)
+    return U, m.clamp_min(0), V, torch.trace(M) / (mu * P), g
+
+
+@pytest.mark.parametrize(
+    ("scale", "relative_noise", "damping", "fit_damping"),
+    [(3.0, 0.2, 1.0, True), (0.5, 0.02, 10.0, True), (10.0, 0.5, 0.3, True), (3.0, 0.2, 1.0, False)],
+)
+def test_fit_recovers_known_hyperparameters(scale, relative_noise, damping, fit_damping):
+    """Y ~ N(b, c K_eps + sigma I) with known (c, sigma, eps): the fit finds them."""
+    U, m, V, unit, g = _spread_scores()
+    mu = U.shape[0]
+    k = fisher_kernel_eigenvalues(m, damping * unit)
+    sigma = relative_noise * scale * mu
+    cov = scale * (V * k) @ V.T + sigma * torch.eye(mu, dtype=torch.float64)
+    chol = torch.linalg.cholesky(cov)
+    draws = 16
+    fits = []
+    for _ in range(draws):
+        R = -40.0 + chol @ torch.randn(mu, generator=g, dtype=torch.float64)  # any offset
+        fit = fit_bq_hyperparameters(
+            m, V, R, unit_damping=unit, fit_damping=fit_damping, fisher_damping=damping
+        )
+        fits.append([fit["scale"], fit["noise"], fit["fisher_damping"]])
+        assert all(torch.isfinite(v) for v in fit.values())
+    assert len(fits) == draws
+    log_fit = torch.tensor(fits).log().mean(0)  # geometric means over the draws
+    c_hat, sigma_hat, eps_hat = log_fit.exp().tolist()
+    assert abs(c_hat / scale - 1) < 0.25, (c_hat, scale)
+    assert abs(sigma_hat / sigma - 1) < 0.1, (sigma_hat, sigma)
+    if fit_damping:
+        assert abs(math.log(eps_hat / damping)) < math.log(1.6), (eps_hat, damping)
+    else:
+        assert eps_hat == pytest.approx(damping)
+
+
+def test_restricted_log_evidence_matches_a_dense_density():
+    """Profiled REML == log N(B^T R; 0, B^T c* A B) / (mu - 1), B an orthonormal basis of
+    the centred vectors (the density of Y = R - mean R in its mu - 1 free directions)."""
+    U, m, V, unit, g = _spread_scores(mu=30, P=50, seed=3)
+    mu = 30
+    R = 5 + 3 * torch.randn(mu, generator=g, dtype=torch.float64)
+    checked = 0
+    for damping in (0.1, 1.0, 10.0):
+        for r in (1e-3, 0.1, 3.0):
+            k = fisher_kernel_eigenvalues(m, damping * unit)
+            evidence, scale = restricted_log_evidence(
+                k, torch.tensor(r, dtype=torch.float64), V.T @ R, V.T @ torch.ones_like(R)
+            )
+            A = (V * k) @ V.T + r * mu * torch.eye(mu, dtype=torch.float64)
+            basis = torch.linalg.qr(
+                torch.eye(mu, dtype=torch.float64) - torch.full((mu, mu), 1.0 / mu).double()
+            ).Q[:, : mu - 1]
+            dist = torch.distributions.MultivariateNormal(
+                torch.zeros(mu - 1, dtype=torch.float64), scale * basis.T @ A @ basis
+            )
+            dense = dist.log_prob(basis.T @ R) / (mu - 1)
+            torch.testing.assert_close(evidence, dense, rtol=1e-6, atol=0)
+            # c* maximises the evidence over the scale.
+            for factor in (0.5, 2.0):
+                other = torch.distributions.MultivariateNormal(
+                    torch.zeros(mu - 1, dtype=torch.float64),
+                    factor * scale * basis.T @ A @ basis,
+                )
+                assert other.log_prob(basis.T @ R) / (mu - 1) < evidence
+            checked += 1
+    assert checked == 9
+
+
+def test_fitted_gradient_is_eq_8_with_the_fitted_hyperparameters():
+    torch.manual_seed(0)
+    actor = make_actor(obs_dim=6, n_actions=4, hidden=24).double()  # P = 292
+    td = _to_double(make_trajectories(mu=20, T=9, obs_dim=6, n_actions=4, seed=4, reward_scale=3.0))
+    U = trajectory_scores(actor, td)
+    returns = td["next", "reward"].squeeze(-1).sum(-1)
+    est = bayesian_quadrature(U, returns, hyperparameters="fitted")
+    assert est.gradient.dtype == torch.float64 and est.gradient.shape == (U.shape[1],)
+    dense = _dense_gradient(U, returns, est.fisher_damping.item(), est.relative_noise.item())
+    assert ((est.gradient - dense).norm() / dense.norm()).item() < 1e-6
+    assert est.scale > 0 and est.noise > 0 and est.weight_spread >= 1
+    torch.testing.assert_close(est.noise, est.relative_noise * est.scale * 20)
+    # The fit never does worse than the fixed settings on its own objective.
+    fixed = bayesian_quadrature(U, returns)
+    assert est.log_evidence >= fixed.log_evidence
+    assert set(est.diagnostics()) == {
+        "bq_scale",
+        "bq_noise",
+        "bq_relative_noise",
+        "bq_fisher_damping",
+        "bq_state_scale",
+        "bq_log_evidence",
+        "bq_weight_spread",
+    }
+
+
+@pytest.mark.parametrize("kernel", ["fisher", "fisher+initial_state"])
+def test_fitted_gradient_is_scale_free_float32_and_finite_on_degenerate_returns(kernel):
+    g = torch.Generator().manual_seed(1)
+    U = torch.randn(16, 200, generator=g)  # float32
+    s0 = torch.randn(16, 4, generator=g)
+    R = torch.randn(16, generator=g) * 10
+    kw = dict(hyperparameters="fitted", kernel=kernel, initial_observation=s0)
+    est = bayesian_quadrature(U, R, **kw)
+    assert est.gradient.dtype == torch.float32 and est.gradient.shape == (200,)
+    assert est.scale.dtype == torch.float64
+    # Returns in other units (x 1e-6, x 1e6, + offset): the same direction.
+    for factor, offset in ((1e-6, 0.0), (1e6, 3e6), (1.0, -500.0)):
+        other = bayesian_quadrature(U, R * factor + offset, **kw).gradient
+        cos = torch.nn.functional.cosine_similarity(other.double(), est.gradient.double(), dim=0)
+        assert cos > 1 - 1e-4, (factor, offset, cos)
+    # Nearly equal returns (spread 1e-7 of their size): finite; exactly equal: zero.
+    near = torch.full((16,), 200.0, dtype=torch.float64) + 1e-5 * torch.randn(16, generator=g).double()
+    out = bayesian_quadrature(U.double(), near, **kw)
+    assert all(torch.isfinite(v).all() for v in (out.gradient, *out.diagnostics().values()))
+    flat = bayesian_quadrature(U, torch.full((16,), 3.0), **kw)
+    assert torch.equal(flat.gradient, torch.zeros(200))
+    assert all(torch.isfinite(v) for v in flat.diagnostics().values())
+    zero_scores = bayesian_quadrature(torch.zeros(16, 200), R, **kw)
+    assert torch.equal(zero_scores.gradient, torch.zeros(200))
+
+
+def test_fixed_defaults_make_c_nearly_a_multiple_of_the_identity():
+    """The structural reason of ALGORITHMS.md: mu < P, (1, 1) -> C's spread <= 2."""
+    g = torch.Generator().manual_seed(2)
+    U = torch.randn(20, 1282, generator=g, dtype=torch.float64) * torch.rand(1282, generator=g).double()
+    est = bayesian_quadrature(U, torch.randn(20, generator=g))
+    assert 1 < est.weight_spread.item() <= 2
+
+
+def test_initial_state_kernel_explains_returns_that_depend_on_the_start_state():
+    """Returns driven by s_0 only: the extension gives that variance to the state kernel
+    (large b); with s_0 shuffled against the returns it cannot (b far smaller)."""
+    g = torch.Generator().manual_seed(5)
+    mu = 60
+    U = torch.randn(mu, 300, generator=g, dtype=torch.float64)
+    s0 = torch.randn(mu, 3, generator=g, dtype=torch.float64)
+    R = 20 * torch.sin(s0[:, 0]) + 0.1 * torch.randn(mu, generator=g, dtype=torch.float64)
+    kw = dict(hyperparameters="fitted", kernel="fisher+initial_state")
+    driven = bayesian_quadrature(U, R, initial_observation=s0, **kw)
+    shuffled = bayesian_quadrature(U, R, initial_observation=s0[torch.randperm(mu, generator=g)], **kw)
+    assert driven.state_scale > 10 * shuffled.state_scale
+    assert driven.log_evidence > shuffled.log_evidence + 0.5
+
+
+def test_fitted_and_extension_argument_errors():
+    U = torch.randn(5, 40)
+    with pytest.raises(ValueError, match="hyperparameters"):
+        bayesian_quadrature(U, torch.arange(5.0), hyperparameters="learned")
+    with pytest.raises(ValueError, match="initial_observation"):
+        bayesian_quadrature(U, torch.arange(5.0), hyperparameters="fitted", kernel="fisher+initial_state")
+    with pytest.raises(ValueError, match="fitted"):
+        bayesian_quadrature(
+            U, torch.arange(5.0), kernel="fisher+initial_state", initial_observation=torch.zeros(5, 2)
+        )
+
+
+@pytest.mark.skipif(not torch.cuda.is_available(), reason="needs a CUDA device (none here)")
+@pytest.mark.parametrize("kernel", ["fisher", "fisher+initial_state"])
+def test_fitted_bayesian_quadrature_on_cuda_matches_cpu(kernel):
+    g = torch.Generator().manual_seed(0)
+    U = torch.randn(24, 500, generator=g, dtype=torch.float64)
+    R = torch.randn(24, generator=g, dtype=torch.float64)
+    s0 = torch.randn(24, 4, generator=g, dtype=torch.float64)
+    kw = dict(hyperparameters="fitted", kernel=kernel)
+    cpu = bayesian_quadrature(U, R, initial_observation=s0, **kw)
+    gpu = bayesian_quadrature(U.cuda(), R.cuda(), initial_observation=s0.cuda(), **kw)
+    assert gpu.gradient.device.type == "cuda" and gpu.scale.device.type == "cuda"
+    torch.testing.assert_close(gpu.gradient.cpu(), cpu.gradient, rtol=1e-6, atol=1e-9)

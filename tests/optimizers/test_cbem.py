@@ -12,6 +12,16 @@ MASK = ("collector", "mask")
 DIAGNOSTICS = {"kl", "accepted", "applied", "backtracks", "step_fraction", "cg_residual", "skipped"}
 
 
+@pytest.fixture(autouse=True)
+def _one_thread():
+    """One BLAS thread: eigh and CG on small matrices run ~10x slower oversubscribed on
+    the shared 2-core CI machine."""
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(threads)
+
+
 def _snapshot(actor):
     return [p.detach().clone() for p in actor.parameters()]
 
@@ -46,27 +56,66 @@ def test_step_returns_diagnostics_and_respects_delta(probabilistic):
     assert measured > 1e-3 * 0.8**15  # it moved by a step of the trust region's size
 
 
-@pytest.mark.parametrize("seed", range(12))
-def test_accepted_steps_have_measured_kl_within_delta(seed):
-    """Property test over random policies, batches, deltas, kernels and subsampling."""
-    torch.manual_seed(seed)
-    actor = make_actor(hidden=int(torch.randint(3, 24, ()).item()))
-    with torch.no_grad():
-        for p in actor.parameters():
-            p.mul_(torch.empty(()).uniform_(0.3, 3.0))
-    td = make_trajectories(
-        mu=int(torch.randint(2, 16, ()).item()), T=10, seed=100 + seed, reward_scale=5.0
-    )
-    delta = 10 ** torch.empty(()).uniform_(-5, -1).item()
-    kernel = ["fisher", "identity"][seed % 2]
-    ref_logits = policy_distribution(actor, td).logits.detach()
-    before = _snapshot(actor)
-    # hessian_subsample > 1: CG sees part of the batch, the constraint must still hold.
-    out = CBEM(actor, delta=delta, kernel=kernel, hessian_subsample=1 + seed % 3).step(td)
-    if out["accepted"]:
-        assert _kl(ref_logits, actor, td) <= delta
-    else:
-        assert _bitwise_equal(actor, before)
+VARIANTS = [
+    dict(kernel="fisher"),
+    dict(kernel="identity"),
+    dict(kernel="fisher", hyperparameters="fitted"),
+    dict(kernel="fisher+initial_state", hyperparameters="fitted"),
+]
+
+
+def test_accepted_steps_have_measured_kl_within_delta():
+    """Property test over random policies, batches, deltas, gradients (C = I, fixed and
+    fitted BQ, the extension) and subsampling: every applied step has measured
+    D1 <= delta, every rejected one leaves theta bit-identical, and most are accepted
+    (so the test cannot pass vacuously)."""
+    cases, accepted = 0, 0
+    for seed in range(16):
+        torch.manual_seed(seed)
+        actor = make_actor(hidden=int(torch.randint(3, 24, ()).item()))
+        with torch.no_grad():
+            for p in actor.parameters():
+                p.mul_(torch.empty(()).uniform_(0.3, 3.0))
+        td = make_trajectories(
+            mu=int(torch.randint(2, 16, ()).item()), T=10, seed=100 + seed, reward_scale=5.0
+        )
+        delta = 10 ** torch.empty(()).uniform_(-5, -1).item()
+        ref_logits = policy_distribution(actor, td).logits.detach()
+        before = _snapshot(actor)
+        # hessian_subsample > 1: CG sees part of the batch, the constraint must still hold.
+        cbem = CBEM(actor, delta=delta, hessian_subsample=1 + seed % 3, **VARIANTS[seed % 4])
+        out = cbem.step(td)
+        cases += 1
+        assert not out["skipped"]
+        if out["applied"]:
+            accepted += 1
+            assert out["accepted"]
+            measured = _kl(ref_logits, actor, td)
+            assert 0 < measured <= delta
+            assert measured == pytest.approx(out["kl"].item(), rel=1e-3, abs=1e-9)
+        else:
+            assert _bitwise_equal(actor, before)
+    assert cases == 16 and accepted >= 12, accepted
+
+
+def test_fitted_hyperparameters_are_reported_in_the_diagnostics():
+    torch.manual_seed(0)
+    actor = make_actor(hidden=16)
+    td = make_trajectories(mu=12, T=12, seed=1, reward_scale=2.0)
+    out = CBEM(actor, delta=1e-3, hyperparameters="fitted").step(td)
+    assert DIAGNOSTICS <= set(out.keys()) and out["accepted"]
+    bq = {k: out[k] for k in out.keys() if k.startswith("bq_")}
+    assert set(bq) >= {"bq_scale", "bq_noise", "bq_fisher_damping", "bq_weight_spread"}
+    assert all(torch.isfinite(v) for v in bq.values())
+    assert all(bq[k] > 0 for k in ("bq_scale", "bq_noise", "bq_fisher_damping"))
+    assert bq["bq_weight_spread"] >= 1
+    # The fixed settings report theirs: c = 1, sigma = noise x mu.
+    fixed = CBEM(make_actor(hidden=16), noise=2.0).step(td)
+    assert fixed["bq_scale"] == 1 and fixed["bq_noise"] == 2.0 * 12
+    assert "bq_scale" not in CBEM(make_actor(hidden=16), kernel="identity").step(td).keys()
+    # The extension runs on the batch's first observations.
+    ext = CBEM(make_actor(hidden=16), kernel="fisher+initial_state", hyperparameters="fitted")
+    assert ext.step(td)["accepted"]
 
 
 def test_step_follows_the_bayesian_gradient():
@@ -119,6 +168,8 @@ def test_argument_validation():
         dict(delta=0.0),
         dict(delta=float("inf")),
         dict(kernel="rbf"),
+        dict(hyperparameters="learned"),
+        dict(kernel="fisher+initial_state"),  # the extension needs fitted hyperparameters
         dict(noise=0.0),
         dict(cg_iterations=0),
         dict(backtrack_factor=1.5),
@@ -136,6 +187,10 @@ def test_preset_builds_cbem_with_the_paper_delta():
     assert config.cbem.delta == 1e-4 and config.mu == 20
     algo = build_algorithm(config, make_env("cartpole", num_envs=1))
     assert isinstance(algo.update, CBEM) and algo.update.delta == 1e-4
+    assert algo.update.hyperparameters == "fixed" and algo.update.kernel == "fisher"
+    fitted = preset("cbem", "cartpole", "tuned", cbem=dict(hyperparameters="fitted"))
+    algo = build_algorithm(fitted, make_env("cartpole", num_envs=1))
+    assert algo.update.hyperparameters == "fitted" and algo.update.delta == 3e-3
 
 
 @pytest.mark.learning

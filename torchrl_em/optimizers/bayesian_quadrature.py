@@ -7,16 +7,21 @@ row per trajectory, i.e. the paper's ``U^T``.
 * :func:`trajectory_scores` computes all ``mu`` score vectors in one batched
   ``torch.func`` pass (``vmap`` over trajectories of ``grad`` of the masked sum of
   log-probs), never ``mu`` separate backward passes.
-* :func:`bayesian_quadrature_gradient` computes ``g = U C Y`` (eq. 8) with the Fisher
+* :func:`bayesian_quadrature` (and its gradient-only form
+  :func:`bayesian_quadrature_gradient`) computes ``g = U C Y`` (eq. 8) with the Fisher
   kernel (eq. 9) of the damped sampled Fisher ``G = U U^T / mu + eps I`` (eq. 10-11,
   damped because ``P > mu`` makes it singular) and ``C = (K + sigma I)^-1`` (eq. 12), all
   through the ``mu x mu`` Gram matrix ``M = U^T U`` (paper notation): by the push-through
   identity ``K = U^T G^-1 U = mu M (M + mu eps I)^-1``, diagonalised in float64 with
-  ``eigh(M)``.
+  ``eigh(M)``. Its GP hyperparameters are fixed (the paper) or fitted per batch by the
+  restricted marginal likelihood of the returns (:func:`fit_bq_hyperparameters`,
+  ``O(mu)`` per evaluation in ``M``'s eigenbasis).
 """
 
 from __future__ import annotations
 
+import math
+from dataclasses import dataclass
 from typing import Literal
 
 import torch
@@ -93,51 +98,329 @@ def trajectory_scores(
     return torch.cat([grads[f"actor.{n}"].reshape(mu, -1) for n, _ in named], dim=1)  # [mu, P]
 
 
-def bayesian_quadrature_gradient(
+Kernel = Literal["fisher", "identity", "fisher+initial_state"]
+Hyperparameters = Literal["fixed", "fitted"]
+KERNELS = ("fisher", "identity", "fisher+initial_state")
+HYPERPARAMETERS = ("fixed", "fitted")
+
+#: Search box of the marginal-likelihood fit, in the relative units of
+#: :func:`bayesian_quadrature` (``fisher_damping = eps / (trace(M) / (mu P))``,
+#: ``noise = sigma / (c mu)``).
+DAMPING_RANGE = (1e-3, 1e3)
+NOISE_RANGE = (1e-4, 1e2)
+#: Extension: relative scale ``b`` of the initial-state kernel and its length scales (in
+#: units of the batch's per-dimension standard deviation of the first observation).
+STATE_SCALE_RANGE = (1e-3, 1e2)
+STATE_LENGTHSCALES = (0.5, 1.0, 2.0, 4.0)
+
+
+@dataclass
+class BQEstimate:
+    """The Bayesian-quadrature gradient and the GP hyperparameters that produced it.
+
+    All fields but ``gradient`` are float64 0-d tensors on ``U``'s device.
+
+    Attributes:
+        gradient: ``g = U^T C Y`` (eq. 8), ``[P]`` in ``U``'s dtype.
+        scale: kernel scale ``c`` of ``Y ~ N(0, c K + sigma I)``, in return units squared
+            (1 with the fixed settings).
+        noise: observation noise ``sigma`` (same units).
+        relative_noise: ``sigma / (c mu)``, the CLI's ``noise``.
+        fisher_damping: ``eps / (trace(M) / (mu P))``, the CLI's ``fisher_damping``.
+        state_scale: extension only: ``b`` of ``c (K + b mu K0) + sigma I`` (0 otherwise).
+        log_evidence: restricted log marginal likelihood of ``Y`` per degree of freedom
+            (``mu - 1``) at these hyperparameters.
+        weight_spread: ``max / min`` eigenvalue of ``C``: 1 means ``C`` is a multiple of
+            ``I`` and ``g`` is the Monte-Carlo direction.
+    """
+
+    gradient: torch.Tensor
+    scale: torch.Tensor
+    noise: torch.Tensor
+    relative_noise: torch.Tensor
+    fisher_damping: torch.Tensor
+    state_scale: torch.Tensor
+    log_evidence: torch.Tensor
+    weight_spread: torch.Tensor
+
+    def diagnostics(self) -> dict[str, torch.Tensor]:
+        """``bq_*`` entries for an update's diagnostics TensorDict."""
+        return {
+            "bq_scale": self.scale,
+            "bq_noise": self.noise,
+            "bq_relative_noise": self.relative_noise,
+            "bq_fisher_damping": self.fisher_damping,
+            "bq_state_scale": self.state_scale,
+            "bq_log_evidence": self.log_evidence,
+            "bq_weight_spread": self.weight_spread,
+        }
+
+
+def fisher_kernel_eigenvalues(m: torch.Tensor, eps: torch.Tensor | float) -> torch.Tensor:
+    """Eigenvalues ``k = mu m / (m + mu eps)`` of ``K = mu M (M + mu eps I)^-1`` (eq. 9-12).
+
+    ``m [..., mu]`` are the eigenvalues of the Gram matrix ``M = U U^T`` (``[mu, P]``
+    storage); ``eps`` broadcasts against ``m``. ``K`` shares ``M``'s eigenvectors for
+    every ``eps``, so one ``eigh(M)`` serves every damping. Values lie in ``[0, mu)``.
+    """
+    mu = m.shape[-1]
+    return mu * m / (m + mu * eps)
+
+
+def restricted_log_evidence(
+    kernel_eigenvalues: torch.Tensor,
+    relative_noise: torch.Tensor,
+    z: torch.Tensor,
+    w: torch.Tensor,
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """Profile restricted log marginal likelihood of the returns, ``O(mu)`` per point.
+
+    Model: ``R = b 1 + f + noise`` with ``f ~ GP(0, c K)``, ``noise ~ N(0, sigma I)`` and a
+    flat prior on the constant ``b`` (the mean baseline of eq. 8: the likelihood of the
+    centred ``Y`` is the restricted likelihood, so centring costs one degree of freedom
+    and is accounted for exactly). With ``Sigma = c A``, ``A = K + r mu I``
+    (``r = sigma / (c mu)``) and ``K = V diag(k) V^T``, ``z = V^T R``, ``w = V^T 1``::
+
+        Q(A)  = R^T A^-1 R - (1^T A^-1 R)^2 / (1^T A^-1 1)        # GLS residual
+        c*    = Q / (mu - 1)                                       # profiled scale
+        l     = -1/2 [(mu-1) (log(2 pi c*) + 1) + log|A| + log(1^T A^-1 1) - log mu]
+
+    every term a sum over the ``mu`` eigen-directions. Returned per degree of freedom,
+    ``l / (mu - 1)``.
+
+    Args:
+        kernel_eigenvalues: ``k [..., mu]``.
+        relative_noise: ``r``, broadcasting against ``k[..., 0]``.
+        z, w: ``V^T R`` and ``V^T 1``, ``[mu]``.
+
+    Returns:
+        ``(log_evidence [...], c* [...])``.
+    """
+    mu = z.shape[-1]
+    a = kernel_eigenvalues + (relative_noise * mu).unsqueeze(-1)  # [..., mu]
+    s_zz = (z * z / a).sum(-1)
+    s_wz = (w * z / a).sum(-1)
+    s_ww = (w * w / a).sum(-1)
+    dof = mu - 1
+    quadratic = (s_zz - s_wz * s_wz / s_ww).clamp_min(torch.finfo(z.dtype).tiny)
+    scale = quadratic / dof
+    log_evidence = -0.5 * (
+        dof * (torch.log(2 * math.pi * scale) + 1)
+        + torch.log(a).sum(-1)
+        + torch.log(s_ww)
+        - math.log(mu)
+    )
+    return log_evidence / dof, scale
+
+
+def _log_grid(low: float, high: float, n: int, like: torch.Tensor) -> torch.Tensor:
+    return torch.logspace(
+        math.log10(low), math.log10(high), n, dtype=torch.float64, device=like.device
+    )
+
+
+def _refine(best: float, low: float, high: float, step: float, n: int, like) -> torch.Tensor:
+    """``n`` log-spaced points within one coarse ``step`` (log10) of ``best``, in bounds."""
+    lb = max(math.log10(best) - step, math.log10(low))
+    ub = min(math.log10(best) + step, math.log10(high))
+    return torch.logspace(lb, ub, n, dtype=torch.float64, device=like.device)
+
+
+def fit_bq_hyperparameters(
+    m: torch.Tensor,
+    V: torch.Tensor,
+    returns: torch.Tensor,
+    *,
+    unit_damping: torch.Tensor,
+    fit_damping: bool = True,
+    fisher_damping: float = 1.0,
+    refinements: int = 2,
+) -> dict[str, torch.Tensor]:
+    """Maximise the restricted marginal likelihood of the returns over ``(r, eps)``.
+
+    ``Y ~ N(0, c K_eps + sigma I)`` with the Fisher kernel ``K_eps`` of eq. 9-12. The scale
+    ``c`` is profiled out in closed form (:func:`restricted_log_evidence`), leaving the
+    relative noise ``r = sigma / (c mu)`` and (``fit_damping``) the relative damping
+    ``eps / unit_damping`` to search: a log-spaced grid over :data:`NOISE_RANGE` x
+    :data:`DAMPING_RANGE` (25 x 13 points), then ``refinements`` rounds of a 9 x 9 grid
+    around the best point, each a third as wide. Deterministic, no gradient steps, every
+    evaluation ``O(mu)`` after the one ``eigh(M)`` (``m, V``); 700 evaluations cost a few
+    ``[700, mu]`` tensor operations.
+
+    Args:
+        m, V: ``eigh`` of the Gram matrix ``M = U U^T`` (float64; ``m`` clamped >= 0).
+        returns: ``R [mu]`` (float64).
+
+    Keyword Args:
+        unit_damping: ``trace(M) / (mu P)``, the unit of ``eps``.
+        fit_damping: search ``eps`` too (else it stays at ``fisher_damping`` units).
+        fisher_damping: the fixed relative ``eps`` when ``fit_damping`` is false.
+        refinements: grid refinement rounds.
+
+    Returns:
+        ``relative_noise``, ``fisher_damping`` (relative), ``scale`` (``c``), ``noise``
+        (``sigma``) and ``log_evidence``, float64 0-d tensors.
+    """
+    mu = m.shape[0]
+    z = V.T @ returns  # [mu]
+    w = V.T @ torch.ones(mu, dtype=V.dtype, device=V.device)  # [mu]
+    noises = _log_grid(*NOISE_RANGE, 25, m)
+    dampings = (
+        _log_grid(*DAMPING_RANGE, 13, m)
+        if fit_damping
+        else torch.tensor([fisher_damping], dtype=torch.float64, device=m.device)
+    )
+    noise_step, damping_step = 0.25, 0.5  # log10 spacing of the coarse grid
+    best = None
+    for round_ in range(refinements + 1):
+        k = fisher_kernel_eigenvalues(m, (dampings * unit_damping).unsqueeze(-1))  # [D, mu]
+        evidence, scale = restricted_log_evidence(k.unsqueeze(1), noises.unsqueeze(0), z, w)
+        flat = int(torch.argmax(evidence))  # [D, N] -> best point
+        i, j = divmod(flat, noises.shape[0])
+        best = dict(
+            relative_noise=noises[j],
+            fisher_damping=dampings[i],
+            scale=scale[i, j],
+            log_evidence=evidence[i, j],
+        )
+        if round_ == refinements:
+            break
+        noises = _refine(float(noises[j]), *NOISE_RANGE, noise_step, 9, m)
+        noise_step /= 3
+        if fit_damping:
+            dampings = _refine(float(dampings[i]), *DAMPING_RANGE, damping_step, 9, m)
+            damping_step /= 3
+    best["noise"] = best["relative_noise"] * best["scale"] * mu
+    return best
+
+
+def _initial_state_kernel(initial_observation: torch.Tensor, lengthscale: float) -> torch.Tensor:
+    """RBF kernel ``[mu, mu]`` over the first observations, each dimension standardised by
+    its batch standard deviation (dimensions that do not vary are ignored)."""
+    x = initial_observation.to(torch.float64)
+    std = x.std(0, unbiased=False)
+    x = torch.where(std > 1e-12, (x - x.mean(0)) / std.clamp_min(1e-12), torch.zeros_like(x))
+    sq = torch.cdist(x, x).square()
+    return torch.exp(-0.5 * sq / lengthscale**2)
+
+
+def _fit_initial_state_kernel(
+    K: torch.Tensor, initial_observation: torch.Tensor, returns: torch.Tensor
+) -> dict[str, torch.Tensor]:
+    """Extension fit: ``Sigma = c (K + b mu K0 + r mu I)`` over ``b``, the length scale
+    and ``r`` (``K`` fixed at the Fisher-only fit's damping). One ``eigh`` per
+    ``(b, lengthscale)`` pair, then ``r`` vectorised as in :func:`fit_bq_hyperparameters`."""
+    mu = K.shape[0]
+    ones = torch.ones(mu, dtype=K.dtype, device=K.device)
+    noises = _log_grid(*NOISE_RANGE, 25, K)
+    best = None
+    for lengthscale in STATE_LENGTHSCALES:
+        K0 = _initial_state_kernel(initial_observation, lengthscale)
+        for b in _log_grid(*STATE_SCALE_RANGE, 11, K):
+            k, V = torch.linalg.eigh(K + b * mu * K0)
+            evidence, scale = restricted_log_evidence(
+                k.clamp_min(0), noises, V.T @ returns, V.T @ ones
+            )
+            j = int(torch.argmax(evidence))
+            if best is None or evidence[j] > best["log_evidence"]:
+                best = dict(
+                    log_evidence=evidence[j],
+                    scale=scale[j],
+                    relative_noise=noises[j],
+                    state_scale=b,
+                    lengthscale=lengthscale,
+                    K0=K0,
+                )
+    return best
+
+
+def bayesian_quadrature(
     U: torch.Tensor,
     returns: torch.Tensor,
     *,
     fisher_damping: float = 1.0,
     noise: float = 1.0,
-    kernel: Literal["fisher", "identity"] = "fisher",
-) -> torch.Tensor:
-    """The Bayesian-quadrature policy gradient ``g = U C Y`` of eq. 8 (paper notation).
+    kernel: Kernel = "fisher",
+    hyperparameters: Hyperparameters = "fixed",
+    initial_observation: torch.Tensor | None = None,
+) -> BQEstimate:
+    """The Bayesian-quadrature policy gradient ``g = U C Y`` of eq. 8 (paper notation), with
+    its GP hyperparameters fixed or fitted to the batch.
 
-    With ``Y_i = R(xi_i) - mean_j R(xi_j)`` and (``U`` here is ``[mu, P]``, the paper's
+    With ``Y_i = R(xi_i) - mean_j R(xi_j)`` (``U`` here is ``[mu, P]``, the paper's
     transpose)::
 
         G = U^T U / mu + eps I                    # eq. 10-11, damped (P > mu)
         K = U G^-1 U^T = mu M (M + mu eps I)^-1    # eq. 9, 12; M = U U^T is mu x mu
-        C = (K + sigma I)^-1                       # eq. 12
-        g = U^T C Y                                # eq. 8
+        C = (c K + sigma I)^-1                     # eq. 12, with a kernel scale c
+        g = c U^T C Y                              # eq. 8
 
     computed as ``M = V diag(m) V^T`` (float64 ``eigh``), ``K = V diag(mu m / (m + mu eps))
-    V^T``, ``C Y = V diag(1 / (k + sigma)) V^T Y``: the costs are ``O(mu^2 P)`` for ``M``
+    V^T``, ``C Y = V diag(1 / (c k + sigma)) V^T Y``: the costs are ``O(mu^2 P)`` for ``M``
     and ``O(mu^3)`` for ``eigh``; no ``P x P`` matrix is formed.
 
-    Both hyperparameters are scale-free (ALGORITHMS.md):
+    **What the hyperparameters mean.** The GP prior is ``R(xi) = b + f(xi)``, ``f ~ GP(0,
+    c k)`` with the Fisher kernel ``k(xi, xi') = u(xi)^T G^-1 u(xi')``: a Bayesian linear
+    regression of the returns on the scores, ``f = u^T w``, ``w ~ N(0, c G^-1)``, whose
+    gradient ``G w`` has posterior mean ``g``. ``c`` is the prior variance of that
+    regression, ``sigma`` the variance of what it does not explain (the observation
+    noise), ``eps`` the Fisher damping (how much the kernel trusts the score directions
+    of little sample variance). Only the ratio ``sigma / c`` and ``eps`` change ``g``'s
+    direction; CBEM's trust region fixes its length. Both are reported relative:
 
-    * ``eps = fisher_damping * trace(M) / (mu P)``: ``trace(M) / (mu P)`` is the mean
-      diagonal entry of the sampled Fisher ``U^T U / mu``, so ``fisher_damping`` says
-      how much of it is added to the diagonal. Range ~1e-3 to 1e2; 1 default. As it goes
-      to 0 (full column rank ``U``), ``K -> mu I`` and ``g`` becomes the Monte-Carlo
-      gradient with a mean baseline (divided by ``mu + sigma``); large values make ``K``
-      ``~ M / eps``, a kernel that down-weights the high-variance trajectory directions.
-    * ``sigma = noise * mu``: the observation noise of the GP over returns, relative to
-      the largest possible eigenvalue ``mu`` of ``K``. Range ~1e-2 to 1e2; 1 default.
-      Large ``noise`` makes ``C ~ I / sigma`` (the Monte-Carlo direction); small values
-      trust the kernel more. Only the direction of ``g`` matters to CBEM (the trust
-      region fixes the step length), so the overall scale of ``C`` is irrelevant.
+    * ``fisher_damping = eps / (trace(M) / (mu P))``: ``trace(M) / (mu P)`` is the mean
+      diagonal entry of the sampled Fisher ``U^T U / mu``. As it goes to 0 (full column
+      rank ``U``), ``K -> mu I`` and ``g`` becomes the Monte-Carlo gradient with a mean
+      baseline; large values make ``K ~ M / eps``, a linear kernel on the scores.
+    * ``noise = sigma / (c mu)``: relative to the largest possible eigenvalue ``mu`` of
+      ``K``. Large values make ``C ~ I / sigma`` (the Monte-Carlo direction).
+
+    **Why the fixed defaults (1, 1) give ``C ~ multiple of I``.** With ``mu < P`` the
+    score vectors are nearly orthogonal and of similar length, so ``M``'s eigenvalues
+    ``m_j`` are all of the order of ``trace(M) / mu = P x unit``; with ``eps = unit``,
+    ``k_j = mu m_j / (m_j + mu eps)`` lies close to ``mu`` in every direction (``K`` is
+    close to ``mu`` times a projection) and ``C``'s eigenvalues ``1 / (k_j + mu)`` lie
+    within a factor 2 of each other (ALGORITHMS.md, "Measured since": 0.753 vs 0.753
+    mean cosine to the reference gradient on CartPole).
+
+    **How ``hyperparameters="fitted"`` chooses them.** Per call, by maximising the
+    restricted marginal likelihood of the returns (type-II maximum likelihood, what Deep
+    Bayesian Quadrature Policy Optimization does for its kernel):
+    :func:`fit_bq_hyperparameters` profiles ``c`` out in closed form and grid-searches
+    ``sigma / (c mu)`` and ``eps`` in the eigenbasis of ``M`` (``O(mu)`` per evaluation,
+    one ``eigh`` for every ``eps``). ``fisher_damping`` and ``noise`` are then ignored
+    (``kernel="fisher"``); the fit's values are returned in the :class:`BQEstimate`.
+
+    **Extension, ``kernel="fisher+initial_state"``** (needs ``initial_observation
+    [mu, obs]`` and ``hyperparameters="fitted"``): the prior becomes ``f + h(s_0)`` with
+    ``h ~ GP(0, c b mu k0)``, ``k0`` an RBF kernel over the first observation. Because
+    ``E[grad log Pr(xi) | s_0] = 0``, ``h`` has quadrature weight 0 against the score
+    (as DBQPG's state kernel, at the trajectory level): it only explains return
+    variance due to the start state, i.e. acts as a fitted control variate.
+    ``g = c U^T (c K + c b mu K0 + sigma I)^-1 Y``; ``b``, its length scale and ``sigma``
+    are fitted with ``eps`` from the Fisher-only fit (one ``eigh`` per ``(b, length)``).
 
     ``kernel="identity"`` is the ``C = I`` ablation: ``g = U^T Y`` (REINFORCE with a mean
     baseline; with the trust region, the natural policy gradient of eq. 27).
+
+    A batch with (numerically) equal returns or all-zero scores gives ``g = 0`` and the
+    fixed settings' hyperparameters, never a NaN.
 
     Args:
         U: per-trajectory scores ``[mu, P]`` (:func:`trajectory_scores`).
         returns: ``R(xi_i)``, ``[mu]``.
 
+    Keyword Args:
+        fisher_damping (float): relative ``eps`` (fixed settings), ~1e-3 to 1e2.
+        noise (float): relative ``sigma / mu`` (fixed settings), ~1e-2 to 1e2.
+        kernel (str): ``"fisher"``, ``"identity"`` or ``"fisher+initial_state"``.
+        hyperparameters (str): ``"fixed"`` (``c = 1``, the two values above) or
+            ``"fitted"`` (marginal likelihood per call).
+        initial_observation (Tensor, optional): ``[mu, obs]`` first observations, for the
+            extension kernel.
+
     Returns:
-        ``g [P]`` in ``U``'s dtype.
+        a :class:`BQEstimate`.
     """
     if U.dim() != 2:
         raise ValueError(f"U must be [mu, P], got shape {tuple(U.shape)}")
@@ -145,24 +428,98 @@ def bayesian_quadrature_gradient(
     returns = returns.reshape(-1)
     if returns.shape[0] != mu:
         raise ValueError(f"{returns.shape[0]} returns for {mu} trajectories")
-    if kernel not in ("fisher", "identity"):
-        raise ValueError(f"kernel must be 'fisher' or 'identity', got {kernel!r}")
-    y = returns.to(torch.float64)
-    y = y - y.mean()  # Y [mu]
-    if kernel == "identity":
-        return U.T @ y.to(U.dtype)  # [P]
+    if kernel not in KERNELS:
+        raise ValueError(f"kernel must be one of {KERNELS}, got {kernel!r}")
+    if hyperparameters not in HYPERPARAMETERS:
+        raise ValueError(
+            f"hyperparameters must be one of {HYPERPARAMETERS}, got {hyperparameters!r}"
+        )
     if not fisher_damping > 0:
         raise ValueError(f"fisher_damping must be positive, got {fisher_damping}")
     if not noise > 0:
         raise ValueError(f"noise must be positive, got {noise}")
+    if kernel == "fisher+initial_state":
+        if hyperparameters != "fitted":
+            raise ValueError("kernel='fisher+initial_state' needs hyperparameters='fitted'")
+        if initial_observation is None or initial_observation.shape[0] != mu:
+            raise ValueError(
+                "kernel='fisher+initial_state' needs initial_observation of shape [mu, obs]"
+            )
+    def scalar(x) -> torch.Tensor:
+        return torch.as_tensor(x, dtype=torch.float64, device=U.device)
+
+    R = returns.to(torch.float64)
+    y = R - R.mean()  # Y [mu]
+    fixed = dict(
+        scale=scalar(1.0),
+        noise=scalar(noise * mu),
+        relative_noise=scalar(noise),
+        fisher_damping=scalar(fisher_damping),
+        state_scale=scalar(0.0),
+        log_evidence=scalar(0.0),
+        weight_spread=scalar(1.0),
+    )
+    if kernel == "identity":
+        return BQEstimate(gradient=U.T @ y.to(U.dtype), **fixed)
     U64 = U.to(torch.float64)
     M = U64 @ U64.T  # [mu, mu], paper's U^T U
-    eps = fisher_damping * torch.trace(M) / (mu * P)
-    if not eps > 0:  # every score is zero: no direction at all
-        return torch.zeros(P, dtype=U.dtype, device=U.device)
+    unit = torch.trace(M) / (mu * P)
+    spread = (R.max() - R.min()).abs()
+    if not (unit > 0 and spread > 1e-12 * R.abs().max().clamp_min(1.0)):
+        # All-zero scores or equal returns: no direction at all.
+        return BQEstimate(gradient=torch.zeros(P, dtype=U.dtype, device=U.device), **fixed)
     m, V = torch.linalg.eigh(M)  # M = V diag(m) V^T
     m = m.clamp_min(0)  # M is PSD; eigh can return tiny negatives
-    k = mu * m / (m + mu * eps)  # eigenvalues of K, in [0, mu)
-    sigma = noise * mu
-    cy = V @ ((V.T @ y) / (k + sigma))  # C Y [mu]
-    return U.T @ cy.to(U.dtype)  # [P]
+    if hyperparameters == "fixed":
+        params = dict(fixed)
+        k = fisher_kernel_eigenvalues(m, fisher_damping * unit)
+        params["log_evidence"] = restricted_log_evidence(
+            k, scalar(noise), V.T @ R, V.T @ torch.ones_like(R)
+        )[0]
+    else:
+        fit = fit_bq_hyperparameters(m, V, R, unit_damping=unit)
+        params = dict(fixed, **fit)
+        k = fisher_kernel_eigenvalues(m, fit["fisher_damping"] * unit)
+    r_mu = params["relative_noise"] * mu  # sigma / c
+    if kernel == "fisher+initial_state":
+        K = (V * k) @ V.T  # [mu, mu]
+        ext = _fit_initial_state_kernel(K, initial_observation.to(U.device), R)
+        r_mu = ext["relative_noise"] * mu
+        A = K + ext["state_scale"] * mu * ext["K0"]
+        a, W = torch.linalg.eigh(A)
+        a = a.clamp_min(0) + r_mu
+        cy = W @ ((W.T @ y) / a)  # C Y / c [mu]
+        params.update(
+            scale=ext["scale"],
+            relative_noise=ext["relative_noise"],
+            noise=ext["relative_noise"] * ext["scale"] * mu,
+            state_scale=scalar(ext["state_scale"]),
+            log_evidence=ext["log_evidence"],
+        )
+    else:
+        a = k + r_mu  # eigenvalues of C^-1 / c
+        cy = V @ ((V.T @ y) / a)  # C Y / c [mu]
+    params["weight_spread"] = a.max() / a.min()
+    return BQEstimate(gradient=U.T @ cy.to(U.dtype), **params)
+
+
+def bayesian_quadrature_gradient(
+    U: torch.Tensor,
+    returns: torch.Tensor,
+    *,
+    fisher_damping: float = 1.0,
+    noise: float = 1.0,
+    kernel: Kernel = "fisher",
+    hyperparameters: Hyperparameters = "fixed",
+    initial_observation: torch.Tensor | None = None,
+) -> torch.Tensor:
+    """``g [P]`` of :func:`bayesian_quadrature` (eq. 8-12), without the hyperparameters."""
+    return bayesian_quadrature(
+        U,
+        returns,
+        fisher_damping=fisher_damping,
+        noise=noise,
+        kernel=kernel,
+        hyperparameters=hyperparameters,
+        initial_observation=initial_observation,
+    ).gradient

@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import math
 import time
-from typing import Literal
 
 import torch
 from tensordict import NestedKey, TensorDict, TensorDictBase
@@ -18,7 +17,11 @@ from torchrl_em.functional.policy import (
 )
 from torchrl_em.functional.returns import ReturnFn, discounted_returns
 from torchrl_em.optimizers.bayesian_quadrature import (
-    bayesian_quadrature_gradient,
+    HYPERPARAMETERS,
+    KERNELS,
+    Hyperparameters,
+    Kernel,
+    bayesian_quadrature,
     trajectory_scores,
 )
 from torchrl_em.optimizers.trust_region import (
@@ -38,7 +41,8 @@ class CBEM:
        ``Y = R - mean R``;
     3. scores ``U`` (:func:`~torchrl_em.optimizers.trajectory_scores`) and the Bayesian
        policy gradient ``g = U C Y`` (eq. 8-12,
-       :func:`~torchrl_em.optimizers.bayesian_quadrature_gradient`);
+       :func:`~torchrl_em.optimizers.bayesian_quadrature`), its GP hyperparameters
+       fixed or fitted to the batch by marginal likelihood;
     4. ``Delta = CG(A, g)`` on the Hessian ``A`` of the mean state KL ``D1`` (eq. 13-16)
        and the line search ``theta + alpha sqrt(2 delta / Delta^T A Delta) Delta``,
        ``alpha = 1, 0.8, ...`` until the measured ``D1 <= delta``
@@ -60,10 +64,18 @@ class CBEM:
         gamma (float): discount of ``R(xi)`` (eq. 1), 0.99.
         return_fn: optional ``(reward [mu, T], mask [mu, T]) -> R [mu]`` replacing the
             discounted return (the paper's arbitrary ``F``).
-        kernel (str): ``"fisher"`` (eq. 9-12) or ``"identity"`` (``C = I``, ablation).
+        kernel (str): ``"fisher"`` (eq. 9-12), ``"identity"`` (``C = I``, ablation) or
+            ``"fisher+initial_state"`` (extension: plus an RBF kernel over the first
+            observation, a fitted control variate; needs ``hyperparameters="fitted"``).
+        hyperparameters (str): ``"fixed"`` (the paper: ``fisher_damping`` and ``noise``
+            below) or ``"fitted"`` (kernel scale, noise and damping chosen per update by
+            the GP's restricted marginal likelihood of the returns; see
+            :func:`~torchrl_em.optimizers.bayesian_quadrature`). Default ``"fixed"``: the
+            fitted variant did not measure better (benchmarks/README.md).
         fisher_damping (float): relative ``eps`` of the damped sampled Fisher (1e-3 to
-            1e2, default 1; see :func:`bayesian_quadrature_gradient`).
+            1e2, default 1; see :func:`bayesian_quadrature`). Fixed settings only.
         noise (float): relative GP noise ``sigma / mu`` of eq. 12 (1e-2 to 1e2, default 1).
+            Fixed settings only.
         cg_iterations (int): conjugate-gradient steps for ``Delta`` (10 in the paper).
         cg_damping (float): damping added to ``A`` in CG (1e-5 to 1e-1, default 1e-3).
         backtrack_factor (float): line-search shrink factor (0.8 in the paper, in (0, 1)).
@@ -85,7 +97,8 @@ class CBEM:
         delta: float = 1e-4,
         gamma: float = 0.99,
         return_fn: ReturnFn | None = None,
-        kernel: Literal["fisher", "identity"] = "fisher",
+        kernel: Kernel = "fisher",
+        hyperparameters: Hyperparameters = "fixed",
         fisher_damping: float = 1.0,
         noise: float = 1.0,
         cg_iterations: int = 10,
@@ -102,8 +115,14 @@ class CBEM:
             raise ValueError(f"delta must be positive and finite, got {delta}")
         if not 0 < gamma <= 1:
             raise ValueError(f"gamma must lie in (0, 1], got {gamma}")
-        if kernel not in ("fisher", "identity"):
-            raise ValueError(f"kernel must be 'fisher' or 'identity', got {kernel!r}")
+        if kernel not in KERNELS:
+            raise ValueError(f"kernel must be one of {KERNELS}, got {kernel!r}")
+        if hyperparameters not in HYPERPARAMETERS:
+            raise ValueError(
+                f"hyperparameters must be one of {HYPERPARAMETERS}, got {hyperparameters!r}"
+            )
+        if kernel == "fisher+initial_state" and hyperparameters != "fitted":
+            raise ValueError("kernel='fisher+initial_state' needs hyperparameters='fitted'")
         if not (fisher_damping > 0 and noise > 0):
             raise ValueError(
                 f"fisher_damping and noise must be positive, got {fisher_damping}, {noise}"
@@ -121,6 +140,7 @@ class CBEM:
         self.gamma = gamma
         self.return_fn = return_fn
         self.kernel = kernel
+        self.hyperparameters = hyperparameters
         self.fisher_damping = fisher_damping
         self.noise = noise
         self.cg_iterations = cg_iterations
@@ -160,7 +180,10 @@ class CBEM:
         batch: equal returns, zero or non-finite gradient / CG step), ``backtracks``,
         ``step_fraction`` (``alpha``), ``cg_residual`` (relative), ``grad_norm``,
         ``step_scale`` (``sqrt(2 delta / Delta^T A Delta)``), ``expected_improvement``,
-        ``return_mean``, ``return_std`` and ``scores_seconds`` (time spent on ``U``).
+        ``return_mean``, ``return_std``, ``scores_seconds`` (time spent on ``U``) and, when
+        the gradient was computed, the GP's ``bq_*`` values (:class:`BQEstimate`:
+        ``bq_scale``, ``bq_noise``, ``bq_relative_noise``, ``bq_fisher_damping``,
+        ``bq_state_scale``, ``bq_log_evidence``, ``bq_weight_spread``).
         """
         mask = validate_trajectories(
             trajectories, mask_key=self.mask_key, reward_key=self.reward_key, who="CBEM"
@@ -190,10 +213,22 @@ class CBEM:
             chunk_size=self.score_chunk_size,
         )  # [mu, P]
         stats["scores_seconds"] = torch.tensor(time.perf_counter() - t0)
-        g = bayesian_quadrature_gradient(
-            U, returns, fisher_damping=self.fisher_damping, noise=self.noise, kernel=self.kernel
-        )  # [P]
+        initial_observation = None
+        if self.kernel == "fisher+initial_state":
+            initial_observation = trajectories.get("observation")[:, 0]  # [mu, obs]
+        estimate = bayesian_quadrature(
+            U,
+            returns,
+            fisher_damping=self.fisher_damping,
+            noise=self.noise,
+            kernel=self.kernel,
+            hyperparameters=self.hyperparameters,
+            initial_observation=initial_observation,
+        )
+        g = estimate.gradient  # [P]
         del U
+        if self.kernel != "identity":
+            stats.update(estimate.diagnostics())
 
         kl_fn, curvature_kl_fn = policy_kl_functions(
             self.actor, trajectories, mask, reference, hessian_subsample=self.hessian_subsample
