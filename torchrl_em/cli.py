@@ -7,7 +7,9 @@ import dataclasses
 import sys
 
 from torchrl_em.envs.make import ENVS
+from torchrl_em.experiments.evaluate import add_parser as add_evaluate_parser
 from torchrl_em.training.config import ALGO_CONFIGS, PRESETS
+from torchrl_em.training.loggers import LOGGERS, row_logger
 from torchrl_em.tuning.command import add_parser as add_tune_parser
 
 #: Algorithm options: flag -> (help, type). A flag applies to the chosen --algo's section.
@@ -83,6 +85,13 @@ def build_parser() -> argparse.ArgumentParser:
         action="store_true",
         help="continue from --out/checkpoint.pt (identical results with 1 worker)",
     )
+    train.add_argument(
+        "--logger",
+        choices=LOGGERS,
+        default=None,
+        help="also log every row through torchrl.record.loggers, under --out/LOGGER "
+        "(metrics.csv is written either way)",
+    )
     reproduce = commands.add_parser(
         "reproduce",
         help="rerun the paper's experiments on one environment",
@@ -129,6 +138,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     reproduce.add_argument("--no-progress", action="store_true", help="hide the progress bars")
     add_tune_parser(commands)  # torchrl-em tune: options and logic in torchrl_em/tuning/
+    add_evaluate_parser(commands)  # torchrl-em evaluate: logic in experiments/evaluate.py
     common = train.add_argument_group("run settings (default: the preset's)")
     common.add_argument("--iterations", type=int, help="training iterations")
     common.add_argument("--batch-steps", type=int, help="b: environment steps per iteration")
@@ -207,6 +217,7 @@ def main(argv: list[str] | None = None) -> int:
                 workers=args.workers,
                 checkpoint_every=args.checkpoint_every,
                 resume=args.resume,
+                callback=row_logger(args.logger, out),  # --logger: each row, TorchRL's logger
             )
         except (ValueError, CheckpointError) as error:
             parser.error(str(error))
@@ -252,6 +263,10 @@ def main(argv: list[str] | None = None) -> int:
         from torchrl_em.tuning.command import run as run_tune
 
         return run_tune(args, parser, argv)
+    elif args.command == "evaluate":
+        from torchrl_em.experiments.evaluate import run_command as run_evaluate
+
+        return run_evaluate(args, parser)
     return 0
 
 

@@ -197,3 +197,17 @@ def test_every_tune_option_has_a_help_line():
     assert all(a.help and len(a.help) > 10 for a in options)
     text = tune_parser.format_help()
     assert all(flag in text for flag in expected)
+
+
+def test_trials_csv_is_written_after_every_trial(tmp_path, monkeypatch):
+    seen = []
+    inner = fake_train(lambda c: [50.0] * c.iterations)
+
+    def train(config, **kw):
+        path = tmp_path / "trials.csv"
+        seen.append(len(read_trials(tmp_path)) if path.exists() else None)
+        return inner(config, **kw)
+
+    monkeypatch.setattr(study_module, "train", train)
+    tune(settings(tmp_path, trials=3, seeds=(1000,)))
+    assert seen == [None, 1, 2]  # a study killed mid-trial still leaves its table

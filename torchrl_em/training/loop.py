@@ -26,6 +26,7 @@ from torchrl_em.functional.returns import undiscounted_returns
 from torchrl_em.training.algorithms import Algorithm, build_algorithm
 from torchrl_em.training.checkpoint import CheckpointError, load_checkpoint, save_checkpoint
 from torchrl_em.training.config import TrainConfig
+from torchrl_em.training.loggers import quiet_torchrl_info
 from torchrl_em.training.metrics import MetricsWriter, SolveTracker, plot_curve, update_status
 
 CHECKPOINT_FILE = "checkpoint.pt"
@@ -139,6 +140,8 @@ def train(
             writer.write(row)
 
     start = time.perf_counter() - elapsed
+    if progress:
+        quiet_torchrl_info()  # TorchRL's INFO lines would land inside the bar
     bar = tqdm(
         range(first, config.iterations + 1),
         desc=f"{config.algo} {config.env}",

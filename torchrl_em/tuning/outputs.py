@@ -20,12 +20,14 @@ COMMON_FLAGS = (
 )
 
 
-def write_outputs(study, settings) -> dict[str, Path]:
-    """Write the three outputs (``best.json`` only once a trial completed); returns paths."""
+def write_outputs(study, settings, *, plot: bool = True) -> dict[str, Path]:
+    """Write ``trials.csv``, ``best.json`` (once a trial completed) and, with ``plot``,
+    ``study.png``; returns their paths."""
     out = Path(settings.out)
     out.mkdir(parents=True, exist_ok=True)
-    paths = {"trials": write_trials(study, out / "trials.csv"), "plot": out / "study.png"}
-    plot_study(study, paths["plot"])
+    paths = {"trials": write_trials(study, out / "trials.csv")}
+    if plot:
+        paths["plot"] = plot_study(study, out / "study.png")
     best = best_summary(study, settings)
     if best is not None:
         paths["best"] = out / "best.json"

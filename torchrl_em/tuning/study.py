@@ -322,6 +322,7 @@ def tune(settings: TuneSettings):
             bar.set_postfix(best=f"{study.best_value:.4f}", last=trial.state.name.lower())
         except ValueError:  # no completed trial yet
             bar.set_postfix(last=trial.state.name.lower())
+        write_outputs(study, settings, plot=False)  # a killed study keeps its table
 
     try:
         if remaining:
