@@ -24,14 +24,11 @@ import argparse
 import torch
 from torchrl.collectors import Collector
 from torchrl.collectors.distributed import RayCollector
-from torchrl.trainers import Trainer
 
-from torchrl_em.data import EpisodeRepository
 from torchrl_em.envs import env_factory, make_env
 from torchrl_em.models import make_categorical_actor
 from torchrl_em.objectives import LEMLoss
-from torchrl_em.optimizers import LEM
-from torchrl_em.trainers import EpisodeUpdateStepper, register_episode_repository
+from torchrl_em.trainers import LEMTrainer
 
 if __name__ == "__main__":
     parser = argparse.ArgumentParser(description="LEM on CartPole with Ray collectors")
@@ -42,7 +39,7 @@ if __name__ == "__main__":
     args = parser.parse_args()
     torch.set_num_threads(1)  # collection-bound: one thread is much faster here
     torch.manual_seed(0)
-    T, b, mu = 200, 800, 20  # episode cap, steps per batch (all actors), episodes per update
+    T, b = 200, 800  # episode cap, steps per batch (all actors together)
 
     make = env_factory("cartpole", num_envs=args.envs, max_steps=T)  # picklable
     actor = make_categorical_actor(make_env("cartpole", num_envs=1), hidden=(32, 32))
@@ -63,24 +60,19 @@ if __name__ == "__main__":
     )
     collector.set_seed(0)  # chained: every actor's environments get distinct seeds
     collector.update_policy_weights_()  # the actors start from the learner's weights
-    loss = LEMLoss(actor, gamma=0.99)
-    lem = LEM(loss, torch.optim.Adam(loss.parameters(), lr=1e-2), delta=1e-2)
-
-    trainer = Trainer(
+    trainer = LEMTrainer(
         collector=collector,
         total_frames=b * args.iterations,
-        frame_skip=1,
-        optim_steps_per_batch=1,
-        loss_module=loss,
-        optimization_stepper=EpisodeUpdateStepper(lem),
+        loss_module=LEMLoss(actor, gamma=0.99),
+        lr=1e-2,
+        delta=1e-2,
+        mu=20,
+        max_steps=T,
         progress_bar=False,
-    )
-    episodes = register_episode_repository(
-        trainer, EpisodeRepository(capacity=mu, max_steps=T), mu=mu
     )
     trainer.train()  # shuts the collector (and its actors) down at the end
 
-    returns = [h["episode_return"] for h in episodes.history]  # one mean per batch
+    returns = trainer.returns  # mean return of the episodes each batch completed
     for i in range(0, len(returns), 5):
         print(f"batch {i + 1:3d}  mean return {returns[i]:6.1f}")
     print(f"frames {trainer.collected_frames}  batches {len(returns)}  actors {args.actors}")

@@ -53,6 +53,32 @@ def test_trainer_example_collects_its_budget_and_improves(name, tmp_path):
         assert len(log.read_text().strip().splitlines()) == 15
 
 
+def test_hydra_example_runs_lem_on_lunarlander(tmp_path):
+    """The README's Hydra command, with a tiny budget: TorchRL's collector and CSV logger
+    configs composed with ours; the logs are named after the chosen trainer and env."""
+    pytest.importorskip("hydra", reason='needs the extra: pip install "torchrl-em[hydra]"')
+    proc = subprocess.run(
+        [
+            sys.executable,
+            str(EXAMPLES / "hydra" / "train.py"),
+            "trainer=lem",
+            "env=lunarlander",
+            "trainer.total_frames=2400",
+            "trainer.progress_bar=false",
+            f"hydra.run.dir={tmp_path / 'hydra'}",
+            f"logger.log_dir={tmp_path / 'logs'}",
+        ],
+        capture_output=True,
+        text=True,
+        timeout=180,
+        cwd=tmp_path,
+    )
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    assert "frames 2400" in proc.stdout, proc.stdout
+    scalars = tmp_path / "logs" / "lem-lunarlander" / "scalars"
+    assert (scalars / "episode_return.csv").read_text().strip()
+
+
 def test_lem_cartpole_example_reaches_200():
     out = run_example("lem_cartpole.py")
     returns = [float(r) for r in re.findall(r"mean return\s+([\d.]+)", out)]
@@ -60,7 +86,11 @@ def test_lem_cartpole_example_reaches_200():
 
 
 def test_ray_collection_example_runs_on_a_local_ray_instance():
-    pytest.importorskip("ray", reason='ray is not installed: pip install "torchrl-em[ray]"')
+    pytest.importorskip(
+        "ray",
+        reason='ray is not installed: pip install "torchrl-em[ray]" (the test extra has it; '
+        "a local Ray instance started in ~10 s here and the run took ~70 s on 2 shared cores)",
+    )
     out = run_example("ray_collection.py", "--iterations", "10", "--actors", "2", timeout=300)
     assert "frames 8000  batches 10  actors 2" in out
     first, final = summary(out)

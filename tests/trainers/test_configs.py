@@ -79,6 +79,23 @@ def test_lunarlander_env_and_the_collector_run_the_trainers_policy(tmp_path):
     assert trainer.collected_frames == 800
 
 
+def test_lem_takes_the_envs_preset_return_transform(tmp_path):
+    """LunarLander's negative returns need the paper preset's ``shift`` (eq. 23's target is
+    undefined below -lambda/e^2); CartPole's preset has none."""
+    from torchrl_em.objectives.lem import RETURN_TRANSFORMS
+
+    lunar = instantiate(config("env=lunarlander", "trainer.total_frames=800", log_dir=tmp_path).trainer)
+    cartpole = instantiate(config("trainer.total_frames=800", log_dir=tmp_path).trainer)
+    chosen = instantiate(
+        config("trainer.return_transform=minmax", "trainer.total_frames=800", log_dir=tmp_path).trainer
+    )
+    for trainer in (lunar, cartpole, chosen):
+        trainer.collector.shutdown()
+    assert lunar.update.loss_module.return_transform is RETURN_TRANSFORMS["shift"]
+    assert cartpole.update.loss_module.return_transform is None
+    assert chosen.update.loss_module.return_transform is RETURN_TRANSFORMS["minmax"]
+
+
 def test_an_unknown_field_is_a_clear_error(tmp_path):
     with pytest.raises(ConfigCompositionException, match="lr_typo"):
         config("trainer.lr_typo=1", log_dir=tmp_path)

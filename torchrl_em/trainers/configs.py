@@ -38,6 +38,7 @@ from torchrl_em.envs.make import ENVS
 from torchrl_em.models import make_categorical_actor
 from torchrl_em.objectives.lem import LEMLoss
 from torchrl_em.trainers.algorithms import CBEMTrainer, LEMTrainer, TRPOTrainer
+from torchrl_em.training.config import PRESETS
 
 __all__ = [
     "CBEMTrainerConfig",
@@ -118,10 +119,13 @@ class LEMTrainerConfig(EpisodeTrainerConfig):
 
     Defaults: the tuned CartPole step (lr and delta 1e-2; Table I has 1e-3). ``optimizer``
     may be a partial TorchRL optimizer config (``optimizer: adam``); default Adam(lr).
+    ``return_transform: preset`` takes the env's paper preset (``shift`` on LunarLander and
+    BipedalWalker, whose negative returns eq. 23's Lambert-W target cannot take; none on
+    CartPole); ``null``, ``shift`` or ``minmax`` choose one.
     """
 
     gamma: float = 0.99
-    return_transform: str | None = None
+    return_transform: str | None = "preset"
     optimizer: Any = None
     lr: float = 1e-2
     delta: float = 1e-2
@@ -191,11 +195,24 @@ def _policy_and_collector(kwargs: dict):
     return actor, collector(policy=actor)
 
 
+def _preset_return_transform(make_env) -> str | None:
+    """``return_transform`` of LEM's paper preset for the env ``make_env`` builds."""
+    name = getattr(make_env, "keywords", {}).get("name")
+    preset = PRESETS.get(("lem", name, "paper"))
+    if preset is None:
+        raise ValueError(
+            f"return_transform: preset needs one of torchrl_em's envs {sorted(ENVS)}, got "
+            f"{name!r}; set trainer.return_transform to null, shift or minmax"
+        )
+    return preset.get("lem", {}).get("return_transform")
+
+
 def _make_lem_trainer(**kwargs) -> LEMTrainer:
+    return_transform = kwargs.pop("return_transform")
+    if return_transform == "preset":
+        return_transform = _preset_return_transform(kwargs["env"])
     actor, collector = _policy_and_collector(kwargs)
-    loss = LEMLoss(
-        actor, gamma=kwargs.pop("gamma"), return_transform=kwargs.pop("return_transform")
-    )
+    loss = LEMLoss(actor, gamma=kwargs.pop("gamma"), return_transform=return_transform)
     optimizer = kwargs.pop("optimizer")
     if optimizer is not None and not isinstance(optimizer, torch.optim.Optimizer):
         optimizer = optimizer(loss.parameters())  # a partial optimizer config
