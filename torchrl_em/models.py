@@ -1,15 +1,17 @@
 """The paper's policy: ``pi_theta(a|s) = softmax(MLP(s))`` with tanh hidden layers (Table I),
-and the Q-network of the DQN baseline."""
+its Gaussian counterpart for continuous actions (beyond the paper), and the Q-network of
+the DQN baseline. :func:`make_actor` picks categorical or Gaussian from the env's action
+spec."""
 
 from __future__ import annotations
 
 from collections.abc import Sequence
 
 import torch
-from tensordict.nn import TensorDictModule
+from tensordict.nn import AddStateIndependentNormalScale, NormalParamExtractor, TensorDictModule
 from torch import nn
 from torchrl.envs import EnvBase
-from torchrl.modules import MLP, ProbabilisticActor, QValueActor
+from torchrl.modules import MLP, IndependentNormal, ProbabilisticActor, QValueActor, TanhNormal
 
 
 def tanh_mlp(in_features: int, out_features: int, hidden: Sequence[int]) -> MLP:
@@ -27,7 +29,8 @@ def _action_count(action_spec, needed_by: str) -> int:
     if n_actions is None:
         raise TypeError(
             f"the env's action spec is {type(action_spec).__name__}, not discrete. {needed_by}: "
-            "discretize continuous actions first (torchrl_em.envs.JointActionDiscretizer)."
+            "use make_gaussian_actor (or make_actor) for continuous actions, or discretize "
+            "them first (torchrl_em.envs.JointActionDiscretizer)."
         )
     return n_actions
 
@@ -40,16 +43,105 @@ def make_categorical_actor(
     Writes ``"logits"``, ``"action"`` and the log-prob key (``actor.log_prob_keys``).
     """
     action_spec = env.action_spec
-    n_actions = _action_count(action_spec, "LEM and CBEM need a categorical policy")
+    n_actions = _action_count(action_spec, "A categorical policy needs discrete actions")
     net = tanh_mlp(env.observation_spec[observation_key].shape[-1], n_actions, hidden)
     module = TensorDictModule(net, in_keys=[observation_key], out_keys=["logits"])
-    return ProbabilisticActor(
+    actor = ProbabilisticActor(
         module,
         in_keys=["logits"],
         distribution_class=torch.distributions.Categorical,
         return_log_prob=True,
         spec=action_spec,
     )
+    return actor
+
+
+def _is_discrete(action_spec) -> bool:
+    return getattr(getattr(action_spec, "space", None), "n", None) is not None
+
+
+def make_gaussian_actor(
+    env: EnvBase,
+    hidden: Sequence[int] = (32, 32),
+    *,
+    distribution: str = "normal",
+    log_std: str = "state_independent",
+    init_log_std: float = 0.0,
+    observation_key="observation",
+) -> ProbabilisticActor:
+    """A ``ProbabilisticActor`` over a diagonal Gaussian for a continuous-action env.
+
+    ``pi_theta(a|s) = N(a; mu_theta(s), diag(sigma^2))``, ``mu_theta`` a tanh MLP with the
+    paper's hidden layers. Writes ``"loc"``, ``"scale"``, ``"action"`` and the log-prob key
+    (``actor.log_prob_keys``); ``log_prob`` sums over the action dimensions.
+
+    Keyword Args:
+        distribution (str): ``"normal"`` (default; for LEM, CBEM and TRPO): an unbounded
+            ``IndependentNormal`` whose samples the env clips to its bounds (gymnasium's
+            Pendulum, LunarLanderContinuous, BipedalWalker and MuJoCo tasks all clip), as
+            rllab and DBQPG do; the clip is part of the dynamics, so the log-probs of the
+            unclipped samples are the right scores. ``"tanh_normal"``: TorchRL's
+            ``TanhNormal`` squashed onto the action bounds (PPO's usual choice); its state
+            KL is the pre-tanh Normal's, exactly (see
+            :func:`torchrl_em.functional.policy.gaussian_parameters`).
+        log_std (str): ``"state_independent"`` (default; the rllab / DBQPG
+            parameterisation): one learned ``log sigma_k`` per action dimension,
+            ``sigma = exp(log sigma)`` (TensorDict's ``AddStateIndependentNormalScale``);
+            ``"state_dependent"``: the MLP outputs ``2A`` values, split by
+            ``NormalParamExtractor`` (``sigma = biased_softplus(.)``, 1 at output 0).
+        init_log_std (float): initial ``log sigma`` of the state-independent scale (0.0:
+            ``sigma = 1``, which covers Pendulum's ``[-2, 2]`` and ``[-1, 1]`` elsewhere).
+    """
+    action_spec = env.action_spec
+    if _is_discrete(action_spec):
+        raise TypeError(
+            f"the env's action spec is {type(action_spec).__name__} (discrete): use "
+            "make_categorical_actor (or make_actor, which picks from the spec)"
+        )
+    if distribution not in ("normal", "tanh_normal"):
+        raise ValueError(f"distribution must be 'normal' or 'tanh_normal', got {distribution!r}")
+    if log_std not in ("state_independent", "state_dependent"):
+        raise ValueError(
+            f"log_std must be 'state_independent' or 'state_dependent', got {log_std!r}"
+        )
+    n_actions = action_spec.shape[-1]
+    n_obs = env.observation_spec[observation_key].shape[-1]
+    if log_std == "state_independent":
+        net = nn.Sequential(
+            tanh_mlp(n_obs, n_actions, hidden),
+            AddStateIndependentNormalScale(n_actions, scale_mapping="exp", init_value=init_log_std),
+        )
+    else:
+        net = nn.Sequential(tanh_mlp(n_obs, 2 * n_actions, hidden), NormalParamExtractor())
+    module = TensorDictModule(net, in_keys=[observation_key], out_keys=["loc", "scale"])
+    if distribution == "normal":
+        distribution_class, distribution_kwargs = IndependentNormal, {}
+    else:
+        space = action_spec.space
+        distribution_class = TanhNormal
+        distribution_kwargs = {
+            "low": space.low[(0,) * (space.low.dim() - 1)],
+            "high": space.high[(0,) * (space.high.dim() - 1)],
+        }
+    return ProbabilisticActor(
+        module,
+        in_keys=["loc", "scale"],
+        distribution_class=distribution_class,
+        distribution_kwargs=distribution_kwargs,
+        return_log_prob=True,
+        spec=action_spec,
+    )
+
+
+def make_actor(
+    env: EnvBase, hidden: Sequence[int] = (32, 32), *, observation_key="observation", **gaussian
+) -> ProbabilisticActor:
+    """The policy for ``env``'s action spec: :func:`make_categorical_actor` for discrete
+    actions (the paper), :func:`make_gaussian_actor` (with ``gaussian`` keyword
+    arguments) for continuous ones."""
+    if _is_discrete(env.action_spec):
+        return make_categorical_actor(env, hidden, observation_key=observation_key)
+    return make_gaussian_actor(env, hidden, observation_key=observation_key, **gaussian)
 
 
 def make_qvalue_actor(

@@ -203,17 +203,18 @@ def test_unknown_return_transform_raises():
         LEMLoss(make_actor(), return_transform="log")
 
 
-def test_continuous_actor_is_rejected():
+def test_unsupported_actor_is_rejected():
+    # Gaussian policies are supported (tests/functional/test_gaussian.py); a Laplace is not.
     from tensordict.nn import NormalParamExtractor, TensorDictModule
-    from torchrl.modules import ProbabilisticActor, TanhNormal
+    from torchrl.modules import ProbabilisticActor
 
     net = torch.nn.Sequential(torch.nn.Linear(4, 2), NormalParamExtractor())
     actor = ProbabilisticActor(
         TensorDictModule(net, ["observation"], ["loc", "scale"]),
         in_keys=["loc", "scale"],
-        distribution_class=TanhNormal,
+        distribution_class=torch.distributions.Laplace,
     )
     td = make_trajectories()
     td["action"] = torch.zeros(*td.shape, 1)
-    with pytest.raises(TypeError, match="categorical policy"):
+    with pytest.raises(TypeError, match="do not support a Laplace"):
         LEMLoss(actor)(td)

@@ -3,9 +3,12 @@
 from torchrl_em.functional.lambertw import lambertw
 from torchrl_em.functional.policy import (
     check_categorical,
+    check_supported_policy,
     detached_distribution,
+    gaussian_state_kl,
     mean_state_kl,
     policy_distribution,
+    step_log_prob,
     trajectory_log_prob,
 )
 from torchrl_em.functional.returns import ReturnFn, discounted_returns, undiscounted_returns
@@ -13,11 +16,14 @@ from torchrl_em.functional.returns import ReturnFn, discounted_returns, undiscou
 __all__ = [
     "ReturnFn",
     "check_categorical",
+    "check_supported_policy",
     "detached_distribution",
+    "gaussian_state_kl",
     "discounted_returns",
     "lambertw",
     "mean_state_kl",
     "policy_distribution",
+    "step_log_prob",
     "trajectory_log_prob",
     "undiscounted_returns",
 ]

@@ -1,7 +1,9 @@
 """Policy quantities on padded trajectory batches: log-probabilities and the state KL.
 
 Every function takes a TensorDict actor: a TorchRL ``ProbabilisticActor`` (anything with
-``get_dist``) or a plain ``TensorDictModule`` that writes categorical logits.
+``get_dist``) or a plain ``TensorDictModule`` that writes categorical logits. Policies are
+categorical (the paper) or Gaussian (``Normal``, ``IndependentNormal``, ``TanhNormal``:
+continuous actions, beyond the paper); :func:`check_supported_policy` rejects the rest.
 """
 
 from __future__ import annotations
@@ -42,9 +44,95 @@ def policy_distribution(
 
 def _distribution(actor, td: TensorDictBase, logits_key: NestedKey) -> D.Distribution:
     if hasattr(actor, "get_dist"):
-        return actor.get_dist(td.copy())
+        return _per_state(actor.get_dist(td.copy()), td.batch_dims)
     out = actor(td.copy())
     return D.Categorical(logits=out.get(logits_key))
+
+
+def _per_state(dist: D.Distribution, batch_dims: int) -> D.Distribution:
+    """A plain ``Normal`` over an action vector (batch shape ``[..., A]``) as one
+    distribution per state: ``Independent`` over the action dimensions, so that
+    ``log_prob`` sums over them (``log pi(a|s) = sum_k log N(a_k; mu_k, sigma_k)``) and
+    every caller sees per-state log-probs, as for a categorical policy."""
+    extra = len(dist.batch_shape) - batch_dims
+    if isinstance(dist, D.Normal) and extra > 0:
+        return D.Independent(dist, extra)
+    return dist
+
+
+def gaussian_parameters(dist: D.Distribution) -> tuple[torch.Tensor, torch.Tensor, int] | None:
+    """``(loc, log_scale, event_dims)`` of a Gaussian policy's per-state distribution, or
+    ``None`` when ``dist`` is not one of the supported Gaussians.
+
+    Supported: ``Normal``; ``Independent(Normal)`` (TorchRL's ``IndependentNormal``);
+    TorchRL's ``TanhNormal`` (its pre-tanh ``Normal``). The squashing of ``TanhNormal``
+    (tanh, then the fixed affine map onto ``[low, high]``) is a fixed bijection, and a
+    KL divergence is invariant under a bijection applied to both arguments, so the KL of
+    two ``TanhNormal`` with the same bounds equals the KL of their pre-tanh Normals
+    exactly (closed form, no sampling), and so does its Hessian (eq. 14).
+    """
+    event_dims = 0
+    base = dist
+    if isinstance(base, D.TransformedDistribution):
+        if not _is_tanh_squash(base):
+            return None
+        base = base.base_dist
+    if isinstance(base, D.Independent):
+        event_dims = base.reinterpreted_batch_ndims
+        base = base.base_dist
+    if type(base) is not D.Normal:
+        return None
+    return base.loc, base.scale.log(), event_dims
+
+
+def _is_tanh_squash(dist: D.TransformedDistribution) -> bool:
+    from torchrl.modules import TanhNormal
+
+    return isinstance(dist, TanhNormal)
+
+
+def _same_squash(reference: D.Distribution, new: D.Distribution) -> bool:
+    """Both unsquashed, or both ``TanhNormal`` onto the same ``[low, high]``."""
+    ref_tanh = isinstance(reference, D.TransformedDistribution)
+    if ref_tanh != isinstance(new, D.TransformedDistribution):
+        return False
+    if not ref_tanh:
+        return True
+    def same(a, b) -> bool:
+        a, b = torch.as_tensor(a), torch.as_tensor(b)
+        return bool((a.to(b.dtype) == b).all())  # broadcast: a scalar bound or one per dim
+
+    return same(reference.low, new.low) and same(reference.high, new.high)
+
+
+def _rebuild_gaussian(dist: D.Distribution, fn) -> D.Distribution:
+    """``dist`` with ``fn`` applied to its (pre-tanh) ``loc`` and ``scale``."""
+    params = gaussian_parameters(dist)
+    if params is None:
+        raise TypeError(f"not a supported Gaussian policy distribution: {type(dist).__name__}")
+    loc, log_scale, event_dims = params
+    if isinstance(dist, D.TransformedDistribution):
+        from torchrl.modules import TanhNormal
+
+        return TanhNormal(
+            fn(loc),
+            fn(log_scale.exp()),
+            low=dist.low,
+            high=dist.high,
+            event_dims=event_dims,
+            tanh_loc=False,  # loc is already the location of the pre-tanh Normal
+        )
+    normal = D.Normal(fn(loc), fn(log_scale.exp()))
+    return D.Independent(normal, event_dims) if event_dims else normal
+
+
+def distribution_rows(dist: D.Distribution, index) -> D.Distribution:
+    """The per-state distributions of ``dist`` at ``index`` of its leading batch dimension
+    (e.g. every k-th trajectory of a ``[mu, T]`` batch); categorical or Gaussian."""
+    check_supported_policy(dist)
+    if isinstance(dist, (D.Categorical, D.OneHotCategorical)):
+        return type(dist)(logits=dist.logits[index])
+    return _rebuild_gaussian(dist, lambda t: t[index])
 
 
 def check_categorical(dist: D.Distribution) -> None:
@@ -58,12 +146,52 @@ def check_categorical(dist: D.Distribution) -> None:
         )
 
 
+#: What :func:`check_supported_policy` accepts, for its error message.
+SUPPORTED_POLICIES = (
+    "Categorical, OneHotCategorical (discrete actions, the paper's policies); Normal, "
+    "Independent(Normal) / torchrl.modules.IndependentNormal, torchrl.modules.TanhNormal "
+    "(continuous actions)"
+)
+
+
+def check_supported_policy(dist: D.Distribution) -> None:
+    """Raise a clear ``TypeError`` unless ``dist`` is a policy distribution the algorithms
+    support: categorical (the paper) or Gaussian (:func:`gaussian_parameters`), for which
+    the state KL (eq. 13) has a closed form and its Hessian a Gauss-Newton product."""
+    if isinstance(dist, (D.Categorical, D.OneHotCategorical)):
+        return
+    if gaussian_parameters(dist) is not None:
+        return
+    raise TypeError(
+        f"torchrl_em algorithms do not support a {type(dist).__name__} policy distribution: "
+        f"the state KL (eq. 13) is implemented for {SUPPORTED_POLICIES}. Build the actor "
+        "with torchrl_em.models.make_actor (categorical or Gaussian from the env's action "
+        "spec)."
+    )
+
+
+def step_log_prob(dist: D.Distribution, action: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
+    """``log pi_theta(a_t|s_t)`` per step, shaped like ``mask`` (``[mu, T]``).
+
+    A Gaussian over an action vector gives one log-density per action dimension when its
+    event shape is empty (a plain ``Normal``); those are summed here, in one place, so
+    that ``log pi(a|s) = sum_k log N(a_k; mu_k, sigma_k)`` whatever the distribution's
+    event shape.
+    """
+    log_prob = dist.log_prob(action)
+    extra = log_prob.dim() - mask.dim()
+    if extra > 0:
+        log_prob = log_prob.sum(tuple(range(-extra, 0)))  # [mu, T, A] -> [mu, T]
+    return log_prob
+
+
 def trajectory_log_prob(
     dist: D.Distribution, action: torch.Tensor, mask: torch.Tensor
 ) -> torch.Tensor:
     """``log Pr_theta(xi) = sum_t log pi_theta(a_t|s_t)`` over valid steps (the dynamics
-    cancel in every ratio of the paper). Returns ``[mu]``."""
-    log_prob = dist.log_prob(action)  # [mu, T]
+    cancel in every ratio of the paper). Returns ``[mu]``; a Gaussian's per-dimension
+    log-densities are summed by :func:`step_log_prob`."""
+    log_prob = step_log_prob(dist, action, mask)  # [mu, T]
     return torch.where(mask, log_prob, torch.zeros_like(log_prob)).sum(-1)
 
 
@@ -85,6 +213,8 @@ def mean_state_kl(
         log_p, log_q = reference.logits, new.logits  # normalised log-probs, [mu, T, A]
         d = log_p - log_q
         kl = (log_p.exp() * (d + torch.expm1(-d))).sum(-1)  # [mu, T]
+    elif gaussian_parameters(reference) is not None and gaussian_parameters(new) is not None:
+        kl = gaussian_state_kl(reference, new, mask.dim())  # [mu, T]
     else:
         kl = D.kl_divergence(reference, new)  # [mu, T]
     n_valid = mask.sum()
@@ -93,7 +223,51 @@ def mean_state_kl(
     return torch.where(mask, kl, torch.zeros_like(kl)).sum() / n_valid
 
 
+def _expm1_minus_x(x: torch.Tensor) -> torch.Tensor:
+    """``e^x - 1 - x`` without cancellation: its Taylor series (to ``x^6``, relative error
+    < 1e-9) where ``|x| < 0.1``, the direct form elsewhere (cancellation there costs at
+    most ~1.3 of float32's 7 digits)."""
+    small = x.abs() < 0.1
+    xs = torch.where(small, x, torch.zeros_like(x))
+    series = xs * xs * (1 / 2 + xs * (1 / 6 + xs * (1 / 24 + xs * (1 / 120 + xs / 720))))
+    xl = torch.where(small, torch.ones_like(x), x)
+    return torch.where(small, series, torch.expm1(xl) - xl)
+
+
+def gaussian_state_kl(
+    reference: D.Distribution, new: D.Distribution, batch_dims: int
+) -> torch.Tensor:
+    """``KL(pi_theta(.|s) || pi_theta'(.|s))`` per state for Gaussian policies (eq. 13), in
+    closed form, summed over the action dimensions (the dimensions are independent):
+
+    ``KL = sum_k [ (mu_k - mu'_k)^2 / (2 sigma'_k^2) + (e^x_k - 1 - x_k) / 2 ]``,
+    ``x_k = 2 (log sigma_k - log sigma'_k)``,
+
+    which is the usual ``log(sigma'/sigma) + (sigma^2 + (mu - mu')^2) / (2 sigma'^2) - 1/2``
+    rearranged so that every term is ``>= 0`` and ``O(step^2)``: the small KLs of a
+    trust region are not lost to cancellation in float32. For ``TanhNormal`` it is the
+    KL of the pre-tanh Normals, which is exact (:func:`gaussian_parameters`); both must
+    squash onto the same bounds. Returns the KL with ``batch_dims`` dimensions
+    (``[mu, T]``).
+    """
+    if not _same_squash(reference, new):
+        raise TypeError(
+            "gaussian_state_kl: both policies must be TanhNormal onto the same bounds, or "
+            f"both unsquashed; got {type(reference).__name__} and {type(new).__name__}"
+        )
+    loc_p, log_scale_p, _ = gaussian_parameters(reference)
+    loc_q, log_scale_q, _ = gaussian_parameters(new)
+    per_dim = 0.5 * ((loc_p - loc_q) / log_scale_q.exp()).pow(2) + 0.5 * _expm1_minus_x(
+        2 * (log_scale_p - log_scale_q)
+    )  # [mu, T, A]
+    extra = per_dim.dim() - batch_dims
+    return per_dim.sum(tuple(range(-extra, 0))) if extra > 0 else per_dim
+
+
 def detached_distribution(dist: D.Distribution) -> D.Distribution:
-    """A copy of a categorical ``dist`` with its logits detached (the reference policy)."""
-    check_categorical(dist)
-    return type(dist)(logits=dist.logits.detach())
+    """A copy of ``dist`` with its parameters detached (the reference policy): the logits
+    of a categorical, the (pre-tanh) ``loc`` and ``scale`` of a Gaussian."""
+    check_supported_policy(dist)
+    if isinstance(dist, (D.Categorical, D.OneHotCategorical)):
+        return type(dist)(logits=dist.logits.detach())
+    return _rebuild_gaussian(dist, torch.Tensor.detach)

@@ -14,7 +14,7 @@ from torchrl.objectives import LossModule
 from torchrl_em.data.validate import validate_trajectories
 from torchrl_em.functional.lambertw import lambertw
 from torchrl_em.functional.policy import (
-    check_categorical,
+    check_supported_policy,
     policy_distribution,
     trajectory_log_prob,
 )
@@ -262,7 +262,7 @@ class LEMLoss(LossModule):
 
         with self.actor_network_params.to_module(self.actor_network):
             dist = policy_distribution(self.actor_network, tensordict, logits_key=keys.logits)
-        check_categorical(dist)
+        check_supported_policy(dist)  # categorical (the paper) or Gaussian
         action = _require(tensordict, keys.action, "action")
         log_prob_new = trajectory_log_prob(dist, action, mask)  # [mu]
         reference = tensordict.get(keys.reference_log_prob, None)

@@ -35,7 +35,12 @@ import torch
 from tensordict import TensorDict, TensorDictBase
 from torch import nn
 
-from torchrl_em.functional.policy import mean_state_kl, policy_distribution
+from torchrl_em.functional.policy import (
+    distribution_rows,
+    gaussian_parameters,
+    mean_state_kl,
+    policy_distribution,
+)
 
 #: Evaluates a scalar (``D1`` or a surrogate) at the current parameter values.
 ScalarFn = Callable[[], torch.Tensor]
@@ -391,18 +396,47 @@ def categorical_fisher_product(logits: torch.Tensor) -> Callable[[torch.Tensor],
     return product
 
 
+def gaussian_fisher_product(
+    loc: torch.Tensor, log_scale: torch.Tensor
+) -> tuple[torch.Tensor, Callable[[torch.Tensor], torch.Tensor]]:
+    """``(z [N, 2k], u -> F u)`` for a diagonal Gaussian per state, ``z = (mu, log sigma)``
+    (``k`` action dimensions, flattened).
+
+    ``F`` is the Fisher of ``N(mu, diag(sigma^2))`` in ``(mu, log sigma)``, i.e. the
+    Hessian of the closed-form KL (:func:`~torchrl_em.functional.policy.gaussian_state_kl`)
+    in ``(mu', log sigma')`` at equality: block diagonal, ``1 / sigma_k^2`` on the mean
+    block and ``2`` on the log-std block, no cross terms. With a state-independent
+    log-std, ``log sigma`` is the same parameter at every state; the Jacobian carries that.
+    """
+    log_scale = log_scale.expand_as(loc).reshape(loc.shape[0], -1)  # [N, k]
+    loc = loc.reshape(loc.shape[0], -1)  # [N, k]
+    precision = torch.exp(-2 * log_scale.detach())  # 1 / sigma^2, [N, k]
+    weights = torch.cat([precision, torch.full_like(precision, 2.0)], dim=-1)  # [N, 2k]
+
+    def product(u: torch.Tensor) -> torch.Tensor:
+        return weights * u  # [N, 2k]
+
+    return torch.cat([loc, log_scale], dim=-1), product
+
+
 def state_fisher_product(dist: torch.distributions.Distribution):
     """The per-state Fisher of ``dist``'s parameters, as ``(parameters [N, k], u -> F u)``.
 
-    Categorical only (the paper's policies). A Gaussian policy would return
-    ``(concat(loc, log_scale), u -> u * (1 / sigma^2, 2))`` here; nothing else in
+    Categorical (the paper's policies): the logits and ``diag(p) - p p^T``
+    (:func:`categorical_fisher_product`). Gaussian (``Normal``, ``IndependentNormal``,
+    ``TanhNormal``'s pre-tanh Normal): ``(mu, log sigma)`` and
+    ``u -> u * (1 / sigma^2, 2)`` (:func:`gaussian_fisher_product`). Nothing else in
     :func:`gauss_newton_fisher_vector_product` depends on the distribution.
     """
     if isinstance(dist, (torch.distributions.Categorical, torch.distributions.OneHotCategorical)):
         return dist.logits, categorical_fisher_product(dist.logits)
+    gaussian = gaussian_parameters(dist)
+    if gaussian is not None:
+        loc, log_scale, _ = gaussian
+        return gaussian_fisher_product(loc, log_scale)
     raise TypeError(
-        f"the Gauss-Newton Fisher-vector product supports categorical policies only, got a "
-        f"{type(dist).__name__}; use fvp='double_backprop'"
+        f"the Gauss-Newton Fisher-vector product supports categorical and Gaussian policies, "
+        f"got a {type(dist).__name__}; use fvp='double_backprop'"
     )
 
 
@@ -517,6 +551,6 @@ def policy_kl_functions(
     if hessian_subsample <= 1 or mask.shape[0] <= hessian_subsample:
         return kl_fn, None
     every = slice(None, None, hessian_subsample)
-    sub_reference = type(reference)(logits=reference.logits[every])
+    sub_reference = distribution_rows(reference, every)  # categorical or Gaussian
     curvature_kl_fn = PolicyStateKL(actor, trajectories[every], mask[every], sub_reference, fvp=fvp)
     return kl_fn, curvature_kl_fn
