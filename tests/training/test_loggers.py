@@ -59,6 +59,18 @@ def test_wandb_logger_offline(tmp_path, monkeypatch):
     assert any((out / "wandb").rglob("*.wandb"))
 
 
+def test_a_missing_logger_package_is_said_before_the_run(tmp_path, capsys):
+    import importlib.util
+
+    if importlib.util.find_spec("mlflow") is not None:
+        pytest.skip("mlflow is installed here")
+    out = tmp_path / "run"
+    with pytest.raises(SystemExit):
+        main([*TRAIN, "--out", str(out), "--logger", "mlflow"])
+    assert "--logger mlflow needs the mlflow package" in capsys.readouterr().err
+    assert not (out / "metrics.csv").exists()  # nothing ran
+
+
 def test_bad_logger_is_refused(capsys):
     with pytest.raises(SystemExit):
         main([*TRAIN, "--logger", "visdom"])

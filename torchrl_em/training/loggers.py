@@ -10,6 +10,7 @@ the middle of a progress bar; warnings and errors still print.
 
 from __future__ import annotations
 
+import importlib.util
 import logging
 import math
 import numbers
@@ -21,6 +22,9 @@ from torchrl.record.loggers import Logger, get_logger
 
 #: ``--logger`` choices: the backends of ``torchrl.record.loggers.get_logger``.
 LOGGERS = ("csv", "tensorboard", "wandb", "mlflow")
+
+#: The package each ``--logger`` needs (checked before the run starts, not at its first row).
+_PACKAGES = {"tensorboard": "tensorboard", "wandb": "wandb", "mlflow": "mlflow"}
 
 #: ``metrics.csv`` columns that are bookkeeping, not metrics: not sent to the logger.
 _NOT_LOGGED = {"iteration", "env_steps", "status"}
@@ -101,6 +105,9 @@ def row_logger(kind: str | None, out_dir: str | Path) -> RowLogger | None:
         return None
     if kind not in LOGGERS:
         raise ValueError(f"unknown logger {kind!r}; choose one of {list(LOGGERS)}")
+    package = _PACKAGES.get(kind)
+    if package is not None and importlib.util.find_spec(package) is None:
+        raise ValueError(f"--logger {kind} needs the {package} package: pip install {package}")
     return RowLogger(lambda: make_logger(kind, out_dir, exp_name=kind))
 
 
