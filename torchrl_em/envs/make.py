@@ -4,12 +4,13 @@ from __future__ import annotations
 
 import copy
 import functools
+import importlib.util
 from dataclasses import dataclass
 
 import gymnasium as gym
 import numpy as np
 import torch
-from torchrl.envs import EnvBase, GymWrapper, TransformedEnv
+from torchrl.envs import DoubleToFloat, EnvBase, GymWrapper, TransformedEnv
 
 from torchrl_em.envs.discretize import JointActionDiscretizer
 
@@ -23,6 +24,8 @@ class EnvSpec:
     solve_threshold: float | None
     #: continuous actions replaced by :class:`JointActionDiscretizer`'s joint indices
     discretize: bool = False
+    #: a module the task needs beyond the base install (its optional extra has the same name)
+    requires: str | None = None
 
 
 ENVS: dict[str, EnvSpec] = {
@@ -30,6 +33,18 @@ ENVS: dict[str, EnvSpec] = {
     "lunarlander": EnvSpec("LunarLander-v3", 200.0),
     # 4 continuous joint torques, discretized to {-1, 0, +1}^4 = 81 joint actions.
     "bipedalwalker": EnvSpec("BipedalWalker-v3", None, discretize=True),
+    # Continuous actions (beyond the paper), for Gaussian policies (torchrl_em.models.make_actor).
+    # Pendulum has no gymnasium threshold; -200 over its 200 steps is the usual "solved"
+    # (SB3 zoo's and most reports' level: the pole swung up and held within ~10 steps).
+    "pendulum": EnvSpec("Pendulum-v1", -200.0),
+    # LunarLander-v3 with continuous=True: 2 throttles in [-1, 1]; gymnasium's threshold.
+    "lunarlander-continuous": EnvSpec("LunarLanderContinuous-v3", 200.0),
+    # BipedalWalker-v3's 4 native torques in [-1, 1] (no discretization). Gymnasium's 300
+    # needs its 1600-step episodes, out of reach at the paper's T = 200: no threshold.
+    "bipedalwalker-continuous": EnvSpec("BipedalWalker-v3", None),
+    # MuJoCo (pip install torchrl-em[mujoco]); gymnasium's thresholds, for T = 1000.
+    "hopper": EnvSpec("Hopper-v5", 3800.0, requires="mujoco"),
+    "halfcheetah": EnvSpec("HalfCheetah-v5", 4800.0, requires="mujoco"),
 }
 
 
@@ -132,10 +147,17 @@ def make_env(
 
     The copies run in a gymnasium ``SyncVectorEnv`` with autoreset disabled, so TorchRL
     resets finished copies itself (faster, and episode boundaries stay exact), each
-    capped at ``max_steps`` (T) steps. Actions are integer indices (``Categorical`` spec).
+    capped at ``max_steps`` (T) steps. Discrete actions are integer indices
+    (``Categorical`` spec); continuous ones keep gymnasium's ``Box`` bounds (a
+    ``Bounded`` spec; the tasks clip out-of-range actions themselves).
     Collection-heavy code should call ``torch.set_num_threads(1)``.
     """
     spec = env_spec(name)
+    if spec.requires is not None and importlib.util.find_spec(spec.requires) is None:
+        raise ImportError(
+            f"env {name!r} needs the {spec.requires!r} package: pip install "
+            f"'torchrl-em[{spec.requires}]'"
+        )
     if num_envs <= 0:
         raise ValueError(f"num_envs must be positive, got {num_envs}")
     if max_steps <= 0:
@@ -147,6 +169,8 @@ def make_env(
     env = GymWrapper(vector_env, categorical_action_encoding=True)
     if spec.discretize:
         env = TransformedEnv(env, JointActionDiscretizer())
+    elif env.observation_spec["observation"].dtype == torch.float64:  # MuJoCo: float64 states
+        env = TransformedEnv(env, DoubleToFloat())
     if seed is not None:
         env.set_seed(seed)
     return env

@@ -11,7 +11,7 @@ from torchrl.envs import EnvBase
 
 from torchrl_em.baselines import DQN, PPO, Reinforce, epsilon_greedy
 from torchrl_em.models import (
-    make_categorical_actor,
+    make_actor,
     make_qvalue_actor,
     make_state_value_network,
 )
@@ -100,10 +100,12 @@ class Algorithm:
 
 
 def _on_categorical_actor(build_update: Callable[[TrainConfig, object, EnvBase], object]):
-    """Builder of a trajectory algorithm whose update trains the paper's softmax policy."""
+    """Builder of a trajectory algorithm whose update trains the paper's softmax policy, or
+    for a continuous-action env a Gaussian one (``Normal``, state-independent log-std, the
+    env clipping its samples: :func:`~torchrl_em.models.make_gaussian_actor`)."""
 
     def build(config: TrainConfig, env: EnvBase) -> Algorithm:
-        actor = make_categorical_actor(env, config.hidden)
+        actor = make_actor(env, config.hidden)  # categorical or Gaussian, from the action spec
         return Algorithm(policy=actor, update=build_update(config, actor, env))
 
     return build
@@ -113,7 +115,7 @@ def build_reinforce(config: TrainConfig, env: EnvBase) -> Algorithm:
     """REINFORCE with a value baseline on the collector's batch (on-policy; see
     :mod:`torchrl_em.baselines.reinforce` for why not the episode repository)."""
     settings = config.reinforce
-    actor = make_categorical_actor(env, config.hidden)
+    actor = make_actor(env, config.hidden)
     critic = make_state_value_network(env, settings.value_hidden or config.hidden)
     update = Reinforce(
         actor,
@@ -150,9 +152,10 @@ def build_dqn(config: TrainConfig, env: EnvBase) -> Algorithm:
 
 
 def build_ppo(config: TrainConfig, env: EnvBase) -> Algorithm:
-    """PPO with GAE on the collector's batch."""
+    """PPO with GAE on the collector's batch; continuous actions get TorchRL's usual
+    ``TanhNormal`` actor squashed onto the action bounds."""
     settings = config.ppo
-    actor = make_categorical_actor(env, config.hidden)
+    actor = make_actor(env, config.hidden, distribution="tanh_normal")
     critic = make_state_value_network(env, settings.value_hidden or config.hidden)
     update = PPO(
         actor,

@@ -334,6 +334,25 @@ PAPER_SETTINGS: dict[str, dict] = {
     "bipedalwalker": dict(
         iterations=2000, batch_steps=8000, mu=160, hidden=(150, 150), num_envs=64
     ),
+    # Continuous actions (beyond the paper; Gaussian policies). Pendulum-v1: every episode
+    # lasts its 200 steps, so b = 4000 gives mu = 20 fresh episodes per iteration, the
+    # CartPole row's mu and hidden sizes (3 observations, 1 torque).
+    "pendulum": dict(iterations=200, batch_steps=4000, mu=20, hidden=(32, 32), num_envs=20),
+    # The paper's LunarLander and BipedalWalker rows, with native continuous actions.
+    "lunarlander-continuous": dict(
+        iterations=2000, batch_steps=8000, mu=160, hidden=(150, 150), num_envs=64
+    ),
+    "bipedalwalker-continuous": dict(
+        iterations=2000, batch_steps=8000, mu=160, hidden=(150, 150), num_envs=64
+    ),
+    # MuJoCo (torchrl-em[mujoco]): gymnasium's 1000-step episodes, 64x64 tanh networks
+    # (DBQPG's and rllab's MuJoCo policy), b = 8000 as in Table I; 125 iterations = 1M steps.
+    "hopper": dict(
+        iterations=125, batch_steps=8000, mu=8, max_steps=1000, hidden=(64, 64), num_envs=8
+    ),
+    "halfcheetah": dict(
+        iterations=125, batch_steps=8000, mu=8, max_steps=1000, hidden=(64, 64), num_envs=8
+    ),
 }
 
 #: Named presets: ``(algo, env, name) -> overrides``. "paper" reproduces Table I.
@@ -398,6 +417,27 @@ PRESETS.update(
         if (env, name) == ("lunarlander", "paper")
     }
 )
+# Continuous-action tasks (beyond the paper): each algorithm's LunarLander "paper"
+# settings (Table I's delta and lr; LEM shifts the returns, which are negative here too),
+# over the env rows of PAPER_SETTINGS above. Not tuned.
+PRESETS.update(
+    {
+        (algo, continuous_env, "paper"): settings
+        for continuous_env in (
+            "pendulum",
+            "lunarlander-continuous",
+            "bipedalwalker-continuous",
+            "hopper",
+            "halfcheetah",
+        )
+        for (algo, env, name), settings in list(PRESETS.items())
+        if (env, name) == ("lunarlander", "paper") and algo != "dqn"  # DQN needs discrete
+    }
+)
+# TRPO is on-policy (capacity = mu, see above): on Pendulum mu is one batch of episodes.
+PRESETS[("trpo", "pendulum", "paper")] = dict(mu=20, capacity=20, trpo=dict(delta=1e-3))
+for _mujoco in ("hopper", "halfcheetah"):  # b = 8000 holds 8 whole 1000-step episodes
+    PRESETS[("trpo", _mujoco, "paper")] = dict(mu=8, capacity=8, trpo=dict(delta=1e-3))
 
 
 def preset(algo: str, env: str, name: str = "paper", **overrides) -> TrainConfig:
