@@ -30,8 +30,13 @@ from tensordict.nn import TensorDictModule
 from torch import nn
 from torchrl.modules import MLP, ProbabilisticActor
 
-from torchrl_em.functional.policy import policy_distribution, trajectory_log_prob
+from torchrl_em.functional.policy import (
+    detached_distribution,
+    policy_distribution,
+    trajectory_log_prob,
+)
 from torchrl_em.optimizers import CBEM, TRPO, bayesian_quadrature_gradient, trajectory_scores
+from torchrl_em.optimizers.trust_region import FVP_METHODS, policy_kl_functions
 
 OBS_DIM, N_ACTIONS, HIDDEN = 8, 4, (150, 150)
 
@@ -91,6 +96,74 @@ def loop_scores(actor, batch) -> torch.Tensor:
     return torch.stack(rows)  # [mu, P]
 
 
+def fvp_costs(actor, batch, repeats: int) -> None:
+    """(d): ms per Fisher-vector product (and per setup) for each ``fvp`` method, measured
+    alternately so that a shared machine's load hits both alike; wall and CPU time."""
+    mask = batch["collector", "mask"]
+    params = [p for p in actor.parameters() if p.requires_grad]
+    with torch.no_grad():
+        reference = detached_distribution(policy_distribution(actor, batch))
+    kl, _ = policy_kl_functions(actor, batch, mask, reference)
+    v = torch.randn(sum(p.numel() for p in params), generator=torch.Generator().manual_seed(0))
+    wall = {m: [] for m in FVP_METHODS}
+    cpu = {m: [] for m in FVP_METHODS}
+    setup = {m: [] for m in FVP_METHODS}
+    products = {}
+    for _ in range(repeats):
+        for method in FVP_METHODS:
+            t0 = time.perf_counter()
+            fvp = kl.fisher_vector_product(params, damping=1e-3, method=method)
+            setup[method].append(time.perf_counter() - t0)
+            fvp(v)
+            for _ in range(3):
+                t0, c0 = time.perf_counter(), time.process_time()
+                products[method] = fvp(v)
+                wall[method].append(time.perf_counter() - t0)
+                cpu[method].append(time.process_time() - c0)
+            del fvp
+    a, b = (products[m] for m in FVP_METHODS)
+    print("\n(d) one Fisher-vector product (median; wall and CPU of this process)")
+    for m in FVP_METHODS:
+        print(
+            f"  {m:16s} product {statistics.median(wall[m]) * 1e3:7.1f} ms wall, "
+            f"{statistics.median(cpu[m]) * 1e3:7.1f} ms CPU; setup "
+            f"{statistics.median(setup[m]) * 1e3:6.1f} ms"
+        )
+    ratio = statistics.median(cpu[FVP_METHODS[0]]) / statistics.median(cpu[FVP_METHODS[1]])
+    print(
+        f"  speed-up (CPU) {ratio:.2f}x; relative difference of the products "
+        f"{((a - b).norm() / a.norm()).item():.1e}"
+    )
+
+
+def sample_efficiency(seeds: list[int]) -> None:
+    """(e): does ``hessian_subsample`` cost sample efficiency? Env steps to solve CartPole
+    (CBEM tuned, TRPO paper presets) with the Hessian of CG from every trajectory (1) or
+    from every 5th (5), same seeds."""
+    from torchrl_em.training import preset, train
+
+    print(f"\n(e) env steps to solve CartPole, hessian_subsample 1 vs 5 (seeds {seeds})")
+    print("| algorithm | preset | k | solved | median env steps | per seed |")
+    print("|---|---|---|---|---|---|")
+    for algo, name in (("cbem", "tuned"), ("trpo", "paper")):
+        for k in (1, 5):
+            steps = []
+            for seed in seeds:
+                config = preset(
+                    algo, "cartpole", name, seed=seed, **{algo: dict(hessian_subsample=k)}
+                )
+                solved_at = train(config, progress=False, stop_when_solved=True).solved_at
+                steps.append(None if solved_at is None else solved_at["env_steps"])
+            solved = [x for x in steps if x is not None]
+            median = statistics.median(solved) if solved else None
+            print(
+                f"| {algo} | {name} | {k} | {len(solved)}/{len(seeds)} | "
+                f"{'-' if median is None else f'{median:,.0f}'} | "
+                f"{' / '.join('-' if x is None else f'{x:,}' for x in steps)} |",
+                flush=True,
+            )
+
+
 def rss_bytes() -> int:
     with open("/proc/self/statm") as f:
         return int(f.read().split()[1]) * resource.getpagesize()
@@ -116,6 +189,12 @@ def main() -> None:
     parser.add_argument("--repeats", type=int, default=5)
     parser.add_argument("--threads", type=int, default=1)
     parser.add_argument("--memory-probe", action="store_true", help=argparse.SUPPRESS)
+    parser.add_argument("--fvp-only", action="store_true", help="only (d), the FVP costs")
+    parser.add_argument(
+        "--sample-efficiency",
+        default="",
+        help="only (e): seeds (e.g. 0,1,2,3,4) of CartPole runs, hessian_subsample 1 vs 5",
+    )
     args = parser.parse_args()
     if args.memory_probe:
         memory_probe(args.mu, args.T)
@@ -128,6 +207,14 @@ def main() -> None:
         f"LunarLander size: {OBS_DIM} inputs, {HIDDEN} tanh, {N_ACTIONS} actions, P = {P}; "
         f"mu = {args.mu} x T = {args.T}; torch {torch.__version__}, {args.threads} thread(s)"
     )
+
+    if args.sample_efficiency:
+        torch.set_num_threads(1)
+        sample_efficiency([int(x) for x in args.sample_efficiency.split(",")])
+        return
+    if args.fvp_only:
+        fvp_costs(actor, batch, args.repeats)
+        return
 
     # (a) one update each, same data, same process.
     cbem = CBEM(actor, delta=1e-4)
@@ -165,6 +252,9 @@ def main() -> None:
         f"  with hessian_subsample=5 (A from every 5th trajectory): CBEM {cbem5_ms:.1f} ms, "
         f"TRPO {trpo5_ms:.1f} ms, ratio {cbem5_ms / trpo5_ms:.2f}"
     )
+
+    # (d) cost of one Fisher-vector product, old vs new, interleaved in the same process.
+    fvp_costs(actor, batch, args.repeats)
 
     # (b) batched torch.func scores vs a Python loop of mu backward passes.
     batched_ms, U = timed(lambda: trajectory_scores(actor, batch), args.repeats)

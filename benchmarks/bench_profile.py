@@ -25,6 +25,7 @@ import argparse
 import contextlib
 import functools
 import time
+import types
 from collections import defaultdict
 
 import gymnasium as gym
@@ -35,11 +36,16 @@ from torchrl.objectives.value import GAE
 
 import torchrl_em.optimizers.cbem as cbem_module
 import torchrl_em.optimizers.trust_region as trust_region
+import torchrl_em.training.loop as loop_module
 from torchrl_em.data.episodes import EpisodeRepository
 from torchrl_em.objectives.lem import LEMLoss
 from torchrl_em.optimizers.lem import LEM
 from torchrl_em.optimizers.trpo import TRPO
 from torchrl_em.training import preset, train
+
+#: the timer of every part (``--clock``); ``time.process_time`` counts only this process's
+#: CPU time, which other jobs on a shared machine inflate far less than wall time.
+clock = time.perf_counter
 
 DEFAULT_RUNS = (
     "lem:cartpole:paper,lem:cartpole:tuned,cbem:cartpole:paper,cbem:cartpole:tuned,"
@@ -61,11 +67,11 @@ class Timers:
         def timed(*args, **kwargs):
             if name.startswith("collect") and self.in_update:
                 return fn(*args, **kwargs)  # e.g. the policy evaluated by an update
-            t0 = time.perf_counter()
+            t0 = clock()
             try:
                 return fn(*args, **kwargs)
             finally:
-                self.seconds[name] += time.perf_counter() - t0
+                self.seconds[name] += clock() - t0
                 self.calls[name] += 1
 
         return timed
@@ -120,9 +126,9 @@ def patched(timers: Timers):
     def fvp_factory(name, factory):
         @functools.wraps(factory)
         def build(*args, **kwargs):
-            t0 = time.perf_counter()
+            t0 = clock()
             fvp = factory(*args, **kwargs)
-            timers.seconds["update: FVP setup (KL graph)"] += time.perf_counter() - t0
+            timers.seconds["update: FVP setup (KL graph)"] += clock() - t0
             timers.calls["update: FVP setup (KL graph)"] += 1
             return timers.wrap("update: FVP product", fvp)
 
@@ -224,8 +230,14 @@ def main() -> None:
     parser.add_argument(
         "--fvp", default=None, help="Fisher-vector product of the CBEM/TRPO engine, if supported"
     )
+    parser.add_argument("--clock", choices=("cpu", "wall"), default="cpu")
     args = parser.parse_args()
     torch.set_num_threads(1)
+    if args.clock == "cpu":
+        global clock
+        clock = time.process_time
+        loop_module.time = types.SimpleNamespace(perf_counter=time.process_time)
+    print(f"clock: {args.clock}")
     engine = {"fvp": args.fvp} if args.fvp else {}
     for run in args.runs.split(","):
         algo, env, name = run.split(":")

@@ -1,34 +1,48 @@
-"""Training-loop throughput on LunarLander: env steps/s of each algorithm's whole loop
-(collection + update) next to the raw frames/s of the same vector env stepping random
-actions, measured in the same run; and collection with 1 vs 2 worker processes.
+"""Whole-loop throughput: env steps/s of each algorithm's training loop (collection + update)
+divided by the raw frames/s of the same vector env (same env, same number of copies)
+stepping random actions without torch, measured side by side in one run; and collection
+with 1 vs 2 worker processes.
 
-    python benchmarks/bench_throughput.py --algos lem,cbem,trpo,ppo,reinforce,dqn --iterations 4
+    python benchmarks/bench_throughput.py                      # every preset below
+    python benchmarks/bench_throughput.py --runs lem:lunarlander:paper,cbem:lunarlander:paper
 """
 
 from __future__ import annotations
 
 import argparse
+import math
 import sys
+import time
+import types
 from pathlib import Path
 
 import torch
 
 sys.path.insert(0, str(Path(__file__).parent))
+import common as common_module  # noqa: E402
 from common import raw_vector_env_fps  # noqa: E402
 
+import torchrl_em.training.loop as loop_module  # noqa: E402
 from torchrl_em.training import preset, train  # noqa: E402
 
+DEFAULT_RUNS = (
+    "lem:cartpole:paper,lem:cartpole:tuned,cbem:cartpole:paper,cbem:cartpole:tuned,"
+    "trpo:cartpole:paper,ppo:cartpole:paper,ppo:cartpole:tuned,"
+    "lem:lunarlander:paper,cbem:lunarlander:paper,trpo:lunarlander:paper,"
+    "ppo:lunarlander:paper,ppo:lunarlander:tuned"
+)
+#: env steps measured per run (after the warm-up iterations)
+MEASURED_STEPS = {"cartpole": 16_000, "lunarlander": 24_000, "bipedalwalker": 24_000}
 
-def loop_fps(
-    algo: str, env: str, iterations: int, num_envs: int, workers: int = 1
-) -> tuple[float, float, float]:
-    """Env steps per second of the loop, its collection alone, and the update's seconds per
-    iteration; the first iteration (warm-up, worker start) is left out."""
-    config = preset(algo, env, iterations=iterations + 1, num_envs=num_envs)
+
+def loop_fps(config, skip: int, workers: int = 1) -> tuple[float, float, float]:
+    """Env steps per second of the loop, of its collection alone, and the update's seconds
+    per iteration, over the iterations after the first ``skip`` (warm-up, worker start,
+    repository filling)."""
     result = train(config, progress=False, workers=workers)
-    rows = result.rows[1:]
-    steps = rows[-1]["env_steps"] - result.rows[0]["env_steps"]
-    seconds = rows[-1]["seconds"] - result.rows[0]["seconds"]
+    rows = result.rows[skip:]
+    steps = rows[-1]["env_steps"] - result.rows[skip - 1]["env_steps"]
+    seconds = rows[-1]["seconds"] - result.rows[skip - 1]["seconds"]
     collect = sum(r["collect_seconds"] for r in rows)
     update = sum(r["update_seconds"] for r in rows) / len(rows)
     return steps / seconds, steps / collect, update
@@ -38,38 +52,56 @@ def main() -> None:
     parser = argparse.ArgumentParser(
         description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
     )
-    parser.add_argument("--env", default="lunarlander")
-    parser.add_argument("--algos", default="lem,cbem,trpo,ppo,reinforce,dqn")
+    parser.add_argument("--runs", default=DEFAULT_RUNS, help="algo:env:preset,...")
+    parser.add_argument("--skip", type=int, default=2, help="warm-up iterations left out")
+    parser.add_argument("--workers", action="store_true", help="also 1 vs 2 collector workers")
     parser.add_argument(
-        "--iterations", type=int, default=4, help="measured iterations per algorithm"
+        "--clock",
+        choices=("cpu", "wall"),
+        default="cpu",
+        help="cpu: this process's CPU time (loop and raw env alike), which a machine shared "
+        "with other jobs inflates far less than wall time; wall: perf_counter",
     )
-    parser.add_argument("--num-envs", type=int, default=64)
-    parser.add_argument("--skip-workers", action="store_true")
     args = parser.parse_args()
     torch.set_num_threads(1)
-    raw = raw_vector_env_fps(args.env, args.num_envs, 200, steps=64_000)
-    print(f"raw {args.env} SyncVectorEnv x{args.num_envs}, random actions: {raw:,.0f} frames/s\n")
-    print(
-        "| algorithm | loop env steps/s | collection frames/s | update s/iteration | loop / raw |"
-    )
-    print("|---|---|---|---|---|")
-    for algo in args.algos.split(","):
-        fps, collect_fps, update = loop_fps(algo, args.env, args.iterations, args.num_envs)
+    if args.clock == "cpu":  # the loop's timestamps and the raw env's timer read CPU time
+        loop_module.time = types.SimpleNamespace(perf_counter=time.process_time)
+        common_module.time = types.SimpleNamespace(perf_counter=time.process_time)
+    print(f"clock: {args.clock}")
+    raw: dict[tuple[str, int], float] = {}
+    print("| algorithm | env | preset | copies | b | loop steps/s | collection frames/s |", end="")
+    print(" update s/iter | raw frames/s | loop / raw | collection / raw |")
+    print("|---|---|---|---|---|---|---|---|---|---|---|")
+    for run in args.runs.split(","):
+        algo, env, name, *extra = run.split(":")  # e.g. lem:cartpole:paper:num_envs=100
+        overrides = {k: int(v) for k, v in (item.split("=") for item in extra)}
+        base = preset(algo, env, name, **overrides)
+        iterations = max(3, math.ceil(MEASURED_STEPS[env] / base.batch_steps))
+        config = preset(algo, env, name, iterations=iterations + args.skip, **overrides)
+        key = (env, config.num_envs)
+        if key not in raw:
+            raw[key] = raw_vector_env_fps(env, config.num_envs, config.max_steps, steps=64_000)
+        fps, collect_fps, update = loop_fps(config, args.skip)
         print(
-            f"| {algo} | {fps:,.0f} | {collect_fps:,.0f} | {update:.2f} | {fps / raw:.2f} |",
+            f"| {algo} | {env} | {name}{''.join(' ' + e for e in extra)} | {config.num_envs} | {config.batch_steps} | {fps:,.0f} "
+            f"| {collect_fps:,.0f} | {update:.3f} | {raw[key]:,.0f} | {fps / raw[key]:.2f} "
+            f"| {collect_fps / raw[key]:.2f} |",
             flush=True,
         )
-    if not args.skip_workers:
-        print("\n| collector workers (LEM loop) | loop env steps/s | collection frames/s |")
+    if args.workers:
+        print(
+            "\n| collector workers (LEM lunarlander loop) | loop env steps/s | collection frames/s |"
+        )
         print("|---|---|---|")
-        base = None
+        first = None
         for workers in (1, 2):
-            fps, collect_fps, _ = loop_fps(
-                "lem", args.env, args.iterations, args.num_envs // workers, workers
-            )
-            base = base or collect_fps
+            num_envs = preset("lem", "lunarlander").num_envs // workers
+            config = preset("lem", "lunarlander", iterations=5, num_envs=num_envs)
+            fps, collect_fps, _ = loop_fps(config, args.skip, workers)
+            first = first or collect_fps
             print(
-                f"| {workers} (x{args.num_envs // workers} envs) | {fps:,.0f} | {collect_fps:,.0f} ({collect_fps / base:.2f}x) |",
+                f"| {workers} (x{num_envs} envs) | {fps:,.0f} | {collect_fps:,.0f} "
+                f"({collect_fps / first:.2f}x) |",
                 flush=True,
             )
 

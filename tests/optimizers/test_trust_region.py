@@ -195,7 +195,7 @@ def test_categorical_fisher_is_the_softmax_hessian():
         u = torch.randn(5, 4, dtype=torch.float64)
         assert torch.allclose(product(u)[s], H @ u[s], atol=1e-12)
     with pytest.raises(TypeError, match="categorical"):
-        state_fisher_product(D.Normal(torch.zeros(3), torch.ones(3)))
+        state_fisher_product(D.Poisson(torch.ones(3)))
 
 
 @pytest.mark.parametrize("seed", range(3))
