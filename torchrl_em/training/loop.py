@@ -21,6 +21,7 @@ from tqdm.auto import tqdm
 
 from torchrl_em.data.episodes import MASK_KEY, REWARD_KEY, EpisodeRepository
 from torchrl_em.data.plain import td_from_plain, td_to_plain
+from torchrl_em.envs.collection import COLLECTOR_OPTIONS, collection_policy
 from torchrl_em.envs.make import env_factory, env_spec, make_env, restore_env, snapshot_env
 from torchrl_em.functional.returns import undiscounted_returns
 from torchrl_em.training.algorithms import Algorithm, build_algorithm
@@ -51,11 +52,13 @@ def _make_collector(config: TrainConfig, policy, workers: int):
     common = dict(
         frames_per_batch=config.batch_steps, total_frames=-1, auto_register_policy_transforms=False
     )
+    # Same actions and batches, less per-step overhead (torchrl_em/envs/collection.py).
+    policy = collection_policy(policy)
     if workers == 1:
         env = make_env(
             config.env, num_envs=config.num_envs, max_steps=config.max_steps, seed=config.seed
         )
-        return env, Collector(env, policy, **common)
+        return env, Collector(env, policy, **common, **COLLECTOR_OPTIONS)
     # Each worker steps its own vector env; MultiSyncCollector gathers equal shares.
     if config.batch_steps % (workers * config.num_envs):
         raise ValueError(
