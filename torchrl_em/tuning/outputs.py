@@ -135,7 +135,8 @@ def best_summary(study, settings) -> dict | None:
 
 def plot_study(study, path: Path) -> Path:
     """(a) optimisation history (value per trial, best so far; pruned at their last
-    reported value, failed at the bottom) and (b) fANOVA parameter importances."""
+    reported value, failed at the bottom) and (b) parameter importances (Optuna's default
+    evaluator, PED-ANOVA in Optuna 4-5)."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -177,11 +178,15 @@ def plot_study(study, path: Path) -> Path:
     history.set_ylim(-0.05, 1.05)
     history.legend(loc="lower right", fontsize=8)
 
-    importance.set_title("(b) parameter importances (fANOVA)")
+    importance.set_title("(b) parameter importances (Optuna's default evaluator)")
     try:
+        import warnings
+
         import optuna
 
-        values = optuna.importance.get_param_importances(study)
+        with warnings.catch_warnings():  # "too few trials": the panel says so instead
+            warnings.simplefilter("ignore", UserWarning)
+            values = optuna.importance.get_param_importances(study)
     except (ValueError, RuntimeError) as error:
         values, reason = {}, str(error)
     else:
