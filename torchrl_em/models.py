@@ -29,8 +29,9 @@ def _action_count(action_spec, needed_by: str) -> int:
     if n_actions is None:
         raise TypeError(
             f"the env's action spec is {type(action_spec).__name__}, not discrete. {needed_by}: "
-            "use make_gaussian_actor (or make_actor) for continuous actions, or discretize "
-            "them first (torchrl_em.envs.JointActionDiscretizer)."
+            "discretize continuous actions first (torchrl_em.envs.JointActionDiscretizer), "
+            "or use a Gaussian policy (make_gaussian_actor, or make_actor, which picks from "
+            "the spec; LEM, CBEM, TRPO, REINFORCE and PPO all train one)."
         )
     return n_actions
 
