@@ -108,7 +108,8 @@ def test_two_training_iterations_on_pendulum(algo):
 
 @pytest.mark.skipif(not HAS_MUJOCO, reason=SKIP_MUJOCO)
 @pytest.mark.parametrize("name", sorted(MUJOCO))
-def test_mujoco_envs(name):
+def test_mujoco_envs(name, tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)  # MuJoCo writes its warnings to ./MUJOCO_LOG.TXT
     _check_continuous_env(name, *MUJOCO[name], max_steps=1000)
 
 
