@@ -21,12 +21,12 @@ from torchrl_em.envs import make_env
 from torchrl_em.functional import (
     detached_distribution,
     discounted_returns,
-    mean_state_kl,
     policy_distribution,
     trajectory_log_prob,
 )
 from torchrl_em.models import make_categorical_actor
 from torchrl_em.optimizers import flat_concat, trust_region_step
+from torchrl_em.optimizers.trust_region import policy_kl_functions
 from torchrl_em.trainers import EpisodeUpdateStepper, register_episode_repository
 
 
@@ -45,9 +45,8 @@ class NaturalReinforce:
         params = list(self.actor.parameters())
         g = flat_concat(torch.autograd.grad((log_pr * (returns - returns.mean())).sum(), params))
 
-        def kl():  # D1(theta, theta'), eq. 13, at the parameters being tried
-            return mean_state_kl(reference, policy_distribution(self.actor, episodes), mask)
-
+        # D1(theta, theta') of eq. 13 at the parameters being tried, as CBEM measures it
+        kl, _ = policy_kl_functions(self.actor, episodes, mask, reference)
         return trust_region_step(params, g, kl, delta=self.delta)  # CG + line search
 
 

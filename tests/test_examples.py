@@ -104,10 +104,13 @@ def test_natural_reinforce_is_cbem_with_the_identity_kernel():
     module = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(module)  # defines NaturalReinforce; the __main__ block is skipped
     td = make_trajectories(mu=8, T=6, reward_scale=5.0)
+    # float64: CG (10 steps, damping 1e-3) turns float32 rounding of g into ~1e-4 of angle
+    td["observation"] = td["observation"].double()
+    td["next", "reward"] = td["next", "reward"].double()
     actors = []
     for _ in range(2):
         torch.manual_seed(0)
-        net = nn.Sequential(nn.Linear(4, 8), nn.Tanh(), nn.Linear(8, 3))
+        net = nn.Sequential(nn.Linear(4, 8), nn.Tanh(), nn.Linear(8, 3)).double()
         actors.append(TensorDictModule(net, ["observation"], ["logits"]))
     start = parameters_to_vector(actors[0].parameters()).detach().clone()
     out_ours = module.NaturalReinforce(actors[0], delta=1e-2, gamma=0.99).step(td)
@@ -115,6 +118,6 @@ def test_natural_reinforce_is_cbem_with_the_identity_kernel():
     assert out_ours["applied"] and out_cbem["applied"]
     torch.testing.assert_close(out_ours["grad_norm"], out_cbem["grad_norm"])  # same g
     ours, cbem = (parameters_to_vector(a.parameters()).detach() - start for a in actors)
-    # Same step up to float32 rounding inside CG (measured: cosine 1 - 1e-7, 5e-4 apart).
-    assert torch.nn.functional.cosine_similarity(ours, cbem, 0) > 1 - 1e-5
-    assert (ours - cbem).norm() < 1e-2 * cbem.norm()
+    # Same step up to float64 rounding inside CG.
+    assert torch.nn.functional.cosine_similarity(ours, cbem, 0) > 1 - 1e-9
+    assert (ours - cbem).norm() < 1e-6 * cbem.norm()
