@@ -261,3 +261,33 @@ def test_gaussian_actor_samples_and_scores_actions(log_std):
         torch.testing.assert_close(
             dist.log_prob(out["action"]), out["action_log_prob"], rtol=1e-4, atol=1e-4
         )
+
+
+def test_a_plain_normal_actor_gives_the_same_policy_quantities_as_an_independent_one():
+    """``distribution_class=torch.distributions.Normal`` (event shape ``[]``): the helpers
+    treat it per state, so LEM's loss equals that of the same net over IndependentNormal."""
+    from torchrl.modules import ProbabilisticActor
+
+    from torchrl_em.objectives import LEMLoss
+
+    independent = gaussian_actor()
+    plain = ProbabilisticActor(
+        independent.module[0],  # the same loc/scale network and parameters
+        in_keys=["loc", "scale"],
+        distribution_class=D.Normal,
+        return_log_prob=True,
+    )
+    td = gaussian_trajectories()
+    mask = td["collector", "mask"]
+    dist_plain, dist_ind = policy_distribution(plain, td), policy_distribution(independent, td)
+    assert dist_plain.batch_shape == td.shape
+    torch.testing.assert_close(
+        trajectory_log_prob(dist_plain, td["action"], mask),
+        trajectory_log_prob(dist_ind, td["action"], mask),
+    )
+    torch.testing.assert_close(
+        mean_state_kl(detached_distribution(dist_plain), dist_ind, mask), torch.tensor(0.0)
+    )
+    loss_plain = LEMLoss(plain, return_transform="shift")(td)["loss_lem"]
+    loss_ind = LEMLoss(independent, return_transform="shift")(td)["loss_lem"]
+    torch.testing.assert_close(loss_plain, loss_ind)
