@@ -1,27 +1,53 @@
-"""Every user-facing entry rejects bad input with a clear message (table-driven)."""
+"""Every user-facing entry rejects bad input with a clear message (table-driven).
+
+Two tables: API calls (``CASES``: the error type and message), and command lines
+(``CLI_CASES``: ``torchrl-em`` exits with status 2 and the message, and the files under
+the test's directory are exactly what they were before, byte for byte: nothing written,
+and for the resume cases nothing of the earlier run changed or removed).
+"""
+
+import math
+import os
+import re
 
 import gymnasium as gym
 import pytest
 import torch
-from tensordict.nn import NormalParamExtractor, TensorDictModule
+from tensordict.nn import TensorDictModule
 from torchrl.envs import GymWrapper
-from torchrl.modules import ProbabilisticActor, TanhNormal
+from torchrl.modules import ProbabilisticActor
 
 from tests.conftest import make_actor, make_trajectories
+from torchrl_em.cli import main
 from torchrl_em.data import EpisodeRepository
+from torchrl_em.data.validate import check_actor_action_spec
+from torchrl_em.functional import lambertw
 from torchrl_em.models import make_categorical_actor
 from torchrl_em.objectives import LEMLoss
 from torchrl_em.optimizers import CBEM, LEM, TRPO
 from torchrl_em.training import preset
-from torchrl_em.training.checkpoint import CheckpointError, load_checkpoint
+from torchrl_em.training.checkpoint import CheckpointError, load_checkpoint, save_checkpoint
 
 
-def _continuous_actor():
-    net = torch.nn.Sequential(torch.nn.Linear(4, 2), NormalParamExtractor())
+class _PositivePair(torch.nn.Module):
+    def __init__(self):
+        super().__init__()
+        self.linear = torch.nn.Linear(4, 2)
+
+    def forward(self, observation):
+        out = torch.nn.functional.softplus(self.linear(observation)) + 1e-3
+        return out[..., :1], out[..., 1:]
+
+
+def _beta_actor():
+    """An actor over a distribution no update supports (no closed-form state KL)."""
+    module = TensorDictModule(
+        _PositivePair(), ["observation"], ["concentration1", "concentration0"]
+    )
     return ProbabilisticActor(
-        TensorDictModule(net, ["observation"], ["loc", "scale"]),
-        in_keys=["loc", "scale"],
-        distribution_class=TanhNormal,
+        module,
+        in_keys=["concentration1", "concentration0"],
+        distribution_class=torch.distributions.Beta,
     )
 
 
@@ -66,15 +92,15 @@ CASES = {
         TypeError,
         "JointActionDiscretizer",
     ),
-    "non-categorical actor (LEM)": (
-        lambda tmp: _lem(_continuous_actor()).step(_tanh_batch()),
+    "unsupported (Beta) actor (LEM)": (
+        lambda tmp: _lem(_beta_actor()).step(_beta_batch()),
         TypeError,
-        "categorical",
+        "torchrl_em algorithms",
     ),
-    "non-categorical actor (CBEM)": (
-        lambda tmp: CBEM(_continuous_actor()).step(_tanh_batch()),
+    "unsupported (Beta) actor (CBEM)": (
+        lambda tmp: CBEM(_beta_actor()).step(_beta_batch()),
         TypeError,
-        "categorical",
+        "torchrl_em algorithms",
     ),
     "NaN reward (LEM)": (
         lambda tmp: _lem().step(_with_reward(float("nan"))),
@@ -109,17 +135,307 @@ CASES = {
     ),
     "empty repository": (lambda tmp: EpisodeRepository(5, 10).sample(2), ValueError, "empty"),
     "corrupt checkpoint": (_corrupt_checkpoint, CheckpointError, "corrupt"),
+    "checkpoint without keys": (
+        lambda tmp: load_checkpoint(_edited_checkpoint(tmp)),
+        CheckpointError,
+        "lacks ['env_steps'",
+    ),
+    "LEMLoss without its action key": (
+        lambda tmp: LEMLoss(make_actor())(make_trajectories().exclude("action")),
+        ValueError,
+        "no action entry 'action'",
+    ),
+    "LEMLoss without its mask key": (
+        lambda tmp: LEMLoss(make_actor())(make_trajectories().exclude(("collector", "mask"))),
+        ValueError,
+        "no validity mask",
+    ),
+    "lambertw of a string": (lambda tmp: lambertw("1.0"), TypeError, "a tensor or a real number"),
+    "lambertw below -1/e (Python float)": (lambda tmp: lambertw(-1.0), ValueError, "branch point"),
+    "torch Categorical actor on GymEnv's one-hot spec": (
+        lambda tmp: check_actor_action_spec(make_actor(4, 2), _gym_cartpole().action_spec),
+        TypeError,
+        "OneHotCategorical",
+    ),
+    "make_categorical_actor on GymEnv's one-hot spec": (
+        lambda tmp: make_categorical_actor(_gym_cartpole()),
+        TypeError,
+        "categorical_action_encoding=True",
+    ),
+    "one-hot actor on an integer action spec": (
+        lambda tmp: check_actor_action_spec(_one_hot_actor(), _gym_cartpole(True).action_spec),
+        TypeError,
+        "torch.distributions.Categorical",
+    ),
+    "LEMTrainer over a one-hot env with a Categorical actor": (
+        lambda tmp: _lem_trainer_on_one_hot_env(),
+        TypeError,
+        "OneHotCategorical",
+    ),
+    "--num-envs 0 (API)": (
+        lambda tmp: preset("lem", "cartpole", num_envs=0),
+        ValueError,
+        "num_envs must be >= 1",
+    ),
+    "cg_iterations 0 (TRPO config)": (
+        lambda tmp: preset("trpo", "cartpole", trpo=dict(cg_iterations=0)),
+        ValueError,
+        "cg_iterations must be >= 1",
+    ),
 }
 
 
-def _tanh_batch():
+def _gym_cartpole(categorical: bool = False):
+    from torchrl.envs import GymEnv
+
+    if categorical:
+        return GymEnv("CartPole-v1", categorical_action_encoding=True)
+    return GymEnv("CartPole-v1")  # one-hot actions: TorchRL's default
+
+
+def _one_hot_actor():
+    from torchrl.modules import OneHotCategorical
+
+    module = TensorDictModule(torch.nn.Linear(4, 2), ["observation"], ["logits"])
+    return ProbabilisticActor(module, in_keys=["logits"], distribution_class=OneHotCategorical)
+
+
+def _lem_trainer_on_one_hot_env():
+    from torchrl.collectors import Collector
+
+    from torchrl_em.trainers import LEMTrainer
+
+    env = _gym_cartpole()
+    actor = make_actor(4, 2)
+    collector = Collector(
+        env, actor, frames_per_batch=50, total_frames=-1, auto_register_policy_transforms=False
+    )
+    try:
+        LEMTrainer(
+            collector=collector,
+            total_frames=100,
+            mu=4,
+            max_steps=200,
+            loss_module=LEMLoss(actor),
+            progress_bar=False,
+        )
+    finally:
+        collector.shutdown()
+
+
+def _edited_checkpoint(tmp):
+    """A checkpoint as a user might leave it after editing it by hand: keys removed."""
+    path = tmp / "edited.pt"
+    config = preset("lem", "cartpole", iterations=3).to_dict()
+    save_checkpoint(path, {"config": config, "iteration": 3})
+    return path
+
+
+def _beta_batch():
     td = make_trajectories()
-    td["action"] = torch.zeros(*td.shape, 1)
+    td["action"] = torch.full((*td.shape, 1), 0.5)
     return td
 
 
 @pytest.mark.parametrize("case", sorted(CASES))
 def test_bad_input_is_rejected_with_a_clear_message(case, tmp_path):
     build, error, message = CASES[case]
-    with pytest.raises(error, match=message.replace("(", r"\(").replace(")", r"\)")):
+    with pytest.raises(error, match=re.escape(message)):
         build(tmp_path)
+
+
+def test_the_api_table_covers_every_case():
+    assert len(CASES) >= 29
+
+
+# --- command lines ------------------------------------------------------------------------
+
+
+def _snapshot(root):
+    """Every file under ``root``: relative path -> bytes (directories as ``None``)."""
+    found = {}
+    for dirpath, dirnames, filenames in os.walk(root):
+        for name in dirnames:
+            found[os.path.relpath(os.path.join(dirpath, name), root)] = None
+        for name in filenames:
+            path = os.path.join(dirpath, name)
+            with open(path, "rb") as f:
+                found[os.path.relpath(path, root)] = f.read()
+    return found
+
+
+def _earlier_run(tmp):
+    """A directory holding an earlier run's files (and its checkpoint)."""
+    run = tmp / "out"
+    run.mkdir()
+    for name, content in [
+        ("metrics.csv", b"iteration\n1\n"),
+        ("config.json", b"{}"),
+        ("policy.pt", b"old weights"),
+        ("checkpoint.pt", b"old checkpoint"),
+    ]:
+        (run / name).write_bytes(content)
+
+
+def _edited_checkpoint_run(tmp):
+    _earlier_run(tmp)
+    (tmp / "out" / "checkpoint.pt").write_bytes(_edited_checkpoint(tmp).read_bytes())
+
+
+def _damaged_checkpoint_run(tmp):
+    _earlier_run(tmp)
+    config = preset("lem", "cartpole", iterations=3).to_dict()
+    state = {key: 0 for key in ("env_steps", "elapsed", "env", "carrier")}
+    state |= {"config": config, "iteration": 2, "policy": [], "update": {}, "rows": [{}]}
+    state |= {"repository": {}, "tracker": {}, "rng": torch.get_rng_state()}
+    save_checkpoint(tmp / "out" / "checkpoint.pt", state)
+
+
+def _a_file(tmp):
+    (tmp / "out").write_text("not a directory")
+
+
+def _no_write_permission(tmp, monkeypatch):
+    # chmod cannot stop root (these tests may run as root): os.access is what is consulted.
+    import torchrl_em.training.run_dir as run_dir
+
+    (tmp / "locked").mkdir()
+    real = os.access
+    monkeypatch.setattr(
+        run_dir.os, "access", lambda p, mode: False if "locked" in str(p) else real(p, mode)
+    )
+
+
+TRAIN = ["train", "--no-progress", "--iterations", "3", "--out", "{tmp}/out"]
+REPRODUCE = ["reproduce", "--no-progress", "--seeds", "0", "--out", "{tmp}/out"]
+
+#: name -> (command line, message on stderr, setup of the test directory or None)
+CLI_CASES = {
+    "--num-envs 0": ([*TRAIN, "--num-envs", "0"], "num_envs must be >= 1", None),
+    "--seed -1": ([*TRAIN, "--seed", "-1"], "seed must lie in [0, 2**32)", None),
+    "--iterations 1e20": ([*TRAIN, "--iterations", "1e20"], "invalid int value", None),
+    "--iterations 10**20": (
+        [*TRAIN, "--iterations", str(10**20)],
+        "would need about",
+        None,
+    ),
+    "--capacity 1e9 episodes": (
+        [*TRAIN, "--capacity", str(10**9)],
+        "would need about",
+        None,
+    ),
+    "--batch-steps 8e9": ([*TRAIN, "--batch-steps", str(8 * 10**9)], "would need about", None),
+    "--max-steps 1e9": ([*TRAIN, "--max-steps", str(10**9)], "would need about", None),
+    "--delta inf": ([*TRAIN, "--delta", "inf"], "--delta must be a finite number", None),
+    "--lr nan": ([*TRAIN, "--lr", "nan"], "--lr must be a finite number", None),
+    "--gamma 0": ([*TRAIN, "--gamma", "0"], "gamma must lie in (0, 1]", None),
+    "--cg-iterations 0 (CBEM)": (
+        [*TRAIN, "--algo", "cbem", "--cg-iterations", "0"],
+        "cg_iterations must be >= 1",
+        None,
+    ),
+    "--cg-iterations 0 (TRPO)": (
+        [*TRAIN, "--algo", "trpo", "--cg-iterations", "0"],
+        "cg_iterations must be >= 1",
+        None,
+    ),
+    "--workers 2 not dividing the batch": (
+        [*TRAIN, "--workers", "2", "--batch-steps", "808"],
+        "divisible by workers x num_envs",
+        None,
+    ),
+    "--out an existing file": (TRAIN, "is an existing file", _a_file),
+    "--out under a file": (
+        [*TRAIN[:-1], "{tmp}/out/run"],
+        "which is a file, not a directory",
+        _a_file,
+    ),
+    "--out without write permission": (
+        [*TRAIN[:-1], "{tmp}/locked/run"],
+        "no permission to write",
+        _no_write_permission,
+    ),
+    "--out holding an earlier run": (TRAIN, "is not empty", _earlier_run),
+    "--resume without a checkpoint (empty --out)": (
+        [*TRAIN, "--resume"],
+        "holds no checkpoint.pt",
+        None,
+    ),
+    "--resume without a checkpoint (earlier files)": (
+        [*TRAIN, "--resume"],
+        "give --overwrite instead",
+        lambda tmp: (_earlier_run(tmp), (tmp / "out" / "checkpoint.pt").unlink()),
+    ),
+    "--resume and --overwrite": ([*TRAIN, "--resume", "--overwrite"], "give one", _earlier_run),
+    "--resume a corrupt checkpoint": ([*TRAIN, "--resume"], "corrupt", _earlier_run),
+    "--resume a hand-edited checkpoint (keys removed)": (
+        [*TRAIN, "--resume"],
+        "lacks ['env_steps'",
+        _edited_checkpoint_run,
+    ),
+    "--resume a damaged checkpoint (wrong types)": (
+        [*TRAIN, "--resume"],
+        "policy is a list",
+        _damaged_checkpoint_run,
+    ),
+    "reproduce --preset unknown": (
+        [*REPRODUCE, "--preset", "nosuch"],
+        "unknown preset 'nosuch' for env 'cartpole'; known: ['paper', 'tuned']",
+        None,
+    ),
+    "reproduce --algos ,": ([*REPRODUCE, "--algos", ","], "give at least one algorithm", None),
+    "reproduce --budget inf": ([*REPRODUCE, "--budget", "inf"], "positive finite", None),
+    "reproduce --seeds -1": ([*REPRODUCE, "--seeds", "-1"], "seed must lie in", None),
+    "reproduce --max-steps 1e9": (
+        [*REPRODUCE, "--algos", "lem", "--max-steps", str(10**9)],
+        "would need about",
+        None,
+    ),
+    "reproduce --out a file": ([*REPRODUCE, "--algos", "lem"], "is an existing file", _a_file),
+}
+
+
+@pytest.mark.parametrize("case", sorted(CLI_CASES))
+def test_cli_refuses_bad_input_and_writes_nothing(case, tmp_path, capsys, monkeypatch):
+    argv, message, setup = CLI_CASES[case]
+    if setup is _no_write_permission:
+        setup(tmp_path, monkeypatch)
+    elif setup is not None:
+        setup(tmp_path)
+    before = _snapshot(tmp_path)
+    with pytest.raises(SystemExit) as exit_info:
+        main([arg.format(tmp=tmp_path) for arg in argv])
+    stderr = capsys.readouterr().err
+    assert exit_info.value.code == 2, stderr
+    assert message in stderr
+    assert "Traceback" not in stderr
+    assert _snapshot(tmp_path) == before  # nothing written, nothing of an earlier run lost
+
+
+def test_the_cli_table_covers_every_case():
+    assert len(CLI_CASES) >= 29
+
+
+def test_integer_rewards_give_the_float_returns():
+    """Item 5: int64 rewards were summed with gamma truncated to 0."""
+    td = make_trajectories()
+    float_reward = td["next", "reward"].mul(10).round()
+    td_int = td.clone()
+    td_int["next", "reward"] = float_reward.long()
+    td["next", "reward"] = float_reward
+    loss = LEMLoss(make_actor())
+    expected = loss.trajectory_returns(td)
+    got = loss.trajectory_returns(td_int)
+    assert got.dtype == torch.float32 and expected.abs().sum() > 0
+    torch.testing.assert_close(got, expected)
+    out = loss(td_int)  # crashed: mean(): could not infer output dtype
+    assert math.isfinite(out["loss_lem"].item())
+    diagnostics = CBEM(make_actor()).step(td_int)
+    assert not diagnostics["skipped"]  # every CBEM update was skipped on int rewards
+
+
+def test_lambertw_takes_python_numbers_and_meta_tensors():
+    assert lambertw(1.0).item() == pytest.approx(0.5671432904097838)
+    assert lambertw(0).item() == 0.0
+    meta = lambertw(torch.empty(3, 2, device="meta", dtype=torch.float64))
+    assert meta.device.type == "meta" and meta.shape == (3, 2) and meta.dtype == torch.float64

@@ -3,8 +3,11 @@
 from __future__ import annotations
 
 import argparse
+import contextlib
 import dataclasses
+import math
 import sys
+import warnings
 
 from torchrl_em.envs.make import ENVS
 from torchrl_em.experiments.evaluate import add_parser as add_evaluate_parser
@@ -21,9 +24,25 @@ ALGO_OPTIONS: dict[str, tuple[str, type]] = {
     "lambda_init": ("LEM: first Lagrange multiplier of the search (1)", float),
     "lambda_factor": ("LEM: growth of lambda between tries (10)", float),
     "max_tries": ("LEM: lambda tries per update (10)", int),
-    "on_failure": ("LEM: keep_last (paper) or reject, when no lambda fits delta", str),
+    "on_failure": (
+        "LEM, when no lambda fits delta: backtrack (default: shrink the step until the KL "
+        "meets delta), reject, or keep_last (the paper; over delta under Adam)",
+        str,
+    ),
+    "lambda_scale": (
+        "LEM: absolute (lambda = 1, 10, ..., the paper) or returns (relative to the "
+        "spread of the batch's returns)",
+        str,
+    ),
     "return_transform": ("LEM: none, shift or minmax (for negative returns)", str),
-    "kernel": ("CBEM: fisher (eq. 9-12) or identity (C = I ablation)", str),
+    "kernel": (
+        "CBEM: fisher (eq. 9-12), identity (C = I ablation) or fisher+initial_state",
+        str,
+    ),
+    "hyperparameters": (
+        "CBEM: fixed (--fisher-damping, --noise) or fitted (GP marginal likelihood)",
+        str,
+    ),
     "fisher_damping": (
         "CBEM: damping eps of the sampled Fisher, relative to trace(M)/(mu P)",
         float,
@@ -84,6 +103,11 @@ def build_parser() -> argparse.ArgumentParser:
         "--resume",
         action="store_true",
         help="continue from --out/checkpoint.pt (identical results with 1 worker)",
+    )
+    train.add_argument(
+        "--overwrite",
+        action="store_true",
+        help="start again in an --out that holds a run, removing its files and checkpoint",
     )
     train.add_argument(
         "--logger",
@@ -191,9 +215,72 @@ def config_from_args(args: argparse.Namespace):
         if name not in section_fields:
             raise ValueError(f"--{name.replace('_', '-')} does not apply to --algo {args.algo}")
         section[name] = None if value == "none" else value
+    for name, value in {**common, **section}.items():
+        if isinstance(value, float) and not math.isfinite(value):
+            raise ValueError(f"--{name.replace('_', '-')} must be a finite number, got {value}")
     return preset(
         args.algo, args.env, args.preset, seed=args.seed, **common, **{args.algo: section}
     )
+
+
+def settings_warnings(config) -> list[str]:
+    """Settings that run but cannot learn as intended (said before the run starts)."""
+    section = config.algo_config
+    found = []
+    delta = getattr(section, "delta", None)
+    if delta is not None and delta > 1.0:
+        found.append(
+            f"--delta {delta:g} bounds nothing (a mean state KL of more than 1 nat; Table I "
+            "uses 1e-3 to 1e-4): steps may be huge, or rejected for non-finite KL"
+        )
+    lr = getattr(section, "lr", None)
+    if lr is not None and lr > 1.0:
+        found.append(f"--lr {lr:g} is far above the usual range (1e-4 to 3e-2)")
+    return found
+
+
+def train_summary(config, result, out) -> str:
+    """The lines printed at the end of ``torchrl-em train``: outcome, update statuses,
+    and any warning of the run (no update accepted, long rejected streaks)."""
+    solved = result.solved_at
+    status = (
+        f"solved at iteration {solved['iteration']} ({solved['env_steps']} env steps)"
+        if solved
+        else "not solved"
+    )
+    last = result.rows[-1]
+    counts = ", ".join(f"{k} {n}" for k, n in sorted(result.status_counts.items())) or "none"
+    accepted = result.status_counts.get("accepted", 0) + result.status_counts.get("updated", 0)
+    attempted = sum(result.status_counts.values()) - result.status_counts.get("waiting", 0)
+    flag = " (WARNING: no update was accepted)" if attempted and not accepted else ""
+    lines = [
+        f"{config.algo} on {config.env}: {status}; {result.env_steps} env steps in "
+        f"{result.seconds:.1f} s; last 100-episode mean {last['avg100']:.1f}; wrote {out}/"
+        "{metrics.csv,curve.png,policy.pt,config.json}",
+        f"updates: {counts}{flag}",
+    ]
+    return "\n".join(lines)
+
+
+@contextlib.contextmanager
+def console_warnings():
+    """Show the run's :class:`UpdateMonitorWarning` as one ``warning: ...`` line on stderr
+    (each at once, even under the progress bar); other warnings as usual."""
+    from torchrl_em.training.health import UpdateMonitorWarning
+
+    original = warnings.showwarning
+
+    def show(message, category, filename, lineno, file=None, line=None):
+        if issubclass(category, UpdateMonitorWarning):
+            print(f"\nwarning: {message}", file=sys.stderr, flush=True)
+        else:
+            original(message, category, filename, lineno, file, line)
+
+    warnings.showwarning = show
+    try:
+        yield
+    finally:
+        warnings.showwarning = original
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -205,37 +292,42 @@ def main(argv: list[str] | None = None) -> int:
         except (ValueError, TypeError) as error:
             parser.error(str(error))
         from torchrl_em.training.checkpoint import CheckpointError
+        from torchrl_em.training.interrupts import TrainingInterrupted
         from torchrl_em.training.loop import train
 
         out = args.out or f"runs/{config.algo}-{config.env}-seed{config.seed}"
+        for warning in settings_warnings(config):
+            print(f"warning: {warning}", file=sys.stderr)
         try:
-            result = train(
-                config,
-                out_dir=out,
-                progress=not args.no_progress,
-                stop_when_solved=args.stop_when_solved,
-                workers=args.workers,
-                checkpoint_every=args.checkpoint_every,
-                resume=args.resume,
-                callback=row_logger(args.logger, out),  # --logger: each row, TorchRL's logger
-            )
+            with console_warnings():
+                result = train(
+                    config,
+                    out_dir=out,
+                    progress=not args.no_progress,
+                    stop_when_solved=args.stop_when_solved,
+                    workers=args.workers,
+                    checkpoint_every=args.checkpoint_every,
+                    resume=args.resume,
+                    overwrite=args.overwrite,
+                    callback=row_logger(args.logger, out),  # --logger: each row, TorchRL's logger
+                )
         except (ValueError, CheckpointError) as error:
             parser.error(str(error))
-        solved = result.solved_at
-        status = (
-            f"solved at iteration {solved['iteration']} ({solved['env_steps']} env steps)"
-            if solved
-            else "not solved"
-        )
-        last = result.rows[-1]
-        print(
-            f"{config.algo} on {config.env}: {status}; {result.env_steps} env steps in "
-            f"{result.seconds:.1f} s; last 100-episode mean {last['avg100']:.1f}; wrote {out}/"
-            "{metrics.csv,curve.png,policy.pt,config.json}"
-        )
+        except TrainingInterrupted as stop:
+            print(
+                f"{stop}: wrote {' and '.join(stop.saved)}; continue with the same command "
+                "and --resume",
+                file=sys.stderr,
+            )
+            return stop.exit_code
+        except OSError as error:
+            print(f"torchrl-em train: error: cannot write {out}: {error}", file=sys.stderr)
+            return 1
+        print(train_summary(config, result, out))
     elif args.command == "reproduce":
         from torchrl_em.experiments.reproduce import reproduce
         from torchrl_em.training.checkpoint import CheckpointError
+        from torchrl_em.training.interrupts import TrainingInterrupted
 
         try:
             seeds = [int(s) for s in args.seeds.split(",")]
@@ -257,6 +349,9 @@ def main(argv: list[str] | None = None) -> int:
             )
         except (ValueError, TypeError, CheckpointError) as error:
             parser.error(str(error))
+        except TrainingInterrupted as stop:
+            print(f"{stop}: saved; rerun the same command to resume", file=sys.stderr)
+            return stop.exit_code
         print(table.read_text())
         print(f"wrote {table} and {table.with_suffix('.png')}")
     elif args.command == "tune":

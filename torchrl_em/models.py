@@ -13,6 +13,8 @@ from torch import nn
 from torchrl.envs import EnvBase
 from torchrl.modules import MLP, IndependentNormal, ProbabilisticActor, QValueActor, TanhNormal
 
+from torchrl_em.data.validate import check_actor_action_spec
+
 
 def tanh_mlp(in_features: int, out_features: int, hidden: Sequence[int]) -> MLP:
     """The paper's network body: tanh hidden layers of widths ``hidden`` (Table I)."""
@@ -54,6 +56,7 @@ def make_categorical_actor(
         return_log_prob=True,
         spec=action_spec,
     )
+    check_actor_action_spec(actor, action_spec)  # a one-hot spec would misread its actions
     return actor
 
 

@@ -33,22 +33,35 @@ def _read(path):
         return _learning_columns(list(csv.DictReader(f)))
 
 
-def test_sigkill_mid_training_then_resume_matches_uninterrupted(tmp_path):
-    args = [
-        "--algo",
-        "lem",
-        "--iterations",
-        "24",
-        "--seed",
-        "2",
-        "--checkpoint-every",
-        "3",
-        "--no-progress",
-    ]
-    base = [sys.executable, "-m", "torchrl_em.cli", "train", *args]
-    full, killed = tmp_path / "full", tmp_path / "killed"
-    subprocess.run([*base, "--out", str(full)], check=True, capture_output=True, timeout=180)
+ARGS = ["--algo", "lem", "--iterations", "24", "--seed", "2", "--no-progress"]
+BASE = [sys.executable, "-m", "torchrl_em.cli", "train", *ARGS]
 
+
+@pytest.fixture(scope="module")
+def full_run(tmp_path_factory):
+    """The uninterrupted run every interrupted one must reproduce."""
+    full = tmp_path_factory.mktemp("full") / "run"
+    subprocess.run([*BASE, "--out", str(full)], check=True, capture_output=True, timeout=300)
+    return full
+
+
+def _wait_for_rows(run, rows, proc, *, checkpoint=False):
+    deadline = time.time() + 180
+    while time.time() < deadline and proc.poll() is None:
+        metrics = run / "metrics.csv"
+        if (
+            (not checkpoint or (run / "checkpoint.pt").exists())
+            and metrics.exists()
+            and len(metrics.read_text().splitlines()) > rows
+        ):
+            return
+        time.sleep(0.02)
+    raise AssertionError(f"the run did not reach {rows} rows in time (exit {proc.poll()})")
+
+
+def test_sigkill_mid_training_then_resume_matches_uninterrupted(tmp_path, full_run):
+    base = [*BASE, "--checkpoint-every", "3"]
+    killed = tmp_path / "killed"
     proc = subprocess.Popen(
         [*base, "--out", str(killed)], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL
     )
@@ -71,7 +84,41 @@ def test_sigkill_mid_training_then_resume_matches_uninterrupted(tmp_path):
         [*base, "--out", str(killed), "--resume"], capture_output=True, text=True, timeout=180
     )
     assert resumed.returncode == 0, resumed.stderr
-    assert _read(killed / "metrics.csv") == _read(full / "metrics.csv")
+    assert _read(killed / "metrics.csv") == _read(full_run / "metrics.csv")
+
+
+@pytest.mark.parametrize("signal_number, exit_code", [(signal.SIGINT, 130), (signal.SIGTERM, 143)])
+def test_sigint_and_sigterm_save_policy_and_checkpoint_then_resume(
+    tmp_path, full_run, signal_number, exit_code
+):
+    """Item 8: the signal finishes the iteration, writes policy.pt and a checkpoint (with
+    --checkpoint-every 0 too), exits with 128 + the signal and one line; --resume then
+    ends exactly as the uninterrupted run."""
+    run = tmp_path / "run"
+    command = [*BASE, "--checkpoint-every", "0", "--out", str(run)]
+    proc = subprocess.Popen(command, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    _wait_for_rows(run, 5, proc)
+    proc.send_signal(signal_number)
+    _, stderr = proc.communicate(timeout=120)
+    assert proc.returncode == exit_code, stderr
+    assert "Traceback" not in stderr
+    last_line = stderr.strip().splitlines()[-1]
+    name = signal.Signals(signal_number).name
+    assert last_line.startswith(f"interrupted by {name} after iteration "), stderr
+    assert "policy.pt" in last_line and "checkpoint.pt" in last_line and "--resume" in last_line
+    state = load_checkpoint(run / "checkpoint.pt")
+    rows = len((run / "metrics.csv").read_text().splitlines()) - 1
+    assert 5 <= state["iteration"] == rows < 24
+    assert f"after iteration {rows}:" in last_line
+    policy = torch.load(run / "policy.pt", weights_only=True)
+    assert all(torch.equal(policy[k], v) for k, v in state["policy"].items())
+
+    resumed = subprocess.run([*command, "--resume"], capture_output=True, text=True, timeout=300)
+    assert resumed.returncode == 0, resumed.stderr
+    assert _read(run / "metrics.csv") == _read(full_run / "metrics.csv")
+    final = torch.load(run / "policy.pt", weights_only=True)
+    expected = torch.load(full_run / "policy.pt", weights_only=True)
+    assert all(torch.equal(final[k], v) for k, v in expected.items())
 
 
 class _Interrupt(Exception):

@@ -43,3 +43,48 @@ def test_training_with_two_workers_pushes_weights_and_learns():
     result = train(config, progress=False, workers=2)
     first = [r["mean_return"] for r in result.rows[:5] if r["mean_return"] == r["mean_return"]]
     assert result.rows[-1]["avg100"] > sum(first) / len(first) + 15
+
+
+def test_two_worker_run_killed_resumes_and_a_finished_resume_exits(tmp_path):
+    """With 2 workers a resume is not bit-exact (the workers' environments restart from
+    fresh episodes; see ``train``'s docstring), but it keeps exactly the checkpoint's
+    rows and finishes the run; resuming the finished run exits (it used to hang in
+    TorchRL's collector shutdown) under a timeout."""
+    import csv
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    run = tmp_path / "run"
+    command = [sys.executable, "-m", "torchrl_em.cli", "train", "--workers", "2"]
+    command += ["--iterations", "12", "--checkpoint-every", "3", "--seed", "1"]
+    command += ["--no-progress", "--out", str(run)]
+    proc = subprocess.Popen(command, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    deadline = time.time() + 240
+    while time.time() < deadline and proc.poll() is None:
+        metrics = run / "metrics.csv"
+        if (run / "checkpoint.pt").exists() and len(metrics.read_text().splitlines()) > 7:
+            break
+        time.sleep(0.05)
+    proc.send_signal(signal.SIGKILL)
+    proc.wait()
+    saved = torch.load(run / "checkpoint.pt", weights_only=True)
+    assert 3 <= saved["iteration"] < 12, "the run was not killed mid-way"
+
+    def rows():
+        with (run / "metrics.csv").open() as f:
+            return [
+                {k: v for k, v in r.items() if not k.endswith("seconds")} for r in csv.DictReader(f)
+            ]
+
+    kept = rows()[: saved["iteration"]]
+    resumed = subprocess.run([*command, "--resume"], capture_output=True, text=True, timeout=240)
+    assert resumed.returncode == 0, resumed.stderr
+    finished = rows()
+    assert len(finished) == 12 and finished[: saved["iteration"]] == kept
+    assert [int(r["iteration"]) for r in finished] == list(range(1, 13))
+
+    again = subprocess.run([*command, "--resume"], capture_output=True, text=True, timeout=120)
+    assert again.returncode == 0, again.stderr
+    assert rows() == finished

@@ -9,6 +9,7 @@ from pathlib import Path
 from torchrl_em.training.config import PRESETS, TrainConfig, preset
 from torchrl_em.training.loop import train
 from torchrl_em.training.metrics import read_metrics
+from torchrl_em.training.run_dir import CHECKPOINT_FILE, check_writable_directory
 
 ALL_ALGOS = ("cbem", "lem", "trpo", "dqn", "reinforce", "ppo")
 RESULT_FILE = "result.json"
@@ -22,12 +23,21 @@ def run_config(
 ) -> TrainConfig:
     """The config of one run: the named preset (falling back to ``paper`` for algorithms
     without it), its iterations scaled by ``budget`` (at least 1)."""
-    if not 0 < budget:
-        raise ValueError(f"budget must be positive, got {budget}")
+    if not (0 < budget and math.isfinite(budget)):
+        raise ValueError(f"budget must be a positive finite fraction, got {budget}")
+    check_preset_name(env, preset_name)
     name = preset_name if (algo, env, preset_name) in PRESETS else "paper"
     config = preset(algo, env, name, seed=seed, **overrides)
     config.iterations = max(1, math.ceil(config.iterations * budget))
     return config
+
+
+def check_preset_name(env: str, preset_name: str) -> None:
+    """``ValueError`` listing the known presets unless some algorithm has ``preset_name``
+    on ``env`` (the others then run ``paper``)."""
+    known = sorted({n for _, e, n in PRESETS if e == env})
+    if preset_name not in known:
+        raise ValueError(f"unknown preset {preset_name!r} for env {env!r}; known: {known}")
 
 
 def reproduce(
@@ -53,6 +63,8 @@ def reproduce(
     from torchrl_em.experiments.report import summarize, write_figure, write_table
 
     algos, seeds = list(algos), list(seeds)
+    if not algos:
+        raise ValueError(f"give at least one algorithm, from {list(ALL_ALGOS)}")
     unknown = sorted(set(algos) - {a for a, _, _ in PRESETS})
     if unknown:
         raise ValueError(
@@ -68,6 +80,7 @@ def reproduce(
         for seed in seeds
     }  # built up front: bad settings fail before any run starts
     out = Path(out_dir)
+    check_writable_directory(out)
     runs = {}
     for (algo, seed), config in configs.items():
         run_dir = out / "runs" / f"{algo}-seed{seed}"
@@ -80,12 +93,16 @@ def reproduce(
         ):
             result = json.loads(result_path.read_text())
         else:
+            # Continue from the run's checkpoint; without one, start it again (a run killed
+            # before its first checkpoint leaves only partial metrics behind).
+            resume = (run_dir / CHECKPOINT_FILE).is_file()
             run = train(
                 config,
                 out_dir=run_dir,
                 progress=progress,
                 checkpoint_every=checkpoint_every,
-                resume=True,
+                resume=resume,
+                overwrite=not resume,
                 workers=workers,
             )
             result = {

@@ -136,7 +136,7 @@ class _LambertW(torch.autograd.Function):
         return grad_output / (torch.exp(w) * (1.0 + w))
 
 
-def lambertw(x: torch.Tensor) -> torch.Tensor:
+def lambertw(x: torch.Tensor | float) -> torch.Tensor:
     """Principal branch ``W0`` of the Lambert W function, ``W(x) * exp(W(x)) = x``.
 
     Elementwise, real-valued, any shape; differentiable (also twice). torch has no
@@ -149,7 +149,9 @@ def lambertw(x: torch.Tensor) -> torch.Tensor:
 
     Dtypes: the result has the input's dtype; floating inputs are computed in float64
     (float32 on MPS), integer and bool inputs are converted to the default float dtype,
-    complex inputs raise ``TypeError``.
+    complex inputs raise ``TypeError``. A Python ``int`` or ``float`` gives a 0-dim tensor
+    of the default float dtype; a tensor on the ``meta`` device gives an empty ``meta``
+    tensor of the same shape (shape inference; no values to check).
 
     Accuracy: relative error ~1e-15 in float64 (series in ``p = sqrt(2 (e x + 1))`` near
     the branch point, else a seed plus two fourth-order Fritsch iterations); float32
@@ -163,10 +165,16 @@ def lambertw(x: torch.Tensor) -> torch.Tensor:
     >>> lambertw(torch.tensor([-1 / math.e, 0.0, 1.0, math.e, 1e30], dtype=torch.float64))
     tensor([-1.0000,  0.0000,  0.5671,  1.0000, 64.9046], dtype=torch.float64)
     """
+    if not isinstance(x, torch.Tensor):
+        if isinstance(x, bool) or not isinstance(x, int | float):
+            raise TypeError(f"lambertw: expected a tensor or a real number, got {type(x).__name__}")
+        x = torch.tensor(float(x), dtype=torch.get_default_dtype())
     if x.is_complex():
         raise TypeError(f"lambertw: complex input ({x.dtype}) is not supported")
     if not x.is_floating_point():
         x = x.to(torch.get_default_dtype())
+    if x.device.type == "meta":  # no values: shape and dtype only (no domain check)
+        return torch.empty_like(x)
     tol = _BRANCH_TOL_EPS * torch.finfo(x.dtype).eps
     bad = x < -(_INV_E + tol)
     if bool(bad.any()):

@@ -11,7 +11,9 @@ import torch
 ReturnFn = Callable[[torch.Tensor, torch.Tensor], torch.Tensor]
 
 
-def discounted_returns(reward: torch.Tensor, mask: torch.Tensor, gamma: float) -> torch.Tensor:
+def discounted_returns(
+    reward: torch.Tensor, mask: torch.Tensor, gamma: float, *, dtype: torch.dtype | None = None
+) -> torch.Tensor:
     """``R(xi) = sum_t gamma^t r_t`` over the valid steps of each trajectory (eq. 1).
 
     Args:
@@ -20,13 +22,28 @@ def discounted_returns(reward: torch.Tensor, mask: torch.Tensor, gamma: float) -
         gamma: discount factor in ``(0, 1]``.
 
     Returns:
-        ``[mu]`` returns, in the reward's dtype.
+        ``[mu]`` returns, in the reward's floating dtype; integer or bool rewards are
+        cast to ``dtype`` (default: torch's default float dtype) first, so that
+        ``gamma`` is never truncated to an integer.
 
     >>> r = torch.ones(2, 3)
     >>> m = torch.tensor([[True, True, True], [True, False, False]])
     >>> discounted_returns(r, m, 0.5)
     tensor([1.7500, 1.0000])
     """
+    if not isinstance(reward, torch.Tensor) or not isinstance(mask, torch.Tensor):
+        raise TypeError(
+            f"reward and mask must be tensors, got {type(reward).__name__} and "
+            f"{type(mask).__name__}"
+        )
+    if reward.is_complex():
+        raise TypeError(f"rewards must be real, got {reward.dtype}")
+    if not reward.is_floating_point():
+        reward = reward.to(dtype or torch.get_default_dtype())
+    elif dtype is not None:
+        reward = reward.to(dtype)
+    if mask.dtype != torch.bool:
+        mask = mask.bool()
     if reward.dim() == mask.dim() + 1 and reward.shape[-1] == 1:
         reward = reward.squeeze(-1)
     if reward.shape != mask.shape:
@@ -40,6 +57,8 @@ def discounted_returns(reward: torch.Tensor, mask: torch.Tensor, gamma: float) -
     return torch.where(mask, reward, torch.zeros_like(reward)).mul(discounts).sum(-1)
 
 
-def undiscounted_returns(reward: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
+def undiscounted_returns(
+    reward: torch.Tensor, mask: torch.Tensor, *, dtype: torch.dtype | None = None
+) -> torch.Tensor:
     """Sum of rewards over the valid steps: the score the solve thresholds use."""
-    return discounted_returns(reward, mask, 1.0)
+    return discounted_returns(reward, mask, 1.0, dtype=dtype)

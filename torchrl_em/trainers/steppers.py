@@ -30,6 +30,7 @@ from tensordict import TensorDict, TensorDictBase
 from torchrl.trainers import OptimizationStepper, Trainer, TrainerHookBase
 
 from torchrl_em.data.episodes import MASK_KEY, REWARD_KEY, EpisodeRepository
+from torchrl_em.data.validate import check_collector_actions
 from torchrl_em.functional.returns import undiscounted_returns
 
 
@@ -128,6 +129,7 @@ class EpisodeRepositoryHook(TrainerHookBase):
 
     def register(self, trainer: Trainer, name: str = "episode_repository") -> None:
         """Install :meth:`extend`, :meth:`sample` and :meth:`log` on ``trainer``."""
+        check_collector_actions(getattr(trainer, "collector", None))  # one-hot spec trap
         trainer.register_op("batch_process", self.extend)
         trainer.register_op("process_optim_batch", self.sample)
         trainer.register_op("pre_steps_log", self.log)

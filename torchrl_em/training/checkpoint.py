@@ -21,6 +21,22 @@ __all__ = ["CheckpointError", "load_checkpoint", "save_checkpoint", "td_from_pla
 
 FORMAT_VERSION = 1
 
+#: Entries every checkpoint holds (``env`` and ``carrier`` are ``None`` with workers > 1).
+REQUIRED_KEYS = (
+    "config",
+    "iteration",
+    "env_steps",
+    "elapsed",
+    "policy",
+    "update",
+    "repository",
+    "tracker",
+    "rows",
+    "rng",
+    "env",
+    "carrier",
+)
+
 
 class CheckpointError(RuntimeError):
     """A checkpoint file that cannot be used (corrupt, or from another configuration)."""
@@ -45,4 +61,38 @@ def load_checkpoint(path: str | Path) -> dict:
         ) from None
     if not isinstance(state, dict) or state.get("format_version") != FORMAT_VERSION:
         raise CheckpointError(f"{path} is not a torchrl-em checkpoint (format {FORMAT_VERSION})")
+    missing = [key for key in REQUIRED_KEYS if key not in state]
+    if missing:
+        raise CheckpointError(
+            f"checkpoint {path} lacks {missing} (edited or truncated?): it cannot be resumed; "
+            "use --overwrite to start the run again"
+        )
+    problems = _type_problems(state)
+    if problems:
+        raise CheckpointError(f"checkpoint {path} is damaged: {'; '.join(problems)}")
     return state
+
+
+def _type_problems(state: dict) -> list[str]:
+    expected = {
+        "config": dict,
+        "iteration": int,
+        "env_steps": int,
+        "elapsed": (int, float),
+        "policy": dict,
+        "update": dict,
+        "repository": dict,
+        "tracker": dict,
+        "rows": list,
+        "rng": torch.Tensor,
+    }
+    problems = [
+        f"{key} is a {type(state[key]).__name__}"
+        for key, kind in expected.items()
+        if not isinstance(state[key], kind) or isinstance(state[key], bool)
+    ]
+    if not problems and (state["iteration"] < 0 or len(state["rows"]) != state["iteration"]):
+        problems.append(f"iteration {state['iteration']} with {len(state['rows'])} metrics rows")
+    if not problems and not {"window", "solved_at"} <= set(state["tracker"]):
+        problems.append("tracker lacks window or solved_at")
+    return problems

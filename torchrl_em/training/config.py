@@ -79,6 +79,9 @@ class CBEMConfig:
     max_backtracks: int = 15
     hessian_subsample: int = 1
 
+    def validate(self) -> None:
+        _check_trust_region(self)
+
 
 @dataclass
 class TRPOConfig:
@@ -109,6 +112,36 @@ class TRPOConfig:
     backtrack_factor: float = 0.8
     max_backtracks: int = 15
     hessian_subsample: int = 1
+
+    def validate(self) -> None:
+        _check_trust_region(self)
+        if not self.value_lr > 0:
+            raise ValueError(f"value_lr must be positive, got {self.value_lr}")
+        if self.value_epochs < 0 or self.value_minibatches < 1:
+            raise ValueError("value_epochs must be >= 0 and value_minibatches >= 1")
+
+
+def _check_trust_region(section) -> None:
+    """The settings CBEM and TRPO share (eq. 15-16, the line search): checked up front."""
+    checks = [
+        (section.cg_iterations >= 1, f"cg_iterations must be >= 1, got {section.cg_iterations}"),
+        (section.cg_damping >= 0, f"cg_damping must be >= 0, got {section.cg_damping}"),
+        (
+            0 < section.backtrack_factor < 1,
+            f"backtrack_factor must lie in (0, 1), got {section.backtrack_factor}",
+        ),
+        (
+            section.max_backtracks >= 1,
+            f"max_backtracks must be >= 1, got {section.max_backtracks}",
+        ),
+        (
+            section.hessian_subsample >= 1,
+            f"hessian_subsample must be >= 1, got {section.hessian_subsample}",
+        ),
+    ]
+    for ok, message in checks:
+        if not ok:
+            raise ValueError(message)
 
 
 @dataclass

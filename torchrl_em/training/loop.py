@@ -21,16 +21,18 @@ from tqdm.auto import tqdm
 
 from torchrl_em.data.episodes import MASK_KEY, REWARD_KEY, EpisodeRepository
 from torchrl_em.data.plain import td_from_plain, td_to_plain
+from torchrl_em.data.validate import check_actor_action_spec, check_memory, run_memory_bytes
 from torchrl_em.envs.collection import COLLECTOR_OPTIONS, collection_policy
 from torchrl_em.envs.make import env_factory, env_spec, make_env, restore_env, snapshot_env
 from torchrl_em.functional.returns import undiscounted_returns
 from torchrl_em.training.algorithms import Algorithm, build_algorithm
 from torchrl_em.training.checkpoint import CheckpointError, load_checkpoint, save_checkpoint
 from torchrl_em.training.config import TrainConfig
+from torchrl_em.training.health import UpdateMonitor
+from torchrl_em.training.interrupts import TrainingInterrupted, deferred_interrupts
 from torchrl_em.training.loggers import quiet_torchrl_info
 from torchrl_em.training.metrics import MetricsWriter, SolveTracker, plot_curve, update_status
-
-CHECKPOINT_FILE = "checkpoint.pt"
+from torchrl_em.training.run_dir import CHECKPOINT_FILE, clear_run_files, prepare_run_directory
 
 
 @dataclass
@@ -42,6 +44,10 @@ class TrainResult:
     seconds: float = 0.0
     actor: torch.nn.Module | None = None
     resumed_from: int | None = None
+    #: ``status`` column counts, e.g. ``{"accepted": 18, "rejected": 2}``
+    status_counts: dict[str, int] = field(default_factory=dict)
+    #: what :class:`~torchrl_em.training.health.UpdateMonitor` warned about
+    warnings: list[str] = field(default_factory=list)
 
     @property
     def env_steps(self) -> int:
@@ -80,6 +86,7 @@ def train(
     workers: int = 1,
     checkpoint_every: int = 0,
     resume: bool = False,
+    overwrite: bool = False,
     callback: Callable[[dict], None] | None = None,
 ) -> TrainResult:
     """Train ``config.algo`` on ``config.env``; write metrics, curve and weights to ``out_dir``.
@@ -93,131 +100,184 @@ def train(
         workers: collector processes (each with ``config.num_envs`` env copies); policy
             weights are pushed to them after every update.
         checkpoint_every: iterations between checkpoints (0: none). Needs ``out_dir``.
-        resume: continue from ``out_dir/checkpoint.pt`` if there is one. With
-            ``workers == 1`` the resumed run is identical to an uninterrupted one (the
-            environments are replayed to their saved state); with several workers the
-            environments restart from fresh episodes, so it is not.
+        resume: continue from ``out_dir/checkpoint.pt`` (``ValueError`` if there is
+            none). With ``workers == 1`` the resumed run is identical to an uninterrupted
+            one (the environments are replayed to their saved state); with several
+            workers the environments restart from fresh episodes, so it is not: what is
+            restored exactly is the policy, the update's state, the repository's finished
+            episodes, the metrics rows and the RNG; the iterations after differ.
+        overwrite: start again in an ``out_dir`` that holds an earlier run, removing its
+            files (checkpoint included). Without ``resume`` or ``overwrite`` a non-empty
+            ``out_dir`` is refused (:mod:`torchrl_em.training.run_dir`).
         callback: called with each iteration's metrics row after it is written (e.g.
             the tuner's pruning check); an exception it raises stops the run.
+
+    Raises:
+        ValueError: bad settings or ``out_dir``, or a run that would not fit in memory,
+            before anything is written. ``CheckpointError``: an unusable checkpoint.
+        TrainingInterrupted: SIGINT/SIGTERM; the iteration under way is finished and,
+            with ``out_dir``, ``policy.pt`` and ``checkpoint.pt`` are written first.
     """
     config.validate()
     if workers < 1:
         raise ValueError(f"workers must be >= 1, got {workers}")
     if checkpoint_every < 0:
         raise ValueError(f"checkpoint_every must be >= 0, got {checkpoint_every}")
+    if workers > 1 and config.batch_steps % (workers * config.num_envs):
+        raise ValueError(
+            f"batch_steps ({config.batch_steps}) must be divisible by workers x num_envs "
+            f"({workers} x {config.num_envs})"
+        )
     out = Path(out_dir) if out_dir is not None else None
     if (checkpoint_every or resume) and out is None:
         raise ValueError("checkpoints need an output directory (out_dir / --out)")
+    if overwrite and out is None:
+        raise ValueError("overwrite needs an output directory (out_dir / --out)")
     checkpoint = None
-    if resume and (out / CHECKPOINT_FILE).exists():
-        checkpoint = load_checkpoint(out / CHECKPOINT_FILE)
-        if checkpoint["config"] != config.to_dict():
-            raise CheckpointError(
-                f"{out / CHECKPOINT_FILE} was written by a different configuration; "
-                "use another --out or the same settings"
-            )
+    if out is not None:  # everything is checked before anything is written
+        checkpoint_path = prepare_run_directory(out, resume=resume, overwrite=overwrite)
+        if checkpoint_path is not None:
+            checkpoint = load_checkpoint(checkpoint_path)
+            if checkpoint["config"] != config.to_dict():
+                raise CheckpointError(
+                    f"{checkpoint_path} was written by a different configuration; "
+                    "use another --out, the same settings, or --overwrite"
+                )
 
     torch.set_num_threads(1)  # collection-bound: one thread is ~5x faster on small nets
     torch.manual_seed(config.seed)
     spec = env_spec(config.env)
     probe_env = make_env(config.env, num_envs=1, max_steps=config.max_steps)
-    algorithm = build_algorithm(config, probe_env)
-    probe_env.close()
+    try:
+        check_memory(_memory_estimate(config, probe_env))
+        algorithm = build_algorithm(config, probe_env)
+        check_actor_action_spec(algorithm.policy, probe_env.action_spec)
+    finally:
+        probe_env.close()
     actor = algorithm.policy
-    env, collector = _make_collector(config, actor, workers)
     repository = EpisodeRepository(config.repository_capacity, config.max_steps)
     tracker = SolveTracker(spec.solve_threshold)
+    monitor = UpdateMonitor()
     result = TrainResult(actor=actor)
     first, env_steps, elapsed = 1, 0, 0.0
-    if checkpoint is not None:
-        first, env_steps, elapsed = _restore(
-            checkpoint, algorithm, repository, tracker, result, env, collector
-        )
+    # A finished run (resumed at its last iteration) needs no collector: none is started.
+    finished = checkpoint is not None and checkpoint["iteration"] >= config.iterations
+    env = collector = writer = bar = None
+    stopped_by = None
+    with deferred_interrupts() as interrupted:
+        try:
+            if not finished:
+                env, collector = _make_collector(config, actor, workers)
+            if checkpoint is not None:
+                try:
+                    first, env_steps, elapsed = _restore(
+                        checkpoint, algorithm, repository, tracker, result, env, collector
+                    )
+                except (KeyError, TypeError, ValueError, RuntimeError, IndexError) as error:
+                    if isinstance(error, CheckpointError):
+                        raise
+                    raise CheckpointError(
+                        f"checkpoint {out / CHECKPOINT_FILE} does not fit this run "
+                        f"({type(error).__name__}: {error}); use --overwrite to start again"
+                    ) from None
+                monitor.load(row.get("status") for row in result.rows)
 
-    writer = None
-    if out is not None:
-        out.mkdir(parents=True, exist_ok=True)
-        (out / "config.json").write_text(json.dumps(config.to_dict(), indent=2))
-        writer = MetricsWriter(out / "metrics.csv")
-        for row in result.rows:
-            writer.write(row)
+            if out is not None:
+                if overwrite:
+                    clear_run_files(out)
+                out.mkdir(parents=True, exist_ok=True)
+                (out / "config.json").write_text(json.dumps(config.to_dict(), indent=2))
+                writer = MetricsWriter(out / "metrics.csv")
+                for row in result.rows:
+                    writer.write(row)
 
-    start = time.perf_counter() - elapsed
-    if progress:
-        quiet_torchrl_info()  # TorchRL's INFO lines would land inside the bar
-    bar = tqdm(
-        range(first, config.iterations + 1),
-        desc=f"{config.algo} {config.env}",
-        disable=not progress,
-        initial=first - 1,
-        total=config.iterations,
-    )
-    batches = iter(collector)
-    try:
-        for iteration in bar:
-            if tracker.solved_at is not None and stop_when_solved:
-                break
-            t0 = time.perf_counter()
-            batch = next(batches)
-            env_steps += batch.numel()
-            episodes = repository.extend(batch)
-            t1 = time.perf_counter()
-            returns = (
-                undiscounted_returns(episodes.get(REWARD_KEY), episodes.get(MASK_KEY))
-                if episodes is not None
-                else torch.empty(0)
+            start = time.perf_counter() - elapsed
+            if progress:
+                quiet_torchrl_info()  # TorchRL's INFO lines would land inside the bar
+            bar = tqdm(
+                range(first, config.iterations + 1),
+                desc=f"{config.algo} {config.env}",
+                disable=not progress,
+                initial=first - 1,
+                total=config.iterations,
             )
-            tracker.add(returns.tolist())
-            diagnostics = {}
-            if algorithm.consumes == "batch":
-                diagnostics = algorithm.update.step(batch).to_dict()
-            elif len(repository) >= 2:
-                diagnostics = algorithm.update.step(repository.sample(config.mu)).to_dict()
-            if workers > 1:
-                collector.update_policy_weights_()
-            t2 = time.perf_counter()
-            diagnostics = {k: _scalar(v) for k, v in diagnostics.items()}
-            solved = tracker.check(iteration, env_steps)
-            row = {
-                "iteration": iteration,
-                "env_steps": env_steps,
-                "mean_return": returns.mean().item() if returns.numel() else math.nan,
-                "max_return": returns.max().item() if returns.numel() else math.nan,
-                "episodes": returns.numel(),
-                "avg100": tracker.average,
-                "solved": solved,
-                "status": update_status(diagnostics),
-                "seconds": t2 - start,
-                "collect_seconds": t1 - t0,
-                "update_seconds": t2 - t1,
-                **diagnostics,
-            }
-            result.rows.append(row)
-            if writer is not None:
-                writer.write(row)
-            if callback is not None:
-                callback(row)
-            if returns.numel():  # iterations where no episode ended keep the last value shown
-                bar.set_postfix(ret=f"{row['mean_return']:.1f}", avg100=f"{tracker.average:.1f}")
-            if checkpoint_every and iteration % checkpoint_every == 0:
-                state = _checkpoint_state(
-                    config,
-                    iteration,
-                    env_steps,
-                    t2 - start,
-                    algorithm,
-                    repository,
-                    tracker,
-                    result,
-                    env,
-                    collector,
+            batches = iter(collector) if collector is not None else None
+            for iteration in bar:
+                if tracker.solved_at is not None and stop_when_solved:
+                    break
+                t0 = time.perf_counter()
+                batch = next(batches)
+                env_steps += batch.numel()
+                episodes = repository.extend(batch)
+                t1 = time.perf_counter()
+                returns = (
+                    undiscounted_returns(episodes.get(REWARD_KEY), episodes.get(MASK_KEY))
+                    if episodes is not None
+                    else torch.empty(0)
                 )
-                save_checkpoint(out / CHECKPOINT_FILE, state)
-    finally:
-        bar.close()
-        collector.shutdown()
-        if writer is not None:
-            writer.close()
+                tracker.add(returns.tolist())
+                diagnostics = {}
+                if algorithm.consumes == "batch":
+                    diagnostics = algorithm.update.step(batch).to_dict()
+                elif len(repository) >= 2:
+                    diagnostics = algorithm.update.step(repository.sample(config.mu)).to_dict()
+                if workers > 1:
+                    collector.update_policy_weights_()
+                t2 = time.perf_counter()
+                diagnostics = {k: _scalar(v) for k, v in diagnostics.items()}
+                solved = tracker.check(iteration, env_steps)
+                row = {
+                    "iteration": iteration,
+                    "env_steps": env_steps,
+                    "mean_return": returns.mean().item() if returns.numel() else math.nan,
+                    "max_return": returns.max().item() if returns.numel() else math.nan,
+                    "episodes": returns.numel(),
+                    "avg100": tracker.average,
+                    "solved": solved,
+                    "status": update_status(diagnostics),
+                    "seconds": t2 - start,
+                    "collect_seconds": t1 - t0,
+                    "update_seconds": t2 - t1,
+                    **diagnostics,
+                }
+                result.rows.append(row)
+                if writer is not None:
+                    writer.write(row)
+                if callback is not None:
+                    callback(row)
+                monitor.add(iteration, row["status"])  # warns once on a rejected streak
+                if returns.numel():  # iterations where no episode ended keep the last value
+                    bar.set_postfix(
+                        ret=f"{row['mean_return']:.1f}", avg100=f"{tracker.average:.1f}"
+                    )
+                due = checkpoint_every and iteration % checkpoint_every == 0
+                if out is not None and (due or interrupted):
+                    state = _checkpoint_state(
+                        config,
+                        iteration,
+                        env_steps,
+                        t2 - start,
+                        algorithm,
+                        repository,
+                        tracker,
+                        result,
+                        env,
+                        collector,
+                    )
+                    save_checkpoint(out / CHECKPOINT_FILE, state)
+                if interrupted:
+                    stopped_by = (interrupted.signal_number, iteration)
+                    break
+        finally:
+            if bar is not None:
+                bar.close()
+            if collector is not None:
+                collector.shutdown()
+            if writer is not None:
+                writer.close()
+    monitor.finish()
+    result.status_counts = dict(monitor.counts)
+    result.warnings = list(monitor.warnings)
     result.solved_at = tracker.solved_at
     result.seconds = time.perf_counter() - start
     if out is not None:
@@ -228,7 +288,35 @@ def train(
             title=f"{config.algo.upper()} on {spec.gym_id} (T={config.max_steps}, seed {config.seed})",
             threshold=spec.solve_threshold,
         )
+    if stopped_by is not None:
+        saved = [] if out is None else [str(out / "policy.pt"), str(out / CHECKPOINT_FILE)]
+        raise TrainingInterrupted(*stopped_by, saved)
     return result
+
+
+def _memory_estimate(config: TrainConfig, env) -> dict[str, int]:
+    """:func:`~torchrl_em.data.validate.run_memory_bytes` of ``config`` on ``env``'s specs
+    (one stored step: the env's own entries plus logits, log-prob and collector keys)."""
+    fake = env.fake_tensordict()
+    n_actions = getattr(getattr(env.action_spec, "space", None), "n", None) or 1
+    step_bytes = sum(v.numel() * v.element_size() for v in fake.values(True, True))
+    step_bytes += 4 * n_actions + 4 + 16
+    obs_dim = env.observation_spec["observation"].shape[-1]
+    widths = [obs_dim, *config.hidden, n_actions]
+    weights = sum((a + 1) * b for a, b in zip(widths[:-1], widths[1:], strict=True))
+    return {
+        **run_memory_bytes(
+            step_bytes=step_bytes,
+            max_steps=config.max_steps,
+            capacity=config.repository_capacity,
+            batch_steps=config.batch_steps,
+            iterations=config.iterations,
+            num_envs=config.num_envs,
+            replay_steps=config.dqn.buffer_size if config.algo == "dqn" else 0,
+        ),
+        # weights, gradients, optimizer moments, copies: ~8 float32 per weight per net
+        "networks": 3 * 8 * 4 * weights,
+    }
 
 
 def _checkpoint_state(

@@ -116,12 +116,19 @@ def _fmt(value):
 
 
 def read_metrics(path: Path) -> list[dict]:
-    """Rows of a ``metrics.csv`` as dicts of floats (empty cells become NaN)."""
+    """Rows of a ``metrics.csv`` as dicts of floats (empty cells become NaN; text cells,
+    such as ``status``, stay strings)."""
     with Path(path).open() as f:
-        return [
-            {k: float(v) if v != "" else math.nan for k, v in row.items()}
-            for row in csv.DictReader(f)
-        ]
+        return [{k: _parse(v) for k, v in row.items()} for row in csv.DictReader(f)]
+
+
+def _parse(cell: str):
+    if cell == "":
+        return math.nan
+    try:
+        return float(cell)
+    except ValueError:
+        return cell
 
 
 def plot_curve(

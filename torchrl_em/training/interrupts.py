@@ -1,0 +1,78 @@
+"""Ctrl-C (SIGINT) and SIGTERM during training: finish the iteration, save, then stop.
+
+Inside :func:`deferred_interrupts` the first SIGINT or SIGTERM only sets a flag; the
+training loop checks it after each iteration, writes ``policy.pt`` and a checkpoint of
+that iteration (so ``--resume`` continues exactly where it stopped), and raises
+:class:`TrainingInterrupted`. A second signal interrupts at once (plain
+``KeyboardInterrupt``, nothing saved beyond the last checkpoint).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import signal
+import sys
+import threading
+from collections.abc import Iterator
+
+#: Exit status of the command line for each signal (128 + the signal's number).
+EXIT_CODES = {signal.SIGINT: 130, signal.SIGTERM: 143}
+
+
+class TrainingInterrupted(KeyboardInterrupt):
+    """A run stopped by SIGINT or SIGTERM after saving its state.
+
+    Attributes:
+        signal_number: the signal received.
+        iteration: the last iteration completed and saved.
+        saved: paths written when it stopped (``policy.pt``, ``checkpoint.pt``).
+    """
+
+    def __init__(self, signal_number: int, iteration: int, saved: list[str]):
+        self.signal_number = signal_number
+        self.iteration = iteration
+        self.saved = saved
+        name = signal.Signals(signal_number).name
+        super().__init__(f"interrupted by {name} after iteration {iteration}")
+
+    @property
+    def exit_code(self) -> int:
+        return EXIT_CODES.get(self.signal_number, 128 + int(self.signal_number))
+
+
+class InterruptFlag:
+    """The signal received so far (``None``: none)."""
+
+    def __init__(self) -> None:
+        self.signal_number: int | None = None
+
+    def __bool__(self) -> bool:
+        return self.signal_number is not None
+
+
+@contextlib.contextmanager
+def deferred_interrupts(enabled: bool = True) -> Iterator[InterruptFlag]:
+    """Catch SIGINT/SIGTERM into the yielded flag (main thread only; elsewhere, or with
+    ``enabled=False``, signals behave as usual and the flag stays unset)."""
+    flag = InterruptFlag()
+    if not enabled or threading.current_thread() is not threading.main_thread():
+        yield flag
+        return
+
+    def handler(signal_number, frame):
+        if flag:  # second signal: stop now
+            raise KeyboardInterrupt
+        flag.signal_number = signal_number
+        name = signal.Signals(signal_number).name
+        print(
+            f"\n{name} received: stopping after this iteration and saving (again to stop now)",
+            file=sys.stderr,
+            flush=True,
+        )
+
+    previous = {s: signal.signal(s, handler) for s in EXIT_CODES}
+    try:
+        yield flag
+    finally:
+        for s, old in previous.items():
+            signal.signal(s, old)
