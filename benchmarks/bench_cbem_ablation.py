@@ -21,6 +21,7 @@ number of seeds solved, and the median of the fitted hyperparameters over update
 from __future__ import annotations
 
 import argparse
+import math
 import statistics
 import sys
 from pathlib import Path
@@ -55,6 +56,7 @@ def run_one(seed: int, variant: str) -> dict:
         "accepted": statuses.count("accepted"),
         "rejected": statuses.count("rejected"),
         "skipped": statuses.count("skipped_degenerate"),
+        "final_avg100": rows[-1]["avg100"],
     }
     for key in BQ_KEYS:
         values = [r[key] for r in rows if key in r]
@@ -82,25 +84,30 @@ def main() -> None:
         )
         values = list(runs.values())
         steps = [r["solved_steps"] for r in values]
+        unsolved_last = sorted(s if s is not None else math.inf for s in steps)
         table.append(
             (
                 variant,
-                median_or_none(steps),
+                statistics.median(unsolved_last) if values else None,
                 sum(s is not None for s in steps),
                 len(values),
                 steps,
                 median_or_none([r["update_seconds"] / max(r["accepted"] + r["rejected"], 1)
                                 for r in values]),
                 [median_or_none([r[k] for r in values]) for k in BQ_KEYS],
+                [r.get("final_avg100") for r in values],
             )
         )
-    print("| variant | median steps to solve | solved | steps per seed | s per update "
-          "| fitted sigma/(c mu) | fitted eps | C spread |")
-    print("|---|---|---|---|---|---|---|---|")
-    for variant, med, n_solved, n, steps, per_update, bq in table:
-        per_seed = ", ".join(fmt(s) for s in steps)
+    print("| variant | median steps to solve (unsolved = inf) | solved | steps per seed "
+          "| final avg100 per seed | s per update | fitted sigma/(c mu) | fitted eps "
+          "| C spread |")
+    print("|---|---|---|---|---|---|---|---|---|")
+    for variant, med, n_solved, n, steps, per_update, bq, final in table:
+        per_seed = ", ".join(fmt(s) if s is not None else "unsolved" for s in steps)
+        finals = ", ".join(fmt(f, ".0f") for f in final)
         bq_cells = " | ".join(fmt(v, ".3g") for v in bq)
-        print(f"| {variant} | {fmt(med)} | {n_solved}/{n} | {per_seed} | "
+        med_text = "> 80000" if med == math.inf else fmt(med)
+        print(f"| {variant} | {med_text} | {n_solved}/{n} | {per_seed} | {finals} | "
               f"{fmt(per_update, '.3f')} | {bq_cells} |")
 
 

@@ -1,7 +1,8 @@
 """How close is each trajectory-level policy-gradient estimate to the true gradient?
 
 For each (environment, policy) row: draw ``batches`` independent batches of ``mu`` whole
-trajectories (T = 200, the Table I mu) and a reference set of ``reference`` more
+trajectories (T = 200; Table I's mu, 20 and 160, or ``--mu-lunarlander``: the published
+table used 40 there, see benchmarks/README.md) and a reference set of ``reference`` more
 trajectories (>= 100x a batch), all with the same fixed policy. The reference gradient is
 the Monte-Carlo gradient of the expected discounted return (gamma = 0.99, eq. 1) with a
 mean baseline over the whole reference set. Each estimator's gradient on each batch is
@@ -29,7 +30,7 @@ the batches:
 Policies: ``random`` (a freshly initialised Table I network) and ``trained`` (a few
 iterations of a preset, saved to ``benchmarks/_work/``).
 
-    python benchmarks/bench_gradient_quality.py --envs cartpole,lunarlander
+    python benchmarks/bench_gradient_quality.py --mu-lunarlander 40
 """
 
 from __future__ import annotations
@@ -346,15 +347,18 @@ def main() -> None:
     parser.add_argument("--reference-factor", type=int, default=100,
                         help="reference trajectories = factor x mu (>= 100)")
     parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--mu-lunarlander", type=int, default=MU["lunarlander"],
+                        help="LunarLander batch size (Table I: 160; smaller is cheaper)")
     parser.add_argument("--results", default=str(WORK / "gradient_quality.json"))
     args = parser.parse_args()
     torch.set_num_threads(1)
+    MU["lunarlander"] = args.mu_lunarlander
     path = Path(args.results)
     done = json.loads(path.read_text()) if path.exists() else {}
     rows = []
     for item in args.rows.split(","):
         env, stage = item.split(":")
-        key = f"v2:{env}:{stage}:{args.batches}:{args.reference_factor}:{args.seed}"
+        key = f"v2:{env}:{stage}:{MU[env]}:{args.batches}:{args.reference_factor}:{args.seed}"
         if key not in done:
             done[key] = run_row(env, stage, args.batches, args.reference_factor * MU[env],
                                 args.seed, natural_directions=env == "cartpole")

@@ -244,8 +244,8 @@ def fit_bq_hyperparameters(
     ``eps / unit_damping`` to search: a log-spaced grid over :data:`NOISE_RANGE` x
     :data:`DAMPING_RANGE` (25 x 13 points), then ``refinements`` rounds of a 9 x 9 grid
     around the best point, each a third as wide. Deterministic, no gradient steps, every
-    evaluation ``O(mu)`` after the one ``eigh(M)`` (``m, V``); 700 evaluations cost a few
-    ``[700, mu]`` tensor operations.
+    evaluation ``O(mu)`` after the one ``eigh(M)`` (``m, V``); the ~490 evaluations cost a few
+    ``[325, mu]`` tensor operations.
 
     Args:
         m, V: ``eigh`` of the Gram matrix ``M = U U^T`` (float64; ``m`` clamped >= 0).
