@@ -31,3 +31,16 @@ def test_unknown_algo_or_env_is_refused():
         suggest(trial, "dqn", "cartpole")
     with pytest.raises(ValueError, match="no search space for env"):
         suggest(trial, "lem", "pong")
+
+
+@pytest.mark.parametrize("algo", ["lem", "cbem"])
+def test_optuna_presets_are_their_studies_best_trials(algo):
+    """Each ``optuna`` preset is exactly what its committed study's best.json says."""
+    import json
+    from pathlib import Path
+
+    best_file = Path(__file__).parents[2] / f"benchmarks/results/tuning/cartpole-{algo}/best.json"
+    best = json.loads(best_file.read_text())
+    assert best["tuning_seeds"] == [1000, 1001] and best["algo"] == algo
+    from_study = preset(algo, "cartpole", "paper", seed=0, **best["preset_overrides"])
+    assert preset(algo, "cartpole", "optuna", seed=0) == from_study

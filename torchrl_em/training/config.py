@@ -402,6 +402,34 @@ PRESETS: dict[tuple[str, str, str], dict] = {
     # Tuned on CartPole seeds 0-4 (benchmarks/README.md): 4x smaller batches and a 30x
     # larger trust region than Table I.
     ("cbem", "cartpole", "tuned"): dict(iterations=400, batch_steps=200, cbem=dict(delta=3e-3)),
+    # Found by `torchrl-em tune` (benchmarks/results/tuning/, tuning seeds 1000,1001, 50k
+    # env-step budget, at commit 8477225 + worktree fixes 8b06be5): best of 15 LEM trials
+    # (12 complete, 2 pruned, 1 interrupted) of `torchrl-em tune --algo lem --env cartpole
+    # --trials 24 --budget 50000 --seeds 1000,1001 --out benchmarks/results/tuning/cartpole-lem`;
+    # the best trial (9) is the in-space point nearest the "tuned" preset, enqueued by hand.
+    ("lem", "cartpole", "optuna"): dict(
+        iterations=521,
+        batch_steps=96,
+        num_envs=8,
+        gamma=1.0,
+        hidden=(32, 32),
+        mu=20,
+        capacity=20,
+        lem=dict(delta=1e-2, lr=1e-2, epochs=1),
+    ),
+    # Same study setup for CBEM, `--algo cbem --trials 20 ... --out
+    # benchmarks/results/tuning/cartpole-cbem`, stopped after 5 trials (4 complete, 1
+    # interrupted); best trial (3) is the in-space point nearest the "tuned" preset.
+    ("cbem", "cartpole", "optuna"): dict(
+        iterations=261,
+        batch_steps=192,
+        num_envs=8,
+        gamma=0.99,
+        hidden=(32, 32),
+        mu=20,
+        capacity=20,
+        cbem=dict(delta=3e-3, fisher_damping=1.0, noise=1.0, hessian_subsample=1),
+    ),
     # TRPO is on-policy: capacity = mu, so each update uses the latest mu finished
     # episodes. CartPole (b = 800): 20 episodes is the latest batch while episodes last
     # <= 40 steps, and the last ~5 batches once they last 200. LunarLander (b = 8000,

@@ -226,6 +226,9 @@ def _objective(settings: TuneSettings):
             return run_trial(trial, settings)
         except optuna.TrialPruned:
             raise
+        except KeyboardInterrupt:  # Optuna fails the trial and stops the study
+            trial.set_user_attr("error", "interrupted: KeyboardInterrupt")
+            raise
         except Exception as error:  # recorded as a FAILED trial (study.optimize catches it)
             trial.set_user_attr("error", f"{type(error).__name__}: {error}"[:2000])
             raise
