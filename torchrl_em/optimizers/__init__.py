@@ -2,7 +2,10 @@
 trust-region engine and Bayesian-quadrature gradient they are built from."""
 
 from torchrl_em.optimizers.bayesian_quadrature import (
+    BQEstimate,
+    bayesian_quadrature,
     bayesian_quadrature_gradient,
+    fit_bq_hyperparameters,
     trajectory_scores,
 )
 from torchrl_em.optimizers.cbem import CBEM
@@ -17,13 +20,16 @@ from torchrl_em.optimizers.trust_region import (
 )
 
 __all__ = [
+    "BQEstimate",
     "CBEM",
     "LEM",
     "TRPO",
     "backtracking_line_search",
+    "bayesian_quadrature",
     "bayesian_quadrature_gradient",
     "conjugate_gradient",
     "fisher_vector_product",
+    "fit_bq_hyperparameters",
     "flat_concat",
     "make_value_network",
     "trajectory_scores",
