@@ -421,6 +421,17 @@ def bayesian_quadrature(
 
     Returns:
         a :class:`BQEstimate`.
+
+    Example:
+        >>> import torch
+        >>> g = torch.Generator().manual_seed(0)
+        >>> U = torch.randn(8, 50, generator=g, dtype=torch.float64)  # mu = 8, P = 50
+        >>> est = bayesian_quadrature(U, torch.arange(8.0), hyperparameters="fitted")
+        >>> est.gradient.shape, bool(est.weight_spread >= 1), bool(est.scale > 0)
+        (torch.Size([50]), True, True)
+        >>> fixed = bayesian_quadrature(U, torch.arange(8.0))  # the paper's settings
+        >>> float(fixed.scale), float(fixed.relative_noise), float(fixed.fisher_damping)
+        (1.0, 1.0, 1.0)
     """
     if U.dim() != 2:
         raise ValueError(f"U must be [mu, P], got shape {tuple(U.shape)}")
