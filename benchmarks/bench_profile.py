@@ -86,13 +86,21 @@ def patched(timers: Timers):
     undo = []
 
     def patch(owner, attr, name, wrapper=None):
-        original = getattr(owner, attr)
+        original = getattr(owner, attr, None)
+        if original is None:  # a name this version of the library does not have
+            return
         undo.append((owner, attr, original))
         setattr(owner, attr, (wrapper or timers.wrap)(name, original))
 
     patch(gym.vector.SyncVectorEnv, "step", "collect: env step (gymnasium)")
     patch(gym.vector.SyncVectorEnv, "reset", "collect: env step (gymnasium)")
     patch(ProbabilisticActor, "forward", "collect: policy forward")
+    try:  # the lean collection policy, where the library has it
+        from torchrl_em.envs.collection import CategoricalSampler
+    except ImportError:
+        CategoricalSampler = None
+    if CategoricalSampler is not None:
+        patch(CategoricalSampler, "forward", "collect: policy forward")
     patch(EpisodeRepository, "extend", "collect: episode assembly + repository")
     patch(EpisodeRepository, "sample", "update: repository sample")
     # LEM (read-only here: the wrappers time lem.py's pieces, they change nothing)
@@ -103,7 +111,8 @@ def patched(timers: Timers):
     patch(torch.optim.SGD, "step", "update: optimizer step")
     # CBEM / TRPO
     patch(cbem_module, "trajectory_scores", "update: scores U")
-    patch(cbem_module, "bayesian_quadrature_gradient", "update: Gram/eigh gradient (eq. 8-12)")
+    for attr in ("bayesian_quadrature_gradient", "bayesian_quadrature"):  # old / new name
+        patch(cbem_module, attr, "update: Gram/eigh gradient (eq. 8-12)")
     patch(trust_region, "conjugate_gradient", "update: CG (incl. its FVPs)")
     patch(trust_region, "backtracking_line_search", "update: line search")
     patch(GAE, "forward", "update: GAE")

@@ -48,6 +48,33 @@ def loop_fps(config, skip: int, workers: int = 1) -> tuple[float, float, float]:
     return steps / seconds, steps / collect, update
 
 
+def solve_with_copies(seeds: list[int], copies: list[int]) -> None:
+    """Env steps to solve CartPole (LEM and CBEM paper presets) with each number of env
+    copies: more copies collect faster, but each episode then spans more updates."""
+    print("\n| algorithm | copies | solved | median env steps | per seed | loop steps/s |")
+    print("|---|---|---|---|---|---|")
+    for algo in ("lem", "cbem"):
+        for n in copies:
+            steps, rates = [], []
+            for seed in seeds:
+                result = train(
+                    preset(algo, "cartpole", seed=seed, num_envs=n),
+                    progress=False,
+                    stop_when_solved=True,
+                )
+                steps.append(None if result.solved_at is None else result.solved_at["env_steps"])
+                rates.append(result.rows[-1]["env_steps"] / result.rows[-1]["seconds"])
+            solved = sorted(x for x in steps if x is not None)
+            median = solved[len(solved) // 2] if solved else None
+            print(
+                f"| {algo} | {n} | {len(solved)}/{len(seeds)} | "
+                f"{'-' if median is None else f'{median:,}'} | "
+                f"{' / '.join('-' if x is None else f'{x:,}' for x in steps)} | "
+                f"{sum(rates) / len(rates):,.0f} |",
+                flush=True,
+            )
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(
         description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
@@ -62,12 +89,22 @@ def main() -> None:
         help="cpu: this process's CPU time (loop and raw env alike), which a machine shared "
         "with other jobs inflates far less than wall time; wall: perf_counter",
     )
+    parser.add_argument(
+        "--solve-copies",
+        default="",
+        help="only: CartPole env steps to solve with these env copies, e.g. 8,200",
+    )
+    parser.add_argument("--seeds", default="0,1,2", help="seeds of --solve-copies")
     args = parser.parse_args()
     torch.set_num_threads(1)
     if args.clock == "cpu":  # the loop's timestamps and the raw env's timer read CPU time
         loop_module.time = types.SimpleNamespace(perf_counter=time.process_time)
         common_module.time = types.SimpleNamespace(perf_counter=time.process_time)
     print(f"clock: {args.clock}")
+    if args.solve_copies:
+        seeds = [int(x) for x in args.seeds.split(",")]
+        solve_with_copies(seeds, [int(x) for x in args.solve_copies.split(",")])
+        return
     raw: dict[tuple[str, int], float] = {}
     print("| algorithm | env | preset | copies | b | loop steps/s | collection frames/s |", end="")
     print(" update s/iter | raw frames/s | loop / raw | collection / raw |")
