@@ -27,7 +27,8 @@ def policy_distribution(
     On a padded ``[mu, T]`` batch with a ``("collector", "mask")`` entry, a categorical
     policy is evaluated on the valid states only (padding can be most of a batch: early
     CartPole episodes last ~20 of T = 200 steps); padded positions get uniform logits,
-    which every caller masks out.
+    which every caller masks out. A Gaussian policy likewise, its padded positions
+    ``N(0, 1)``.
     """
     mask = trajectories.get(_MASK_KEY, None) if trajectories.batch_dims == 2 else None
     if mask is not None and mask.shape == trajectories.shape and not mask.all():
@@ -39,6 +40,14 @@ def policy_distribution(
             full = logits.new_zeros(*mask.shape, logits.shape[-1])  # [mu, T, A]
             full = full.index_put((mask,), logits)
             return type(dist)(logits=full)
+        gaussian = gaussian_parameters(dist)
+        if gaussian is not None:
+            loc, log_scale, _ = gaussian  # [N, A]
+
+            def scatter(t, fill):
+                return t.new_full((*mask.shape, *t.shape[1:]), fill).index_put((mask,), t)
+
+            return _gaussian_like(dist, scatter(loc, 0.0), scatter(log_scale.exp(), 1.0))
     return _distribution(actor, trajectories, logits_key)
 
 
@@ -110,19 +119,26 @@ def _rebuild_gaussian(dist: D.Distribution, fn) -> D.Distribution:
     params = gaussian_parameters(dist)
     if params is None:
         raise TypeError(f"not a supported Gaussian policy distribution: {type(dist).__name__}")
-    loc, log_scale, event_dims = params
+    loc, log_scale, _ = params
+    return _gaussian_like(dist, fn(loc), fn(log_scale.exp()))
+
+
+def _gaussian_like(dist: D.Distribution, loc: torch.Tensor, scale: torch.Tensor) -> D.Distribution:
+    """A Gaussian of ``dist``'s kind (same event dims, same squashing) with new (pre-tanh)
+    ``loc`` and ``scale``."""
+    _, _, event_dims = gaussian_parameters(dist)
     if isinstance(dist, D.TransformedDistribution):
         from torchrl.modules import TanhNormal
 
         return TanhNormal(
-            fn(loc),
-            fn(log_scale.exp()),
+            loc,
+            scale,
             low=dist.low,
             high=dist.high,
             event_dims=event_dims,
             tanh_loc=False,  # loc is already the location of the pre-tanh Normal
         )
-    normal = D.Normal(fn(loc), fn(log_scale.exp()))
+    normal = D.Normal(loc, scale)
     return D.Independent(normal, event_dims) if event_dims else normal
 
 
