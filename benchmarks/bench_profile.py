@@ -113,7 +113,8 @@ def patched(timers: Timers):
     patch(cbem_module, "trajectory_scores", "update: scores U")
     for attr in ("bayesian_quadrature_gradient", "bayesian_quadrature"):  # old / new name
         patch(cbem_module, attr, "update: Gram/eigh gradient (eq. 8-12)")
-    patch(trust_region, "conjugate_gradient", "update: CG (incl. its FVPs)")
+    for attr in ("conjugate_gradient", "_conjugate_gradient"):  # the engine calls the latter
+        patch(trust_region, attr, "update: CG (incl. its FVPs)")
     patch(trust_region, "backtracking_line_search", "update: line search")
     patch(GAE, "forward", "update: GAE")
     patch(TRPO, "_fit_value", "update: value fit")
