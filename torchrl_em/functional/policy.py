@@ -220,15 +220,19 @@ def mean_state_kl(
     For categorical policies the KL is computed from log-softmaxed logits, which stays
     finite (and twice differentiable) where a probability underflows to 0 in float32;
     ``torch.distributions.kl_divergence`` returns inf there. It is summed as
-    ``sum_a p_a (d_a + expm1(-d_a))`` with ``d = log p - log q``: equal to ``sum_a p_a d_a``
+    ``sum_a p_a (e^-d_a - 1 + d_a)`` with ``d = log p - log q``: equal to ``sum_a p_a d_a``
     (since ``sum_a p_a e^-d_a = sum_a q_a = 1``) but with terms that are all ``>= 0`` and
     ``O(d^2)``, so the small KLs of a trust region (1e-4) are not lost to cancellation in
     float32 (``sum_a p_a d_a`` adds ``O(d)`` terms of both signs).
     """
     if isinstance(reference, D.Categorical) and isinstance(new, D.Categorical):
         log_p, log_q = reference.logits, new.logits  # normalised log-probs, [mu, T, A]
-        d = log_p - log_q
-        kl = (log_p.exp() * (d + torch.expm1(-d))).sum(-1)  # [mu, T]
+        d, p = log_p - log_q, log_p.exp()
+        # p e^-d = q overflows as a product where p << q (p underflowed): there the plain
+        # p d + q - p has no cancellation to fear. Elsewhere p (e^-d - 1 + d), all >= 0.
+        far = d < -20
+        near = p * _expm1_minus_x(torch.where(far, torch.zeros_like(d), -d))
+        kl = torch.where(far, p * d + log_q.exp() - p, near).sum(-1)  # [mu, T]
     elif gaussian_parameters(reference) is not None and gaussian_parameters(new) is not None:
         kl = gaussian_state_kl(reference, new, mask.dim())  # [mu, T]
     else:
