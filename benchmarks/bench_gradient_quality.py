@@ -313,8 +313,9 @@ def run_row(
 
 def print_table(rows: list[dict]) -> None:
     head = "| env | policy | mean R (disc.) | mu | batches | ref. traj. | " + " | ".join(ESTIMATORS)
-    print(head + " | fitted - mc | fitted sigma/(c mu) | fitted eps | C spread fixed / fitted |")
-    print("|" + "---|" * (len(ESTIMATORS) + 10))
+    print(head + " | fitted - mc | s0 - mc | fitted sigma/(c mu) | fitted eps "
+          "| C spread fixed / fitted |")
+    print("|" + "---|" * (len(ESTIMATORS) + 11))
     for r in rows:
         cells = [f"{r['cos'][k]:.3f} ± {r['cos_se'][k]:.3f}" for k in ESTIMATORS]
         f = r["fit_median"]
@@ -322,6 +323,7 @@ def print_table(rows: list[dict]) -> None:
             f"| {r['env']} | {r['stage']} | {r['mean_return']:.1f} | {r['mu']} | {r['batches']} "
             f"| {r['reference']} | " + " | ".join(cells)
             + f" | {r['diff_vs_mc']['bq-fitted']:+.3f} ± {r['diff_vs_mc_se']['bq-fitted']:.3f}"
+            + f" | {r['diff_vs_mc']['bq-s0']:+.3f} ± {r['diff_vs_mc_se']['bq-s0']:.3f}"
             + f" | {f['relative_noise']:.3g} | {f['fisher_damping']:.3g}"
             + f" | {f['fixed_weight_spread']:.2f} / {f['weight_spread']:.3g} |"
         )
