@@ -75,12 +75,17 @@ def make_batch(mu: int, T: int, seed: int = 0) -> TensorDict:
     )
 
 
+#: the timer of :func:`timed` (``--clock``): this process's CPU time by default, which a
+#: machine shared with other jobs inflates far less than wall time.
+clock = time.process_time
+
+
 def timed(fn, repeats: int) -> tuple[float, object]:
     times, out = [], None
     for _ in range(repeats):
-        t0 = time.perf_counter()
+        t0 = clock()
         out = fn()
-        times.append(time.perf_counter() - t0)
+        times.append(clock() - t0)
     return statistics.median(times) * 1e3, out
 
 
@@ -190,6 +195,8 @@ def main() -> None:
     parser.add_argument("--threads", type=int, default=1)
     parser.add_argument("--memory-probe", action="store_true", help=argparse.SUPPRESS)
     parser.add_argument("--fvp-only", action="store_true", help="only (d), the FVP costs")
+    parser.add_argument("--update-only", action="store_true", help="only (a), the update costs")
+    parser.add_argument("--clock", choices=("cpu", "wall"), default="cpu")
     parser.add_argument(
         "--sample-efficiency",
         default="",
@@ -208,6 +215,9 @@ def main() -> None:
         f"mu = {args.mu} x T = {args.T}; torch {torch.__version__}, {args.threads} thread(s)"
     )
 
+    if args.clock == "wall":
+        global clock
+        clock = time.perf_counter
     if args.sample_efficiency:
         torch.set_num_threads(1)
         sample_efficiency([int(x) for x in args.sample_efficiency.split(",")])
@@ -253,6 +263,8 @@ def main() -> None:
         f"TRPO {trpo5_ms:.1f} ms, ratio {cbem5_ms / trpo5_ms:.2f}"
     )
 
+    if args.update_only:
+        return
     # (d) cost of one Fisher-vector product, old vs new, interleaved in the same process.
     fvp_costs(actor, batch, args.repeats)
 

@@ -73,10 +73,11 @@ class TRPO:
         cg_iterations, cg_damping, backtrack_factor, max_backtracks, hessian_subsample:
             the engine's
             settings, as for :class:`~torchrl_em.optimizers.CBEM`.
-        fvp (str): Fisher-vector products of the KL Hessian: ``"gauss_newton"`` (default,
-            :func:`~torchrl_em.optimizers.trust_region.gauss_newton_fisher_vector_product`)
-            or ``"double_backprop"`` (the classic TRPO product; same numbers up to
-            rounding, slower).
+        fvp (str): Fisher-vector products of the KL Hessian: ``"double_backprop"``
+            (default, the classic TRPO product) or ``"gauss_newton"``
+            (:func:`~torchrl_em.optimizers.trust_region.gauss_newton_fisher_vector_product`:
+            same products up to rounding, ~1.6x cheaper; see ``DEFAULT_FVP`` there for why
+            it is not the default).
         action_key, mask_key, observation_key: batch keys.
     """
 
@@ -98,7 +99,7 @@ class TRPO:
         backtrack_factor: float = 0.8,
         max_backtracks: int = 15,
         hessian_subsample: int = 1,
-        fvp: str = "gauss_newton",
+        fvp: str = "double_backprop",
         action_key: NestedKey = "action",
         mask_key: NestedKey = MASK_KEY,
         observation_key: NestedKey = "observation",

@@ -286,7 +286,7 @@ def trust_region_step(
         fvp (str, optional): how ``A v`` is computed: ``"double_backprop"``
             (:func:`fisher_vector_product`, works for any ``kl_fn``) or
             ``"gauss_newton"`` (:func:`gauss_newton_fisher_vector_product`, needs a
-            :class:`PolicyStateKL`; ~2x cheaper, equal up to rounding). ``None``: the
+            :class:`PolicyStateKL`; ~1.6x cheaper, equal up to rounding). ``None``: the
             KL's own choice (:class:`PolicyStateKL`), else double backprop.
 
     Returns:
@@ -376,7 +376,11 @@ def skipped_diagnostics(
 
 
 #: Fisher-vector product of :func:`policy_kl_functions`' KLs when none is named.
-DEFAULT_FVP = "gauss_newton"
+#: Double backprop, the old behaviour: the Gauss-Newton product equals it to ~4e-8 per
+#: product and is ~1.6x cheaper, but float32 CG amplifies that rounding (~1% different
+#: steps) and CBEM's tuned CartPole preset then solved 1 of seeds 0-2 against 3 of 3 with
+#: double backprop (benchmarks/README.md); opt in with ``fvp="gauss_newton"``.
+DEFAULT_FVP = "double_backprop"
 FVP_METHODS = ("double_backprop", "gauss_newton")
 
 
@@ -544,8 +548,8 @@ def policy_kl_functions(
     of ``actor`` from ``reference`` on every valid state, and the KL whose Hessian ``A``
     CG uses (eq. 14): the same, or with ``hessian_subsample > 1`` the KL on every k-th
     trajectory only (``None`` then means "same as the first"). Both are
-    :class:`PolicyStateKL`; ``fvp`` (``"gauss_newton"``, the default
-    :data:`DEFAULT_FVP`, or ``"double_backprop"``) picks how their Hessian's products are
+    :class:`PolicyStateKL`; ``fvp`` (``"double_backprop"``, the default
+    :data:`DEFAULT_FVP`, or ``"gauss_newton"``) picks how their Hessian's products are
     computed."""
     kl_fn = PolicyStateKL(actor, trajectories, mask, reference, fvp=fvp)
     if hessian_subsample <= 1 or mask.shape[0] <= hessian_subsample:
