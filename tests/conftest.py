@@ -10,6 +10,17 @@ from torch import nn
 from torchrl.modules import ProbabilisticActor
 
 
+@pytest.fixture(autouse=True, scope="session")
+def _one_torch_thread():
+    """Tiny networks and collection loops run fastest on one thread (TORCHRL_NOTES); with
+    torch's default of one thread per core, 2-core machines oversubscribe (up to ~10x
+    slower when anything else runs)."""
+    previous = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(previous)
+
+
 def make_actor(obs_dim: int = 4, n_actions: int = 3, hidden: int = 8, probabilistic: bool = True):
     net = nn.Sequential(nn.Linear(obs_dim, hidden), nn.Tanh(), nn.Linear(hidden, n_actions))
     module = TensorDictModule(net, in_keys=["observation"], out_keys=["logits"])
