@@ -378,7 +378,7 @@ def skipped_diagnostics(
 #: Fisher-vector product of :func:`policy_kl_functions`' KLs when none is named.
 #: Double backprop, the old behaviour: the Gauss-Newton product equals it to ~4e-8 per
 #: product and is ~1.6x cheaper, but float32 CG amplifies that rounding (~1% different
-#: steps) and CBEM's tuned CartPole preset then solved 1 of seeds 0-2 against 3 of 3 with
+#: steps) and CBEM's tuned CartPole preset then solved 6 of seeds 0-7 against 7 of 8 with
 #: double backprop (benchmarks/README.md); opt in with ``fvp="gauss_newton"``.
 DEFAULT_FVP = "double_backprop"
 FVP_METHODS = ("double_backprop", "gauss_newton")
