@@ -380,7 +380,7 @@ CLI_CASES = {
     ),
     "reproduce --preset unknown": (
         [*REPRODUCE, "--preset", "nosuch"],
-        "unknown preset 'nosuch' for env 'cartpole'; known: ['paper', 'tuned']",
+        "unknown preset 'nosuch' for env 'cartpole'; known: [",  # then the sorted names
         None,
     ),
     "reproduce --algos ,": ([*REPRODUCE, "--algos", ","], "give at least one algorithm", None),

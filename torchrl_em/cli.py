@@ -97,7 +97,7 @@ def build_parser() -> argparse.ArgumentParser:
         "--checkpoint-every",
         type=int,
         default=10,
-        help="iterations between checkpoints in --out (0: none; default 10)",
+        help="iterations between checkpoints in --out, plus one at the end (0: none; default 10)",
     )
     train.add_argument(
         "--resume",

@@ -51,6 +51,24 @@ class InterruptFlag:
 
 
 @contextlib.contextmanager
+def signals_blocked_in_children(enabled: bool = True) -> Iterator[None]:
+    """Block SIGINT and SIGTERM while worker processes start, so that they inherit the
+    block: a Ctrl-C in a terminal (sent to the whole process group) or a SIGTERM to every
+    process then reaches only this one, which stops the run cleanly and shuts the workers
+    down (TorchRL's shutdown ends with SIGKILL for a worker that does not exit). A signal
+    arriving meanwhile is delivered here once the block is lifted."""
+    if not enabled or not hasattr(signal, "pthread_sigmask"):
+        yield
+        return
+    signals = set(EXIT_CODES)
+    previous = signal.pthread_sigmask(signal.SIG_BLOCK, signals)
+    try:
+        yield
+    finally:
+        signal.pthread_sigmask(signal.SIG_SETMASK, previous)
+
+
+@contextlib.contextmanager
 def deferred_interrupts(enabled: bool = True) -> Iterator[InterruptFlag]:
     """Catch SIGINT/SIGTERM into the yielded flag (main thread only; elsewhere, or with
     ``enabled=False``, signals behave as usual and the flag stays unset)."""

@@ -29,7 +29,11 @@ from torchrl_em.training.algorithms import Algorithm, build_algorithm
 from torchrl_em.training.checkpoint import CheckpointError, load_checkpoint, save_checkpoint
 from torchrl_em.training.config import TrainConfig
 from torchrl_em.training.health import UpdateMonitor
-from torchrl_em.training.interrupts import TrainingInterrupted, deferred_interrupts
+from torchrl_em.training.interrupts import (
+    TrainingInterrupted,
+    deferred_interrupts,
+    signals_blocked_in_children,
+)
 from torchrl_em.training.loggers import quiet_torchrl_info
 from torchrl_em.training.metrics import MetricsWriter, SolveTracker, plot_curve, update_status
 from torchrl_em.training.run_dir import CHECKPOINT_FILE, clear_run_files, prepare_run_directory
@@ -77,6 +81,19 @@ def _make_collector(config: TrainConfig, policy, workers: int):
     return None, collector
 
 
+def shutdown_collector(collector) -> None:
+    """``collector.shutdown()``, then its weight-sync schemes' own shutdown.
+
+    TorchRL 0.14.1's ``MultiSyncCollector.shutdown`` leaves its weight-sync schemes
+    running; their ``__del__`` then shuts them down at interpreter exit, where the
+    ``multiprocessing.Queue.put`` it makes cannot start its feeder thread and the process
+    hangs after its last line (seen with ``--workers 2``). Shut down here, ``__del__`` is
+    a no-op (the schemes' shutdown is idempotent)."""
+    collector.shutdown()
+    for scheme in (getattr(collector, "_weight_sync_schemes", None) or {}).values():
+        scheme.shutdown()
+
+
 def train(
     config: TrainConfig,
     *,
@@ -94,12 +111,13 @@ def train(
     Files in ``out_dir``: ``metrics.csv`` (one row per iteration, columns
     :data:`~torchrl_em.training.metrics.COLUMNS`), ``curve.png`` (mean and max return per
     iteration), ``policy.pt`` (the actor's ``state_dict``), ``config.json``, and with
-    ``checkpoint_every > 0`` a ``checkpoint.pt`` every that many iterations.
+    ``checkpoint_every > 0`` a ``checkpoint.pt`` every that many iterations and at the end.
 
     Args:
         workers: collector processes (each with ``config.num_envs`` env copies); policy
             weights are pushed to them after every update.
-        checkpoint_every: iterations between checkpoints (0: none). Needs ``out_dir``.
+        checkpoint_every: iterations between checkpoints, plus one at the last iteration
+            (0: none). Needs ``out_dir``.
         resume: continue from ``out_dir/checkpoint.pt`` (``ValueError`` if there is
             none). With ``workers == 1`` the resumed run is identical to an uninterrupted
             one (the environments are replayed to their saved state); with several
@@ -167,7 +185,8 @@ def train(
     with deferred_interrupts() as interrupted:
         try:
             if not finished:
-                env, collector = _make_collector(config, actor, workers)
+                with signals_blocked_in_children(workers > 1):  # signals: for this process
+                    env, collector = _make_collector(config, actor, workers)
             if checkpoint is not None:
                 try:
                     first, env_steps, elapsed = _restore(
@@ -250,7 +269,11 @@ def train(
                     bar.set_postfix(
                         ret=f"{row['mean_return']:.1f}", avg100=f"{tracker.average:.1f}"
                     )
-                due = checkpoint_every and iteration % checkpoint_every == 0
+                # Every checkpoint_every iterations, and at the last one: a finished run
+                # then resumes as finished (nothing to redo, no collector started).
+                due = checkpoint_every and (
+                    iteration % checkpoint_every == 0 or iteration == config.iterations
+                )
                 if out is not None and (due or interrupted):
                     state = _checkpoint_state(
                         config,
@@ -272,7 +295,7 @@ def train(
             if bar is not None:
                 bar.close()
             if collector is not None:
-                collector.shutdown()
+                shutdown_collector(collector)
             if writer is not None:
                 writer.close()
     monitor.finish()
