@@ -11,7 +11,7 @@ import warnings
 
 from torchrl_em.envs.make import ENVS
 from torchrl_em.experiments.evaluate import add_parser as add_evaluate_parser
-from torchrl_em.training.config import ALGO_CONFIGS, PRESETS
+from torchrl_em.training.config import ALGO_CONFIGS, PRESETS, RUN_SETTINGS
 from torchrl_em.training.loggers import LOGGERS, row_logger
 from torchrl_em.tuning.command import add_parser as add_tune_parser
 
@@ -194,16 +194,7 @@ def config_from_args(args: argparse.Namespace):
 
     common = {
         key: getattr(args, key)
-        for key in (
-            "iterations",
-            "batch_steps",
-            "mu",
-            "capacity",
-            "max_steps",
-            "gamma",
-            "hidden",
-            "num_envs",
-        )
+        for key in RUN_SETTINGS
         if getattr(args, key) is not None
     }
     section_fields = {f.name for f in dataclasses.fields(ALGO_CONFIGS[args.algo])}

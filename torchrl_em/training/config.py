@@ -359,6 +359,19 @@ class TrainConfig:
 
 OPTIMIZERS = {"adam", "sgd"}
 
+#: ``TrainConfig`` fields common to every algorithm, each a ``torchrl-em train`` flag of
+#: the same name (``--batch-steps`` for ``batch_steps``).
+RUN_SETTINGS = (
+    "iterations",
+    "batch_steps",
+    "mu",
+    "capacity",
+    "max_steps",
+    "gamma",
+    "hidden",
+    "num_envs",
+)
+
 #: Table I of the paper, per environment (settings common to every algorithm).
 PAPER_SETTINGS: dict[str, dict] = {
     "cartpole": dict(iterations=200, batch_steps=800, mu=20, hidden=(32, 32)),

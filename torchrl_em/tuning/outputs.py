@@ -7,17 +7,7 @@ import json
 import math
 from pathlib import Path
 
-#: ``TrainConfig`` fields with a ``torchrl-em train`` flag of the same name.
-COMMON_FLAGS = (
-    "iterations",
-    "batch_steps",
-    "mu",
-    "capacity",
-    "max_steps",
-    "gamma",
-    "hidden",
-    "num_envs",
-)
+from torchrl_em.training.config import RUN_SETTINGS as COMMON_FLAGS
 
 
 def write_outputs(study, settings, *, plot: bool = True) -> dict[str, Path]:
