@@ -4,7 +4,6 @@ from torch import distributions as D
 
 from tests.conftest import make_actor, make_trajectories
 from torchrl_em.functional import (
-    check_categorical,
     mean_state_kl,
     policy_distribution,
     trajectory_log_prob,
@@ -48,12 +47,6 @@ def test_mean_state_kl_rejects_empty_mask():
     p = D.Categorical(logits=torch.zeros(2, 3, 2))
     with pytest.raises(ValueError, match="no valid state"):
         mean_state_kl(p, p, torch.zeros(2, 3, dtype=torch.bool))
-
-
-def test_check_categorical_rejects_continuous():
-    with pytest.raises(TypeError, match="categorical policy"):
-        check_categorical(D.Normal(torch.zeros(2), torch.ones(2)))
-    check_categorical(D.Categorical(logits=torch.zeros(2)))
 
 
 def test_make_trajectories_fixture_is_padded_with_zeros():

@@ -102,7 +102,7 @@ def check_actor_action_spec(actor, action_spec, *, action_key: NestedKey = "acti
         distribution_class, torch.distributions.Categorical | torch.distributions.OneHotCategorical
     )
     if not is_categorical:
-        return  # a continuous actor on a discrete spec is check_categorical's business
+        return  # a continuous actor on a discrete spec is check_supported_policy's business
     if one_hot_spec and not one_hot_actor:
         raise TypeError(
             f"the actor samples integer actions ({distribution_class.__name__}) but the env's "

@@ -2,7 +2,6 @@
 
 from torchrl_em.functional.lambertw import lambertw
 from torchrl_em.functional.policy import (
-    check_categorical,
     check_supported_policy,
     detached_distribution,
     gaussian_state_kl,
@@ -15,7 +14,6 @@ from torchrl_em.functional.returns import ReturnFn, discounted_returns, undiscou
 
 __all__ = [
     "ReturnFn",
-    "check_categorical",
     "check_supported_policy",
     "detached_distribution",
     "gaussian_state_kl",

@@ -151,17 +151,6 @@ def distribution_rows(dist: D.Distribution, index) -> D.Distribution:
     return _rebuild_gaussian(dist, lambda t: t[index])
 
 
-def check_categorical(dist: D.Distribution) -> None:
-    """Raise a clear error unless ``dist`` is a categorical distribution over actions."""
-    if not isinstance(dist, (D.Categorical, D.OneHotCategorical)):
-        raise TypeError(
-            "torchrl_em algorithms need a categorical policy (paper section II: discrete "
-            f"actions), got a {type(dist).__name__} distribution. Build the actor with "
-            "distribution_class=torch.distributions.Categorical, and discretize continuous "
-            "actions first (torchrl_em.envs.JointActionDiscretizer)."
-        )
-
-
 #: What :func:`check_supported_policy` accepts, for its error message.
 SUPPORTED_POLICIES = (
     "Categorical, OneHotCategorical (discrete actions, the paper's policies); Normal, "
