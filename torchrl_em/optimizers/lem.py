@@ -221,10 +221,10 @@ class LEM:
             return _diagnostics(skipped=True)
         lambdas = self.lambdas(returns)
 
-        log_prob = None  # [mu], graph kept: every lambda's first step from one forward
+        first_step = None  # (log Pr [mu] with its graph, leaves): every lambda's first step
         if self.shared_gradient:
             log_prob, leaves, dist = self._reference_log_prob_graph(trajectories, mask)
-            log_prob = (log_prob, leaves)
+            first_step = (log_prob, leaves)
         else:
             with torch.no_grad():
                 dist = self._policy(trajectories)
@@ -250,7 +250,7 @@ class LEM:
         for tries, lmbda in enumerate(lambdas, start=1):
             if tries > 1:
                 restore()
-            loss_value = self._take_steps(trajectories, returns, lmbda, log_prob)
+            loss_value = self._take_steps(trajectories, returns, lmbda, first_step)
             kl = self._state_kl(reference, trajectories, mask).item()
             diverged = not (
                 math.isfinite(kl) and all(torch.isfinite(p).all() for p in self._params)
@@ -264,7 +264,7 @@ class LEM:
             if flat and self.stop_when_flat and self.on_failure == "backtrack":
                 break  # growing lambda no longer shrinks the step (Adam): stop searching
             kl_previous = kl
-        del log_prob
+        del first_step
 
         kl_search, fraction, backtracks = kl, 1.0, 0
         if diverged:
@@ -309,14 +309,14 @@ class LEM:
             loss=loss_value,
         )
 
-    def _take_steps(self, trajectories, returns, lmbda: float, log_prob) -> float:
+    def _take_steps(self, trajectories, returns, lmbda: float, first_step) -> float:
         """``epochs`` optimizer steps on the LEM loss at ``lmbda``; returns the first loss."""
         first_loss = math.nan
         for epoch in range(self.epochs):
             self.optimizer.zero_grad(set_to_none=True)
-            if epoch == 0 and log_prob is not None:
+            if epoch == 0 and first_step is not None:
                 # eq. 26 at theta' = theta: grad of the loss = -sum_i R_hat_i grad log Pr_i
-                log_prob_sum, leaves = log_prob
+                log_prob_sum, leaves = first_step
                 weights = LEMLoss.modified_rewards(returns, lmbda).to(log_prob_sum.dtype)
                 grads = torch.autograd.grad(
                     log_prob_sum, leaves, grad_outputs=-weights, retain_graph=True
