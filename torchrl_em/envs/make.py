@@ -140,6 +140,28 @@ def restore_env(env: EnvBase, snapshots: list[dict]) -> torch.Tensor:
     )
 
 
+def check_requirements(name: str) -> None:
+    """Raise a clear ``ImportError`` when task ``name`` needs a package that is missing."""
+    spec = env_spec(name)
+    if spec.requires is not None and importlib.util.find_spec(spec.requires) is None:
+        raise ImportError(
+            f"env {name!r} needs the {spec.requires!r} package: pip install "
+            f"'torchrl-em[{spec.requires}]'"
+        )
+
+
+def wrap_gym_env(gym_env, name: str, **wrapper_kwargs) -> EnvBase:
+    """A gymnasium env (or vector env) of task ``name`` as the TorchRL env every entry
+    point uses: integer discrete actions, BipedalWalker's 81 joint actions where the task
+    asks for them, float32 observations (MuJoCo's are float64)."""
+    env = GymWrapper(gym_env, categorical_action_encoding=True, **wrapper_kwargs)
+    if env_spec(name).discretize:
+        return TransformedEnv(env, JointActionDiscretizer())
+    if env.observation_spec["observation"].dtype == torch.float64:
+        return TransformedEnv(env, DoubleToFloat())
+    return env
+
+
 def make_env(
     name: str, *, num_envs: int = 8, max_steps: int = 200, seed: int | None = None
 ) -> EnvBase:
@@ -153,11 +175,7 @@ def make_env(
     Collection-heavy code should call ``torch.set_num_threads(1)``.
     """
     spec = env_spec(name)
-    if spec.requires is not None and importlib.util.find_spec(spec.requires) is None:
-        raise ImportError(
-            f"env {name!r} needs the {spec.requires!r} package: pip install "
-            f"'torchrl-em[{spec.requires}]'"
-        )
+    check_requirements(name)
     if num_envs <= 0:
         raise ValueError(f"num_envs must be positive, got {num_envs}")
     if max_steps <= 0:
@@ -166,11 +184,7 @@ def make_env(
     vector_env = gym.vector.SyncVectorEnv(
         [factory] * num_envs, autoreset_mode=gym.vector.AutoresetMode.DISABLED
     )
-    env = GymWrapper(vector_env, categorical_action_encoding=True)
-    if spec.discretize:
-        env = TransformedEnv(env, JointActionDiscretizer())
-    elif env.observation_spec["observation"].dtype == torch.float64:  # MuJoCo: float64 states
-        env = TransformedEnv(env, DoubleToFloat())
+    env = wrap_gym_env(vector_env, name)
     if seed is not None:
         env.set_seed(seed)
     return env

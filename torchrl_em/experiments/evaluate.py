@@ -24,12 +24,10 @@ from pathlib import Path
 import gymnasium as gym
 import torch
 from tensordict import TensorDictBase
-from torchrl.envs import GymWrapper, TransformedEnv
 from torchrl.envs.utils import ExplorationType, set_exploration_type
 from tqdm.auto import tqdm
 
-from torchrl_em.envs.discretize import JointActionDiscretizer
-from torchrl_em.envs.make import env_spec, make_env
+from torchrl_em.envs.make import check_requirements, env_spec, make_env, wrap_gym_env
 from torchrl_em.training.algorithms import build_algorithm
 from torchrl_em.training.config import ALGO_CONFIGS, TrainConfig
 from torchrl_em.training.loggers import quiet_torchrl_info
@@ -159,12 +157,12 @@ def run_episodes(
 
 def record_frames(config: TrainConfig, policy, *, seed: int = EVAL_SEED) -> torch.Tensor:
     """RGB frames ``[steps, H, W, 3]`` (uint8) of one greedy episode."""
-    spec = env_spec(config.env)
+    check_requirements(config.env)
     os.environ.setdefault("SDL_VIDEODRIVER", "dummy")  # headless pygame, no display warning
-    base = gym.make(spec.gym_id, render_mode="rgb_array", max_episode_steps=config.max_steps)
-    env = GymWrapper(base, categorical_action_encoding=True, from_pixels=True, pixels_only=False)
-    if spec.discretize:
-        env = TransformedEnv(env, JointActionDiscretizer())
+    base = gym.make(
+        env_spec(config.env).gym_id, render_mode="rgb_array", max_episode_steps=config.max_steps
+    )
+    env = wrap_gym_env(base, config.env, from_pixels=True, pixels_only=False)
     env.set_seed(seed)
     with torch.no_grad(), set_exploration_type(ExplorationType.DETERMINISTIC):
         rollout = env.rollout(config.max_steps, policy)
@@ -180,7 +178,9 @@ def write_video(frames: torch.Tensor, path: str | Path, *, fps: int = 25, stride
     if importlib.util.find_spec("imageio") is None:
         raise ValueError('writing a video needs imageio: pip install "torchrl-em[video]"')
     if path.suffix == ".mp4" and importlib.util.find_spec("imageio_ffmpeg") is None:
-        raise ValueError("an .mp4 video needs imageio-ffmpeg (pip install imageio-ffmpeg); .gif works without")
+        raise ValueError(
+            "an .mp4 video needs imageio-ffmpeg (pip install imageio-ffmpeg); .gif works without"
+        )
     import imageio.v3 as iio
 
     clip = frames[::stride, ::2, ::2].numpy()
