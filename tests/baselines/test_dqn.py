@@ -58,6 +58,7 @@ def test_q_values_change_and_fit_through_the_harness():
     result = train(config, progress=False)
     rows = result.rows
     assert [r["updates"] for r in rows][:3] == [0, 100, 200]  # learning starts at 1000
+    assert [r["status"] for r in rows][:3] == ["waiting", "updated", "updated"]
     # Q(s, a) grows from ~0 towards the discounted return of a surviving pole
     q = [r["q_mean"] for r in rows[1:]]
     assert q[-1] > q[0] + 5, q

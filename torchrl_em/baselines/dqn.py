@@ -147,6 +147,7 @@ class DQN:
                 "q_mean": q_mean,
                 "buffer": len(self.buffer),
                 "updates": self.updates,
+                "waiting": not losses,  # before learning_starts: no gradient step yet
             },
             batch_size=[],
         )

@@ -29,6 +29,7 @@ state and stored episodes, different later batches.
 
 from __future__ import annotations
 
+import dataclasses
 from functools import partial
 from typing import Any
 
@@ -43,6 +44,7 @@ from torchrl_em.optimizers.cbem import CBEM
 from torchrl_em.optimizers.lem import LEM
 from torchrl_em.optimizers.trpo import TRPO
 from torchrl_em.trainers.steppers import EpisodeUpdateStepper, register_episode_repository
+from torchrl_em.training.config import CBEMConfig, TRPOConfig
 from torchrl_em.training.loggers import quiet_torchrl_info
 
 __all__ = ["CBEMTrainer", "EpisodeTrainer", "LEMTrainer", "TRPOTrainer"]
@@ -235,42 +237,17 @@ class CBEMTrainer(EpisodeTrainer):
         actor_network: the collector's categorical policy (a ``ProbabilisticActor``).
         delta (float): trust-region size on the mean state KL (Table I: 1e-4).
         gamma (float): discount of the trajectory returns (0.99).
-        kernel, fisher_damping, noise, cg_iterations, cg_damping, backtrack_factor,
-        max_backtracks, hessian_subsample: :class:`~torchrl_em.optimizers.CBEM`'s settings.
+        kernel, hyperparameters, fisher_damping, noise, cg_iterations, cg_damping,
+        backtrack_factor, max_backtracks, hessian_subsample: the fields of
+            :class:`~torchrl_em.training.config.CBEMConfig` (CBEM's settings; same defaults).
         **kwargs: :class:`EpisodeTrainer`'s (``collector``, ``total_frames``, ``mu``, ...).
     """
 
     _algo_name = "CBEM"
 
-    def __init__(
-        self,
-        *,
-        actor_network: torch.nn.Module,
-        delta: float = 1e-4,
-        gamma: float = 0.99,
-        kernel: str = "fisher",
-        fisher_damping: float = 1.0,
-        noise: float = 1.0,
-        cg_iterations: int = 10,
-        cg_damping: float = 1e-3,
-        backtrack_factor: float = 0.8,
-        max_backtracks: int = 15,
-        hessian_subsample: int = 1,
-        **kwargs,
-    ) -> None:
-        update = CBEM(
-            actor_network,
-            delta=delta,
-            gamma=gamma,
-            kernel=kernel,
-            fisher_damping=fisher_damping,
-            noise=noise,
-            cg_iterations=cg_iterations,
-            cg_damping=cg_damping,
-            backtrack_factor=backtrack_factor,
-            max_backtracks=max_backtracks,
-            hessian_subsample=hessian_subsample,
-        )
+    def __init__(self, *, actor_network: torch.nn.Module, gamma: float = 0.99, **kwargs) -> None:
+        settings = _pop_settings(kwargs, CBEMConfig)  # the fields of CBEMConfig, as CBEM's
+        update = CBEM(actor_network, gamma=gamma, **settings)
         super().__init__(update=update, policy=actor_network, **kwargs)
 
 
@@ -283,9 +260,11 @@ class TRPOTrainer(EpisodeTrainer):
         value_network (TensorDictModule, optional): ``V(s)`` writing ``"state_value"``;
             default a tanh MLP of ``value_hidden``.
         delta (float): trust-region size on the mean state KL (Table I: 1e-3).
-        gamma, gae_lambda, value_lr, value_epochs, value_minibatches, value_hidden,
-        cg_iterations, cg_damping, backtrack_factor, max_backtracks, hessian_subsample:
-            :class:`~torchrl_em.optimizers.TRPO`'s settings.
+        gamma (float): discount of the returns (0.99).
+        gae_lambda, value_lr, value_epochs, value_minibatches, value_hidden, cg_iterations,
+        cg_damping, backtrack_factor, max_backtracks, hessian_subsample: the fields of
+            :class:`~torchrl_em.training.config.TRPOConfig` (TRPO's settings; same defaults,
+            ``value_hidden=None``: TRPO's default widths).
         **kwargs: :class:`EpisodeTrainer`'s (``collector``, ``total_frames``, ``mu``, ...).
     """
 
@@ -296,34 +275,21 @@ class TRPOTrainer(EpisodeTrainer):
         *,
         actor_network: torch.nn.Module,
         value_network=None,
-        delta: float = 1e-3,
         gamma: float = 0.99,
-        gae_lambda: float = 0.97,
-        value_lr: float = 1e-3,
-        value_epochs: int = 5,
-        value_minibatches: int = 16,
-        value_hidden: tuple[int, ...] = (32, 32),
-        cg_iterations: int = 10,
-        cg_damping: float = 1e-3,
-        backtrack_factor: float = 0.8,
-        max_backtracks: int = 15,
-        hessian_subsample: int = 1,
         **kwargs,
     ) -> None:
-        update = TRPO(
-            actor_network,
-            value_network=value_network,
-            delta=delta,
-            gamma=gamma,
-            gae_lambda=gae_lambda,
-            value_lr=value_lr,
-            value_epochs=value_epochs,
-            value_minibatches=value_minibatches,
-            value_hidden=tuple(value_hidden),
-            cg_iterations=cg_iterations,
-            cg_damping=cg_damping,
-            backtrack_factor=backtrack_factor,
-            max_backtracks=max_backtracks,
-            hessian_subsample=hessian_subsample,
-        )
+        settings = _pop_settings(kwargs, TRPOConfig)  # the fields of TRPOConfig, as TRPO's
+        if settings.get("value_hidden") is None:
+            settings.pop("value_hidden", None)  # TRPO's default widths
+        else:
+            settings["value_hidden"] = tuple(settings["value_hidden"])
+        update = TRPO(actor_network, value_network=value_network, gamma=gamma, **settings)
         super().__init__(update=update, policy=actor_network, **kwargs)
+
+
+def _pop_settings(kwargs: dict, config_class) -> dict:
+    """Take the algorithm's settings (the fields of ``config_class``, the same names as the
+    update's keyword arguments) out of ``kwargs``; the rest go to :class:`EpisodeTrainer`.
+    One list of settings: the config dataclass (``torchrl_em.training.config``)."""
+    names = {f.name for f in dataclasses.fields(config_class)}
+    return {name: kwargs.pop(name) for name in names & kwargs.keys()}

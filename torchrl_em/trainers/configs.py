@@ -25,7 +25,7 @@ bad values (``mu: 1``, ``delta: 0``).
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, Optional
 
 import torch
 from omegaconf import MISSING
@@ -155,6 +155,7 @@ class CBEMTrainerConfig(EpisodeTrainerConfig):
     backtrack_factor: float = 0.8
     max_backtracks: int = 15
     hessian_subsample: int = 1
+    hyperparameters: str = "fixed"
     _target_: str = "torchrl_em.trainers.configs._make_cbem_trainer"
 
 
@@ -171,7 +172,7 @@ class TRPOTrainerConfig(EpisodeTrainerConfig):
     value_lr: float = 1e-3
     value_epochs: int = 5
     value_minibatches: int = 16
-    value_hidden: list[int] = field(default_factory=lambda: [32, 32])
+    value_hidden: Optional[list[int]] = None  # noqa: UP045 (OmegaConf); None: the policy's
     cg_iterations: int = 10
     cg_damping: float = 1e-3
     backtrack_factor: float = 0.8
@@ -225,8 +226,9 @@ def _make_cbem_trainer(**kwargs) -> CBEMTrainer:
 
 
 def _make_trpo_trainer(**kwargs) -> TRPOTrainer:
+    value_hidden = kwargs["value_hidden"] or kwargs["hidden"]  # None: the policy's widths
     actor, collector = _policy_and_collector(kwargs)
-    kwargs["value_hidden"] = tuple(kwargs["value_hidden"])
+    kwargs["value_hidden"] = tuple(value_hidden)
     return TRPOTrainer(collector=collector, actor_network=actor, **kwargs)
 
 

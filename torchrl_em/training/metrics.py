@@ -45,7 +45,7 @@ STATUSES = (
 
 def update_status(diagnostics: dict) -> str:
     """The :data:`STATUSES` entry of one update from its diagnostics (``{}``: no update)."""
-    if not diagnostics:
+    if not diagnostics or diagnostics.get("waiting"):
         return "waiting"
     if diagnostics.get("diverged"):
         return "diverged"
@@ -55,8 +55,6 @@ def update_status(diagnostics: dict) -> str:
         if diagnostics["accepted"]:
             return "accepted"
         return "kept_over_delta" if diagnostics.get("applied") else "rejected"
-    if "updates" in diagnostics and "buffer" in diagnostics:  # DQN
-        return "updated" if diagnostics.get("loss") == diagnostics.get("loss") else "waiting"
     return "updated"
 
 
