@@ -192,11 +192,7 @@ def config_from_args(args: argparse.Namespace):
     """Turn parsed ``train`` arguments into a validated :class:`TrainConfig`."""
     from torchrl_em.training.config import preset
 
-    common = {
-        key: getattr(args, key)
-        for key in RUN_SETTINGS
-        if getattr(args, key) is not None
-    }
+    common = {key: getattr(args, key) for key in RUN_SETTINGS if getattr(args, key) is not None}
     section_fields = {f.name for f in dataclasses.fields(ALGO_CONFIGS[args.algo])}
     section = {}
     for name in ALGO_OPTIONS:
@@ -231,8 +227,8 @@ def settings_warnings(config) -> list[str]:
 
 
 def train_summary(config, result, out) -> str:
-    """The lines printed at the end of ``torchrl-em train``: outcome, update statuses,
-    and any warning of the run (no update accepted, long rejected streaks)."""
+    """The lines printed at the end of ``torchrl-em train``: outcome and update statuses,
+    flagged when no update was accepted (the run's warnings went to stderr as they came)."""
     solved = result.solved_at
     status = (
         f"solved at iteration {solved['iteration']} ({solved['env_steps']} env steps)"
@@ -240,10 +236,10 @@ def train_summary(config, result, out) -> str:
         else "not solved"
     )
     last = result.rows[-1]
-    counts = ", ".join(f"{k} {n}" for k, n in sorted(result.status_counts.items())) or "none"
-    accepted = result.status_counts.get("accepted", 0) + result.status_counts.get("updated", 0)
-    attempted = sum(result.status_counts.values()) - result.status_counts.get("waiting", 0)
-    flag = " (WARNING: no update was accepted)" if attempted and not accepted else ""
+    from torchrl_em.training.health import format_counts, no_update_accepted
+
+    counts = format_counts(result.status_counts)
+    flag = " (WARNING: no update was accepted)" if no_update_accepted(result.status_counts) else ""
     lines = [
         f"{config.algo} on {config.env}: {status}; {result.env_steps} env steps in "
         f"{result.seconds:.1f} s; last 100-episode mean {last['avg100']:.1f}; wrote {out}/"

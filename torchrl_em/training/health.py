@@ -4,7 +4,7 @@ Each iteration's ``status`` (:data:`torchrl_em.training.metrics.STATUSES`) is co
 A run where ``streak`` constrained updates in a row were not accepted (rejected, rolled
 back after diverging, or kept over delta), or where no constrained update was ever
 accepted, learns nothing the KL bound vouches for: :class:`UpdateMonitor` says so once,
-with counts, on the console (``warnings.warn``) and in :meth:`summary`.
+with counts, on the console (``warnings.warn``) and in :attr:`warnings`.
 """
 
 from __future__ import annotations
@@ -14,8 +14,18 @@ from collections import Counter
 
 #: Statuses of a constrained update that took no accepted step.
 NOT_ACCEPTED = ("rejected", "diverged", "kept_over_delta")
-#: Statuses of a constrained update (LEM, CBEM, TRPO) that ran.
-CONSTRAINED = ("accepted", *NOT_ACCEPTED)
+
+
+def format_counts(counts) -> str:
+    """Status counts as text, e.g. ``"accepted 18, rejected 2"`` (``"none"`` if empty)."""
+    return ", ".join(f"{name} {n}" for name, n in sorted(counts.items())) or "none"
+
+
+def no_update_accepted(counts) -> bool:
+    """Updates ran (any status but ``waiting``) and none was accepted (nor, for the
+    unconstrained baselines, applied)."""
+    attempted = sum(counts.values()) - counts.get("waiting", 0)
+    return bool(attempted) and not (counts.get("accepted", 0) or counts.get("updated", 0))
 
 
 class UpdateMonitorWarning(UserWarning):
@@ -38,13 +48,16 @@ class UpdateMonitor:
         self.warnings: list[str] = []
         self._streak_warned = False
 
-    def add(self, iteration: int, status: str) -> str | None:
-        """Count ``status``; returns (and emits) the warning it triggers, if any."""
+    def _count(self, status: str) -> None:
         self.counts[status] += 1
         if status == "accepted":
             self.run_length = 0
         elif status in NOT_ACCEPTED:
             self.run_length += 1
+
+    def add(self, iteration: int, status: str) -> str | None:
+        """Count ``status``; returns (and emits) the warning it triggers, if any."""
+        self._count(status)
         if self.run_length >= self.streak and not self._streak_warned:
             self._streak_warned = True
             return self._warn(
@@ -58,31 +71,22 @@ class UpdateMonitor:
     def finish(self) -> str | None:
         """End of run: the warning when updates ran and none was accepted (nor, for the
         unconstrained baselines, applied)."""
-        attempted = sum(self.counts.values()) - self.counts["waiting"]
-        if attempted and not (self.counts["accepted"] or self.counts["updated"]):
+        if no_update_accepted(self.counts):
             return self._warn(
                 f"no update of this run was accepted ({self._counts_text()}): the policy "
                 "did not learn under its KL bound"
             )
         return None
 
-    def summary(self) -> str:
-        """The status counts, e.g. ``"accepted 18, rejected 2"``."""
-        return self._counts_text()
-
     def load(self, statuses) -> None:
         """Count the statuses of rows restored from a checkpoint (no warning)."""
         for status in statuses:
             if status:
-                self.counts[status] += 1
-                if status == "accepted":
-                    self.run_length = 0
-                elif status in NOT_ACCEPTED:
-                    self.run_length += 1
+                self._count(status)
         self._streak_warned = self.run_length >= self.streak
 
     def _counts_text(self) -> str:
-        return ", ".join(f"{name} {n}" for name, n in sorted(self.counts.items())) or "none"
+        return format_counts(self.counts)
 
     def _warn(self, message: str) -> str:
         self.warnings.append(message)

@@ -21,7 +21,7 @@ from tqdm.auto import tqdm
 
 from torchrl_em.data.episodes import MASK_KEY, REWARD_KEY, EpisodeRepository
 from torchrl_em.data.plain import td_from_plain, td_to_plain
-from torchrl_em.data.validate import check_actor_action_spec, check_memory, run_memory_bytes
+from torchrl_em.data.validate import check_memory, run_memory_bytes
 from torchrl_em.envs.collection import COLLECTOR_OPTIONS, collection_policy
 from torchrl_em.envs.make import env_factory, env_spec, make_env, restore_env, snapshot_env
 from torchrl_em.functional.returns import undiscounted_returns
@@ -69,12 +69,8 @@ def _make_collector(config: TrainConfig, policy, workers: int):
             config.env, num_envs=config.num_envs, max_steps=config.max_steps, seed=config.seed
         )
         return env, Collector(env, policy, **common, **COLLECTOR_OPTIONS)
-    # Each worker steps its own vector env; MultiSyncCollector gathers equal shares.
-    if config.batch_steps % (workers * config.num_envs):
-        raise ValueError(
-            f"batch_steps ({config.batch_steps}) must be divisible by workers x num_envs "
-            f"({workers} x {config.num_envs})"
-        )
+    # Each worker steps its own vector env; MultiSyncCollector gathers equal shares
+    # (train() has checked that workers x num_envs divides batch_steps).
     factory = env_factory(config.env, num_envs=config.num_envs, max_steps=config.max_steps)
     collector = Collector([factory] * workers, policy, num_collectors=workers, sync=True, **common)
     collector.set_seed(config.seed)
@@ -168,8 +164,7 @@ def train(
     probe_env = make_env(config.env, num_envs=1, max_steps=config.max_steps)
     try:
         check_memory(_memory_estimate(config, probe_env))
-        algorithm = build_algorithm(config, probe_env)
-        check_actor_action_spec(algorithm.policy, probe_env.action_spec)
+        algorithm = build_algorithm(config, probe_env)  # its actor matches the env's spec
     finally:
         probe_env.close()
     actor = algorithm.policy

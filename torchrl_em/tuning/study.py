@@ -18,16 +18,14 @@ from __future__ import annotations
 
 import copy
 import json
-import logging
 import math
 import subprocess
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
-from torchrl._utils import logger as torchrl_logger
-
 from torchrl_em.envs.make import env_spec
 from torchrl_em.training.config import preset
+from torchrl_em.training.loggers import quiet_torchrl_info
 from torchrl_em.training.loop import train
 from torchrl_em.tuning.objective import curve_area, score_range
 from torchrl_em.tuning.seeds import DEFAULT_TUNING_SEEDS, check_tuning_seeds
@@ -307,7 +305,7 @@ def tune(settings: TuneSettings):
     from torchrl_em.tuning.outputs import write_outputs
 
     optuna.logging.set_verbosity(optuna.logging.WARNING)
-    torchrl_logger.setLevel(logging.WARNING)  # its INFO lines would break the bar
+    quiet_torchrl_info()  # TorchRL's INFO lines would break the bar
     study = open_study(settings)
     finished = sum(t.state.is_finished() for t in study.get_trials(deepcopy=False))
     remaining = max(0, settings.trials - finished)
