@@ -311,6 +311,13 @@ REPRODUCE = ["reproduce", "--no-progress", "--seeds", "0", "--out", "{tmp}/out"]
 
 #: name -> (command line, message on stderr, setup of the test directory or None)
 CLI_CASES = {
+    "--lambda-scale foo": ([*TRAIN, "--lambda-scale", "foo"], "lambda_scale must be one of", None),
+    "--on-failure foo": ([*TRAIN, "--on-failure", "foo"], "on_failure must be one of", None),
+    "--hyperparameters foo": (
+        [*TRAIN, "--algo", "cbem", "--hyperparameters", "foo"],
+        "hyperparameters must be one of",
+        None,
+    ),
     "--num-envs 0": ([*TRAIN, "--num-envs", "0"], "num_envs must be >= 1", None),
     "--seed -1": ([*TRAIN, "--seed", "-1"], "seed must lie in [0, 2**32)", None),
     "--iterations 1e20": ([*TRAIN, "--iterations", "1e20"], "invalid int value", None),
