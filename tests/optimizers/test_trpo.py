@@ -52,31 +52,40 @@ def _normalised_gae(value_net, td):
     return (adv - valid.mean()) / valid.std()
 
 
-@pytest.mark.parametrize("seed", range(10))
-def test_accepted_step_satisfies_kl_and_improves_the_surrogate(seed):
-    """Property test over random policies and batches: KL <= delta and L improves."""
-    torch.manual_seed(seed)
-    actor = make_actor(hidden=int(torch.randint(4, 24, ()).item()))
-    value_net = make_value_network(4, (8,))
-    td = make_trajectories(
-        mu=int(torch.randint(3, 12, ()).item()), T=10, seed=seed, reward_scale=3.0
-    )
-    delta = 10 ** torch.empty(()).uniform_(-4, -1).item()
-    ref = policy_distribution(actor, td)
-    ref_logits, ref_log_prob = ref.logits.detach(), ref.log_prob(td["action"]).detach()
-    advantage = _normalised_gae(value_net, td)  # before the step fits the value network
-    before = _snapshot(actor)
-    out = TRPO(actor, value_net, delta=delta, hessian_subsample=1 + seed % 2).step(td)
-    assert out.batch_size == torch.Size([]) and DIAGNOSTICS <= set(out.keys())
-    if out["accepted"]:
-        assert _kl(ref_logits, actor, td) <= delta
-        improvement = _surrogate(actor, td, ref_log_prob, advantage) - _surrogate(
-            actor, td, ref_log_prob, torch.zeros_like(advantage)
+def test_accepted_step_satisfies_kl_and_improves_the_surrogate():
+    """Property test over random policies and batches: KL <= delta and L improves on every
+    accepted step, rejected ones leave the policy untouched; most steps are accepted, so
+    the property is exercised."""
+    accepted = 0
+    for seed in range(10):
+        torch.manual_seed(seed)
+        actor = make_actor(hidden=int(torch.randint(4, 24, ()).item()))
+        value_net = make_value_network(4, (8,))
+        td = make_trajectories(
+            mu=int(torch.randint(3, 12, ()).item()), T=10, seed=seed, reward_scale=3.0
         )
-        assert improvement > 0
-        assert improvement == pytest.approx(out["surrogate_improvement"].item(), rel=1e-3, abs=1e-6)
-    else:
-        assert all(torch.equal(p, s) for p, s in zip(actor.parameters(), before, strict=True))
+        delta = 10 ** torch.empty(()).uniform_(-4, -1).item()
+        ref = policy_distribution(actor, td)
+        ref_logits, ref_log_prob = ref.logits.detach(), ref.log_prob(td["action"]).detach()
+        advantage = _normalised_gae(value_net, td)  # before the step fits the value network
+        before = _snapshot(actor)
+        out = TRPO(actor, value_net, delta=delta, hessian_subsample=1 + seed % 2).step(td)
+        assert out.batch_size == torch.Size([]) and DIAGNOSTICS <= set(out.keys())
+        if out["accepted"]:
+            accepted += 1
+            assert _kl(ref_logits, actor, td) <= delta
+            improvement = _surrogate(actor, td, ref_log_prob, advantage) - _surrogate(
+                actor, td, ref_log_prob, torch.zeros_like(advantage)
+            )
+            assert improvement > 0
+            assert improvement == pytest.approx(
+                out["surrogate_improvement"].item(), rel=1e-3, abs=1e-6
+            )
+        else:
+            assert all(
+                torch.equal(p, s) for p, s in zip(actor.parameters(), before, strict=True)
+            )
+    assert accepted >= 8, accepted  # measured: 10 of 10
 
 
 def test_value_network_regression_reduces_the_value_loss():
