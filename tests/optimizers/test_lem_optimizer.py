@@ -181,7 +181,7 @@ def test_backtracking_keeps_a_fraction_of_the_last_try_under_adam():
     out = lem.step(td)
     assert out["kl_search"].item() > 1e-4
     assert out["tries"].item() < lem.max_tries  # stop_when_flat
-    assert out["accepted"] and out["applied"]
+    assert out["accepted"] and out["applied"] and out["backtracks"].item() >= 1
     assert 0 < out["step_fraction"].item() < 1
     assert 0 < out["kl"].item() <= 1e-4
 

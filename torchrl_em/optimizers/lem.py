@@ -47,9 +47,7 @@ class LEM:
        try's change ``theta' - theta`` with the trust-region engine's line search
        (:func:`~torchrl_em.optimizers.trust_region.backtracking_line_search`) until the
        measured ``D1 <= delta``, and restores ``theta`` if no fraction passes;
-       the first fraction tried is ``0.95 sqrt(delta / D1)``, where the quadratic model of
-       eq. 14 puts the bound, so one KL check usually suffices; ``"reject"`` restores
-       ``theta``; ``"keep_last"`` keeps the last try over ``delta``
+       ``"reject"`` restores ``theta``; ``"keep_last"`` keeps the last try over ``delta``
        (the paper, literally).
 
     **Why the search alone does not bound the step under Adam.** With plain SGD a larger
@@ -277,11 +275,9 @@ class LEM:
             )
             tried_state = copy.deepcopy(self.optimizer.state_dict())
             restore()
-            # D1 is quadratic in a small step (eq. 14): start where the model puts delta
-            start = min(1.0, 0.95 * math.sqrt(self.delta / kl_search))
             search = backtracking_line_search(
                 self._params,
-                start * change,
+                change,
                 lambda: self._state_kl(reference, trajectories, mask),
                 delta=self.delta,
                 backtrack_factor=self.backtrack_factor,
@@ -291,7 +287,7 @@ class LEM:
             backtracks = int(search["backtracks"])
             if accepted:  # keep the moments of the try whose change is (partly) applied
                 self.optimizer.load_state_dict(tried_state)
-                kl, fraction = float(search["kl"]), start * float(search["step_fraction"])
+                kl, fraction = float(search["kl"]), float(search["step_fraction"])
         applied = not diverged and (accepted or self.on_failure == "keep_last")
         if not applied:
             kl, fraction = 0.0, 0.0
