@@ -313,6 +313,17 @@ REPRODUCE = ["reproduce", "--no-progress", "--seeds", "0", "--out", "{tmp}/out"]
 CLI_CASES = {
     "--lambda-scale foo": ([*TRAIN, "--lambda-scale", "foo"], "lambda_scale must be one of", None),
     "--on-failure foo": ([*TRAIN, "--on-failure", "foo"], "on_failure must be one of", None),
+    "--credit foo": ([*TRAIN, "--credit", "foo"], "credit must be one of", None),
+    "--credit gae --gae-lambda 2": (
+        [*TRAIN, "--credit", "gae", "--gae-lambda", "2"],
+        "gae_lambda must lie in [0, 1]",
+        None,
+    ),
+    "--credit with cbem": (
+        [*TRAIN, "--algo", "cbem", "--credit", "gae"],
+        "--credit does not apply to --algo cbem",
+        None,
+    ),
     "--hyperparameters foo": (
         [*TRAIN, "--algo", "cbem", "--hyperparameters", "foo"],
         "hyperparameters must be one of",

@@ -35,6 +35,11 @@ ALGO_OPTIONS: dict[str, tuple[str, type]] = {
         str,
     ),
     "return_transform": ("LEM: none, shift or minmax (for negative returns)", str),
+    "credit": (
+        "LEM: trajectory (the paper: each step weighted by its trajectory's return), or "
+        "beyond the paper reward_to_go or gae (per-step, learned V(s))",
+        str,
+    ),
     "kernel": (
         "CBEM: fisher (eq. 9-12), identity (C = I ablation) or fisher+initial_state",
         str,
@@ -52,9 +57,10 @@ ALGO_OPTIONS: dict[str, tuple[str, type]] = {
     "cg_damping": ("CBEM/TRPO: damping added to the KL Hessian in CG", float),
     "backtrack_factor": ("CBEM/TRPO: line-search shrink factor (0.8)", float),
     "max_backtracks": ("CBEM/TRPO: line-search tries (15)", int),
-    "gae_lambda": ("TRPO: GAE lambda (0.97)", float),
-    "value_lr": ("TRPO: value-network Adam learning rate", float),
-    "value_epochs": ("TRPO: value-network regression epochs per iteration", int),
+    "gae_lambda": ("TRPO, LEM --credit gae: GAE lambda (TRPO 0.97, LEM 0.95)", float),
+    "value_lr": ("TRPO, LEM --credit gae: value-network Adam learning rate", float),
+    "value_epochs": ("TRPO, LEM --credit gae: value-network epochs per iteration", int),
+    "value_minibatches": ("TRPO, LEM --credit gae: Adam steps per value epoch", int),
 }
 
 

@@ -146,7 +146,7 @@ def test_preset_is_on_policy():
     assert config.trpo.delta == 1e-3
     assert config.repository_capacity == config.mu  # the latest mu episodes only
     algo = build_algorithm(config, make_env("cartpole", num_envs=1))
-    assert isinstance(algo.update, TRPO) and algo.update.value_hidden == config.hidden
+    assert isinstance(algo.update, TRPO) and algo.update.critic.hidden == config.hidden
 
 
 def test_argument_validation():

@@ -25,6 +25,25 @@ def test_random_draws_build_valid_configs(algo, env):
     assert built == 25
 
 
+def test_beyond_paper_space_draws_each_credit_and_builds_valid_configs():
+    study = optuna.create_study(sampler=optuna.samplers.RandomSampler(seed=1))
+    settings = TuneSettings(
+        algo="lem", env="lunarlander", trials=1, budget=10_000, progress=False, beyond_paper=True
+    )
+    credits = []
+    for _ in range(30):
+        overrides = trial_overrides(study.ask(), settings)
+        config = preset("lem", "lunarlander", "paper", **overrides)
+        credits.append(config.lem.credit)
+        if config.lem.credit != "trajectory":
+            assert config.lem.return_transform == "shift"
+    assert set(credits) == {"trajectory", "reward_to_go", "gae"}
+    plain = trial_overrides(
+        optuna.create_study().ask(), TuneSettings(algo="lem", env="cartpole", trials=1, budget=800)
+    )
+    assert "credit" not in plain["lem"]  # the paper's space switches nothing on
+
+
 def test_unknown_algo_or_env_is_refused():
     trial = optuna.create_study().ask()
     with pytest.raises(ValueError, match="no search space for algo"):

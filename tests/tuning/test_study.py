@@ -100,8 +100,8 @@ def test_crashing_and_non_finite_runs_are_failed_trials_with_their_error(tmp_pat
 def test_invalid_configuration_from_the_space_is_a_failed_trial(tmp_path, monkeypatch):
     real = study_module.suggest
 
-    def bad_space(trial, algo, env):
-        return {**real(trial, algo, env), "mu": 50, "capacity": 10}
+    def bad_space(trial, algo, env, **kw):
+        return {**real(trial, algo, env, **kw), "mu": 50, "capacity": 10}
 
     monkeypatch.setattr(study_module, "suggest", bad_space)
     tune(settings(tmp_path, trials=1))
@@ -115,7 +115,7 @@ def test_median_pruner_stops_trials_behind_the_median(tmp_path, monkeypatch):
         return [195.0 if config.lem.lr > 1e-3 else 0.0] * config.iterations
 
     real = study_module.suggest
-    one_batch = lambda trial, algo, env: {**real(trial, algo, env), "batch_steps": 96}  # noqa: E731
+    one_batch = lambda trial, algo, env, **kw: {**real(trial, algo, env, **kw), "batch_steps": 96}  # noqa: E731
     monkeypatch.setattr(study_module, "suggest", one_batch)
     monkeypatch.setattr(study_module, "train", fake_train(curve))
     study = tune(settings(tmp_path, trials=16, startup_trials=2, sampler_seed=3, storage="memory"))
@@ -192,6 +192,7 @@ def test_every_tune_option_has_a_help_line():
         "--algo", "--env", "--trials", "--budget", "--seeds", "--out", "--storage",
         "--study-name", "--base-preset", "--max-steps", "--sampler-seed",
         "--reports-per-seed", "--startup-trials", "--no-prune", "--no-progress",
+        "--beyond-paper",
     }  # fmt: skip
     assert {a.option_strings[0] for a in options} == expected
     assert all(a.help and len(a.help) > 10 for a in options)
@@ -211,3 +212,13 @@ def test_trials_csv_is_written_after_every_trial(tmp_path, monkeypatch):
     monkeypatch.setattr(study_module, "train", train)
     tune(settings(tmp_path, trials=3, seeds=(1000,)))
     assert seen == [None, 1, 2]  # a study killed mid-trial still leaves its table
+
+
+def test_a_study_from_before_beyond_paper_resumes_and_a_mismatch_is_refused(tmp_path, monkeypatch):
+    monkeypatch.setattr(study_module, "train", fake_train(lambda c: [10.0, 20.0]))
+    study = tune(settings(tmp_path, trials=1))
+    del study._storage.get_study_user_attrs(study._study_id)["beyond_paper"]  # an old study
+    tune(settings(tmp_path, trials=2))  # resumes: a missing key means False
+    assert len(read_trials(tmp_path)) == 2
+    with pytest.raises(ValueError, match="was started with"):
+        tune(settings(tmp_path, trials=3, beyond_paper=True))

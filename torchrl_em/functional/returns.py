@@ -62,3 +62,29 @@ def undiscounted_returns(
 ) -> torch.Tensor:
     """Sum of rewards over the valid steps: the score the solve thresholds use."""
     return discounted_returns(reward, mask, 1.0, dtype=dtype)
+
+
+def rewards_to_go(reward: torch.Tensor, mask: torch.Tensor, gamma: float) -> torch.Tensor:
+    """``G_t = sum_{k >= t} gamma^(k - t) r_k`` over the valid steps, ``[mu, T]`` (0 on
+    padding): the per-step credit of ``LEMLoss(credit="reward_to_go")`` (beyond the paper,
+    which weights every step of a trajectory by its whole return ``R(xi) = G_0``).
+
+    >>> r = torch.ones(1, 3)
+    >>> rewards_to_go(r, torch.tensor([[True, True, False]]), 0.5)
+    tensor([[1.5000, 1.0000, 0.0000]])
+    """
+    if reward.dim() == mask.dim() + 1 and reward.shape[-1] == 1:
+        reward = reward.squeeze(-1)
+    if reward.shape != mask.shape:
+        raise ValueError(
+            f"reward shape {tuple(reward.shape)} does not match mask {tuple(mask.shape)}"
+        )
+    if not 0.0 < gamma <= 1.0:
+        raise ValueError(f"gamma must lie in (0, 1], got {gamma}")
+    reward = torch.where(mask.bool(), reward, torch.zeros_like(reward))
+    out = torch.empty_like(reward)
+    running = torch.zeros_like(reward[..., 0])
+    for t in range(reward.shape[-1] - 1, -1, -1):  # T vector ops: no gamma^-t overflow
+        running = reward[..., t] + gamma * running
+        out[..., t] = running
+    return out

@@ -16,9 +16,10 @@ from torchrl_em.functional.lambertw import lambertw
 from torchrl_em.functional.policy import (
     check_supported_policy,
     policy_distribution,
+    step_log_prob,
     trajectory_log_prob,
 )
-from torchrl_em.functional.returns import ReturnFn, discounted_returns
+from torchrl_em.functional.returns import ReturnFn, discounted_returns, rewards_to_go
 
 #: Return transforms for batches with negative returns (``W`` needs ``e R / lambda >= -1/e``).
 RETURN_TRANSFORMS: dict[str, Callable[[torch.Tensor], torch.Tensor]] = {
@@ -27,6 +28,12 @@ RETURN_TRANSFORMS: dict[str, Callable[[torch.Tensor], torch.Tensor]] = {
     # Shift, then rescale to [0, 1]: lambda then acts on a unit scale whatever the task.
     "minmax": lambda r: (r - r.min()) / (r.max() - r.min()).clamp_min(1e-8),
 }
+
+#: What one LEM sample is, and the return it is weighted by (``LEMLoss(credit=...)``):
+#: ``"trajectory"`` (the paper: a whole trajectory and ``R(xi)``), and, beyond the paper,
+#: ``"reward_to_go"`` (a step and its discounted reward-to-go ``G_t``) or ``"advantage"``
+#: (a step and the ``advantage`` entry of the input, e.g. GAE from a learned baseline).
+CREDITS = ("trajectory", "reward_to_go", "advantage")
 
 
 def lem_target(returns: torch.Tensor, lmbda: float) -> torch.Tensor:
@@ -98,6 +105,14 @@ class LEMLoss(LossModule):
         return_transform (str or callable): applied to the batch's returns before the
             target: ``None`` (returns must be ``>= -lambda/e^2``, else ``ValueError``),
             ``"shift"`` (``R - min R``) or ``"minmax"`` (shift, then scale to [0, 1]).
+        credit (str): ``"trajectory"`` (default, the paper: ``d_i``, ``c_i`` per
+            trajectory, every step weighted by the whole return). Beyond the paper, per-step
+            credit: the same eq. 24-26 with one sample per valid step ``(i, t)``,
+            ``d_it = log pi_theta'(a_t|s_t) - log pi_theta(a_t|s_t)`` and ``c_it`` from
+            ``"reward_to_go"`` ``G_t`` (computed here) or ``"advantage"`` (read from
+            ``tensor_keys.advantage``, e.g. GAE of :class:`~torchrl_em.optimizers.LEM`'s
+            critic). Eq. 26 becomes ``sum_it R_hat_it grad log pi(a_t|s_t)``: a step is no
+            longer credited with rewards that came before it.
 
     Attributes:
         tensor_keys: the input keys, renamed with ``set_keys``:
@@ -112,6 +127,8 @@ class LEMLoss(LossModule):
               step's value is read). Default ``"trajectory_return"``.
             - logits (NestedKey): logits written by a plain ``TensorDictModule`` actor.
               Default ``"logits"``.
+            - advantage (NestedKey): per-step credit ``[mu, T]`` (or ``[mu, T, 1]``) read
+              with ``credit="advantage"``. Default ``"advantage"``.
 
     Returns (``forward``): a ``TensorDict(batch_size=[])`` with ``loss_lem`` and the
     detached diagnostics ``psi``, ``target_mean``, ``return_mean``, ``lambda``.
@@ -148,6 +165,7 @@ class LEMLoss(LossModule):
         reference_log_prob: NestedKey = "reference_log_prob"
         trajectory_return: NestedKey = "trajectory_return"
         logits: NestedKey = "logits"
+        advantage: NestedKey = "advantage"
 
     default_keys = _AcceptedKeys
     tensor_keys: _AcceptedKeys
@@ -164,8 +182,12 @@ class LEMLoss(LossModule):
         gamma: float = 0.99,
         return_fn: ReturnFn | None = None,
         return_transform: str | Callable[[torch.Tensor], torch.Tensor] | None = None,
+        credit: str = "trajectory",
     ) -> None:
         super().__init__()
+        if credit not in CREDITS:
+            raise ValueError(f"credit must be one of {CREDITS}, got {credit!r}")
+        self.credit = credit
         if isinstance(return_transform, str):
             if return_transform not in RETURN_TRANSFORMS:
                 raise ValueError(
@@ -207,8 +229,12 @@ class LEMLoss(LossModule):
         return ["loss_lem", "psi", "target_mean", "return_mean", "lambda"]
 
     def trajectory_returns(self, tensordict: TensorDictBase) -> torch.Tensor:
-        """``R(xi)`` per trajectory ``[mu]``: precomputed, or ``return_fn`` of the rewards."""
+        """The return of each sample: ``R(xi)`` per trajectory ``[mu]`` (precomputed, or
+        ``return_fn`` of the rewards), or with per-step ``credit`` ``G_t`` or the
+        advantage at each valid step ``[N]`` (in the order of ``mask``)."""
         keys = self.tensor_keys
+        if self.credit != "trajectory":
+            return self._step_returns(tensordict)
         returns = tensordict.get(keys.trajectory_return, None)
         if returns is not None:
             returns = returns.reshape(*tensordict.shape[:2], -1)[:, 0, 0]
@@ -226,6 +252,28 @@ class LEMLoss(LossModule):
             else:
                 returns = discounted_returns(reward, mask, self.gamma)
         return returns.detach()
+
+    def _step_returns(self, tensordict: TensorDictBase) -> torch.Tensor:
+        keys = self.tensor_keys
+        mask = _require(tensordict, keys.mask, "mask")
+        if mask.dim() == 3:
+            mask = mask.squeeze(-1)
+        mask = mask.bool()
+        if self.credit == "advantage":
+            values = _require(tensordict, keys.advantage, "advantage").reshape(mask.shape)
+        else:
+            reward = _require(tensordict, keys.reward, "reward")
+            if not reward.is_floating_point():
+                reward = reward.to(self._float_dtype())
+            values = rewards_to_go(reward.reshape(mask.shape), mask, self.gamma)
+        return values[mask].detach()
+
+    def sample_log_prob(self, dist, action: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
+        """``log Pr_theta(xi_i)`` per trajectory ``[mu]``, or with per-step ``credit``
+        ``log pi_theta(a_t|s_t)`` at each valid step ``[N]``."""
+        if self.credit == "trajectory":
+            return trajectory_log_prob(dist, action, mask)
+        return step_log_prob(dist, action, mask)[mask]
 
     def _float_dtype(self) -> torch.dtype:
         """The policy's floating dtype (torch's default when it has no float parameter)."""
@@ -264,16 +312,17 @@ class LEMLoss(LossModule):
             dist = policy_distribution(self.actor_network, tensordict, logits_key=keys.logits)
         check_supported_policy(dist)  # categorical (the paper) or Gaussian
         action = _require(tensordict, keys.action, "action")
-        log_prob_new = trajectory_log_prob(dist, action, mask)  # [mu]
+        log_prob_new = self.sample_log_prob(dist, action, mask)  # [mu] or [N]
         reference = tensordict.get(keys.reference_log_prob, None)
         if reference is None:
             log_prob_ref = log_prob_new.detach()
         else:
             reference = reference.reshape(mask.shape)
-            log_prob_ref = torch.where(mask, reference, torch.zeros_like(reference)).sum(-1)
+            reference = torch.where(mask, reference, torch.zeros_like(reference))
+            log_prob_ref = reference.sum(-1) if self.credit == "trajectory" else reference[mask]
 
         returns = self.transformed_returns(tensordict)
-        target = lem_target(returns, lmbda).to(log_prob_new.dtype)  # [mu]
+        target = lem_target(returns, lmbda).to(log_prob_new.dtype)  # [mu] or [N]
 
         residual = log_prob_new - log_prob_ref.detach() - target  # d_i - c_i
         psi = residual.mean()  # eq. 25

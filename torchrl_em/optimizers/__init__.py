@@ -9,6 +9,7 @@ from torchrl_em.optimizers.bayesian_quadrature import (
     trajectory_scores,
 )
 from torchrl_em.optimizers.cbem import CBEM
+from torchrl_em.optimizers.critic import ValueBaseline
 from torchrl_em.optimizers.lem import LEM
 from torchrl_em.optimizers.trpo import TRPO, make_value_network
 from torchrl_em.optimizers.trust_region import (
@@ -24,6 +25,7 @@ __all__ = [
     "CBEM",
     "LEM",
     "TRPO",
+    "ValueBaseline",
     "backtracking_line_search",
     "bayesian_quadrature",
     "bayesian_quadrature_gradient",

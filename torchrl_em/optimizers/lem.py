@@ -15,9 +15,9 @@ from torchrl_em.functional.policy import (
     detached_distribution,
     mean_state_kl,
     policy_distribution,
-    trajectory_log_prob,
 )
 from torchrl_em.objectives.lem import LEMLoss
+from torchrl_em.optimizers.critic import ValueBaseline
 from torchrl_em.optimizers.trust_region import backtracking_line_search, flat_concat
 
 REFERENCE_LOG_PROB = "reference_log_prob"
@@ -99,6 +99,11 @@ class LEM:
             overshoots up to ~1e11 x delta).
         shared_gradient (bool): one forward for every lambda's first step (see above);
             False runs the loss per try (the reference path; same numbers).
+        critic (ValueBaseline): the learned baseline of ``LEMLoss(credit="advantage")``
+            (beyond the paper): each :meth:`step` writes its GAE advantages, standardised
+            over the valid steps, as the loss's ``advantage`` entry, then fits ``V(s)``
+            on GAE's value targets after the policy update. Required with that credit,
+            refused with the others.
     """
 
     def __init__(
@@ -118,6 +123,7 @@ class LEM:
         backtrack_factor: float = 0.5,
         max_backtracks: int = 20,
         shared_gradient: bool = True,
+        critic: ValueBaseline | None = None,
     ) -> None:
         if not (delta > 0 and math.isfinite(delta)):
             raise ValueError(f"delta must be positive and finite, got {delta}")
@@ -139,6 +145,18 @@ class LEM:
             raise ValueError(f"backtrack_factor must lie in (0, 1), got {backtrack_factor}")
         if max_backtracks < 1:
             raise ValueError(f"max_backtracks must be >= 1, got {max_backtracks}")
+        wants_critic = getattr(loss_module, "credit", "trajectory") == "advantage"
+        if wants_critic and critic is None:
+            raise ValueError(
+                "LEMLoss(credit='advantage') needs a learned baseline: pass "
+                "critic=ValueBaseline(...) to LEM"
+            )
+        if critic is not None and not wants_critic:
+            raise ValueError(
+                "LEM got a critic but its loss does not use one: build the loss with "
+                "LEMLoss(..., credit='advantage')"
+            )
+        self.critic = critic
         self.loss_module = loss_module
         self.optimizer = optimizer
         self.delta = delta
@@ -156,11 +174,17 @@ class LEM:
         self._params = [p for group in optimizer.param_groups for p in group["params"]]
 
     def state_dict(self) -> dict:
-        """The optimizer's state (the parameters belong to the actor)."""
-        return {"optimizer": self.optimizer.state_dict()}
+        """The optimizer's state, and the critic's if any (the parameters belong to the
+        actor)."""
+        state = {"optimizer": self.optimizer.state_dict()}
+        if self.critic is not None:
+            state["critic"] = self.critic.state_dict()
+        return state
 
     def load_state_dict(self, state: dict) -> None:
         self.optimizer.load_state_dict(state["optimizer"])
+        if self.critic is not None and state.get("critic"):
+            self.critic.load_state_dict(state["critic"])
 
     def _policy(self, trajectories: TensorDictBase):
         loss = self.loss_module
@@ -174,7 +198,8 @@ class LEM:
             return mean_state_kl(reference, self._policy(trajectories), mask)
 
     def _reference_log_prob_graph(self, trajectories, mask):
-        """``(log Pr_theta(xi_i) [mu], leaves, pi_theta)``: the log-probs as a function of
+        """``(log Pr_theta(xi_i) [mu], leaves, pi_theta)`` (per valid step ``[N]`` with
+        per-step credit): the log-probs as a function of
         detached copies of ``theta`` (in the order of the optimizer's parameters), whose
         graph stays valid while the optimizer changes the real parameters in place between
         tries, and the policy of that same forward (the reference, once detached)."""
@@ -187,7 +212,7 @@ class LEM:
             dist = policy_distribution(
                 loss.actor_network, trajectories, logits_key=loss.tensor_keys.logits
             )
-            log_prob = trajectory_log_prob(dist, trajectories.get(loss.tensor_keys.action), mask)
+            log_prob = loss.sample_log_prob(dist, trajectories.get(loss.tensor_keys.action), mask)
         return log_prob, leaves, dist
 
     def lambdas(self, returns: torch.Tensor) -> list[float]:
@@ -212,11 +237,17 @@ class LEM:
         mask = validate_trajectories(
             trajectories, mask_key=keys.mask, reward_key=keys.reward, who="LEM"
         )
-        returns = self.loss_module.transformed_returns(trajectories)  # [mu]
+        value_target = None
+        if self.critic is not None:  # credit="advantage": GAE from the learned baseline
+            advantage, value_target = self.critic.advantages(trajectories, mask)
+            trajectories = trajectories.copy()
+            trajectories.set(keys.advantage, advantage)
+        returns = self.loss_module.transformed_returns(trajectories)  # [mu] (or [N])
         spread = (returns.max() - returns.min()).abs()
         if not spread > 1e-6 * returns.abs().max().clamp_min(1.0):
             # R_hat = W_i - mean W is 0 for every lambda: no direction (eq. 26).
-            return _diagnostics(skipped=True)
+            out = _diagnostics(skipped=True)
+            return self._fit_critic(out, trajectories, mask, value_target)
         lambdas = self.lambdas(returns)
 
         first_step = None  # (log Pr [mu] with its graph, leaves): every lambda's first step
@@ -241,7 +272,6 @@ class LEM:
                 for p, saved in zip(self._params, saved_params, strict=True):
                     p.copy_(saved)
             self.optimizer.load_state_dict(copy.deepcopy(saved_state))
-
 
         kl, kl_previous, loss_value = math.nan, math.inf, math.nan
         lmbda, accepted, diverged, tries = lambdas[0], False, False, 0
@@ -292,7 +322,7 @@ class LEM:
         if not applied:
             kl, fraction = 0.0, 0.0
         self.optimizer.zero_grad(set_to_none=True)
-        return _diagnostics(
+        out = _diagnostics(
             kl=kl,
             lmbda=lmbda,
             tries=tries,
@@ -304,6 +334,13 @@ class LEM:
             kl_search=kl_search,
             loss=loss_value,
         )
+        return self._fit_critic(out, trajectories, mask, value_target)
+
+    def _fit_critic(self, out: TensorDict, trajectories, mask, value_target) -> TensorDict:
+        """Fit the critic (if any) after the policy update; adds ``value_loss``."""
+        if self.critic is not None:
+            out.set("value_loss", self.critic.fit(trajectories, mask, value_target))
+        return out
 
     def _take_steps(self, trajectories, returns, lmbda: float, first_step) -> float:
         """``epochs`` optimizer steps on the LEM loss at ``lmbda``; returns the first loss."""

@@ -9,7 +9,6 @@ import torch
 from tensordict import NestedKey, TensorDict, TensorDictBase
 from tensordict.nn import TensorDictModule
 from torch import nn
-from torchrl.objectives.value import GAE
 
 from torchrl_em.data.episodes import MASK_KEY
 from torchrl_em.data.validate import validate_trajectories
@@ -17,24 +16,13 @@ from torchrl_em.functional.policy import (
     detached_distribution,
     policy_distribution,
 )
-from torchrl_em.models import tanh_mlp
+from torchrl_em.optimizers.critic import ValueBaseline, make_value_network  # noqa: F401 (re-export)
 from torchrl_em.optimizers.trust_region import (
     FVP_METHODS,
     flat_concat,
     policy_kl_functions,
     trust_region_step,
 )
-
-VALUE_KEY = "state_value"
-
-
-def make_value_network(
-    obs_dim: int, hidden: Sequence[int] = (32, 32), *, observation_key: NestedKey = "observation"
-) -> TensorDictModule:
-    """A tanh MLP ``V(s)`` writing ``"state_value"`` (``[..., 1]``)."""
-    return TensorDictModule(
-        tanh_mlp(obs_dim, 1, hidden), in_keys=[observation_key], out_keys=[VALUE_KEY]
-    )
 
 
 class TRPO:
@@ -117,10 +105,6 @@ class TRPO:
         self.gamma = gamma
         self.gae_lambda = gae_lambda
         self.normalize_advantage = normalize_advantage
-        self.value_lr = value_lr
-        self.value_epochs = value_epochs
-        self.value_minibatches = value_minibatches
-        self.value_hidden = tuple(value_hidden)
         self.cg_iterations = cg_iterations
         self.cg_damping = cg_damping
         self.backtrack_factor = backtrack_factor
@@ -133,38 +117,31 @@ class TRPO:
         self.fvp = fvp
         self.action_key = action_key
         self.mask_key = mask_key
-        self.observation_key = observation_key
-        self._params = [p for p in actor.parameters() if p.requires_grad]
-        self.value_network = None
-        if value_network is not None:
-            self._set_value_network(value_network)
-
-    def _set_value_network(self, value_network: TensorDictModule) -> None:
-        self.value_network = value_network
-        self.value_optimizer = torch.optim.Adam(value_network.parameters(), lr=self.value_lr)
-        self.advantage_module = GAE(
-            gamma=self.gamma,
-            lmbda=self.gae_lambda,
-            value_network=value_network,
-            average_gae=False,
+        self.critic = ValueBaseline(
+            value_network,
+            gamma=gamma,
+            gae_lambda=gae_lambda,
+            lr=value_lr,
+            epochs=value_epochs,
+            minibatches=value_minibatches,
+            hidden=value_hidden,
+            observation_key=observation_key,
         )
+        self._params = [p for p in actor.parameters() if p.requires_grad]
+
+    @property
+    def value_network(self) -> TensorDictModule | None:
+        """The critic's ``V(s)`` (``None`` until the first :meth:`step` builds it)."""
+        return self.critic.value_network
 
     def state_dict(self) -> dict:
         """The value network and its optimizer (the policy belongs to the actor)."""
-        if self.value_network is None:
-            return {}
-        return {
-            "value_network": self.value_network.state_dict(),
-            "value_optimizer": self.value_optimizer.state_dict(),
-        }
+        return self.critic.state_dict()
 
     def load_state_dict(self, state: dict) -> None:
-        if not state:
-            return
-        if self.value_network is None:
+        if state and self.value_network is None:
             raise RuntimeError("TRPO.load_state_dict needs a value network: pass value_network=")
-        self.value_network.load_state_dict(state["value_network"])
-        self.value_optimizer.load_state_dict(state["value_optimizer"])
+        self.critic.load_state_dict(state)
 
     def step(self, trajectories: TensorDictBase) -> TensorDict:
         """One TRPO update plus the value-network fit; returns diagnostics.
@@ -174,21 +151,11 @@ class TRPO:
         ``cg_residual``, ``surrogate_improvement``, ...) and ``value_loss`` (mean squared
         error after the fit).
         """
-        if self.value_network is None:
-            obs_dim = trajectories.get(self.observation_key).shape[-1]
-            self._set_value_network(
-                make_value_network(obs_dim, self.value_hidden, observation_key=self.observation_key)
-            )
         mask = validate_trajectories(trajectories, mask_key=self.mask_key, who="TRPO")  # [mu, T]
         n_valid = mask.sum()
-        with torch.no_grad():
-            batch = self.advantage_module(trajectories.copy())
-        advantage = batch.get("advantage").squeeze(-1)  # [mu, T]
-        value_target = batch.get("value_target")  # [mu, T, 1]
-        valid_adv = advantage[mask]
-        if self.normalize_advantage and valid_adv.numel() > 1:
-            advantage = (advantage - valid_adv.mean()) / valid_adv.std().clamp_min(1e-8)
-        advantage = torch.where(mask, advantage, torch.zeros_like(advantage))  # [mu, T]
+        advantage, value_target = self.critic.advantages(
+            trajectories, mask, normalize=self.normalize_advantage
+        )
 
         action = trajectories.get(self.action_key)
         with torch.no_grad():
@@ -223,26 +190,5 @@ class TRPO:
             backtrack_factor=self.backtrack_factor,
             max_backtracks=self.max_backtracks,
         )
-        states = trajectories.select(*self.value_network.in_keys)[mask]  # [N]
-        out.set("value_loss", self._fit_value(states, value_target[mask]))
+        out.set("value_loss", self.critic.fit(trajectories, mask, value_target))
         return out
-
-    def _fit_value(self, states: TensorDictBase, target: torch.Tensor) -> torch.Tensor:
-        """``value_epochs`` passes of minibatch Adam on ``(V(s) - target)^2``; returns the
-        final full-batch MSE. ``states [N]``, ``target [N, 1]``."""
-        n = states.shape[0]
-        size = max(1, math.ceil(n / self.value_minibatches))
-
-        def value(td: TensorDictBase) -> torch.Tensor:
-            return self.value_network(td.copy()).get(VALUE_KEY)  # [n, 1]
-
-        for _ in range(self.value_epochs):
-            order = torch.randperm(n)
-            for start in range(0, n, size):
-                index = order[start : start + size]
-                self.value_optimizer.zero_grad(set_to_none=True)
-                loss = (value(states[index]) - target[index]).pow(2).mean()
-                loss.backward()
-                self.value_optimizer.step()
-        with torch.no_grad():
-            return (value(states) - target).pow(2).mean()

@@ -17,6 +17,7 @@ from torchrl_em.models import (
 )
 from torchrl_em.objectives.lem import LEMLoss
 from torchrl_em.optimizers.cbem import CBEM
+from torchrl_em.optimizers.critic import ValueBaseline
 from torchrl_em.optimizers.lem import LEM
 from torchrl_em.optimizers.trpo import TRPO, make_value_network
 from torchrl_em.training.config import TrainConfig
@@ -24,7 +25,25 @@ from torchrl_em.training.config import TrainConfig
 
 def build_lem(config: TrainConfig, actor, env: EnvBase) -> LEM:
     settings = config.lem
-    loss = LEMLoss(actor, gamma=config.gamma, return_transform=settings.return_transform)
+    critic = None
+    if settings.credit == "gae":  # beyond the paper: per-step GAE credit, learned V(s)
+        obs_dim = env.observation_spec["observation"].shape[-1]
+        hidden = settings.value_hidden or config.hidden
+        critic = ValueBaseline(
+            make_value_network(obs_dim, hidden),
+            gamma=config.gamma,
+            gae_lambda=settings.gae_lambda,
+            lr=settings.value_lr,
+            epochs=settings.value_epochs,
+            minibatches=settings.value_minibatches,
+            hidden=hidden,
+        )
+    loss = LEMLoss(
+        actor,
+        gamma=config.gamma,
+        return_transform=settings.return_transform,
+        credit="advantage" if settings.credit == "gae" else settings.credit,
+    )
     optimizer_class = {"adam": torch.optim.Adam, "sgd": torch.optim.SGD}[settings.optimizer]
     optimizer = optimizer_class(loss.parameters(), lr=settings.lr)
     return LEM(
@@ -37,6 +56,7 @@ def build_lem(config: TrainConfig, actor, env: EnvBase) -> LEM:
         max_tries=settings.max_tries,
         on_failure=settings.on_failure,
         lambda_scale=settings.lambda_scale,
+        critic=critic,
     )
 
 

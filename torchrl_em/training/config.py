@@ -27,6 +27,12 @@ class LEMConfig:
             ``"returns"`` (lambda relative to the spread of the batch's returns).
         return_transform: ``None``, ``"shift"`` or ``"minmax"`` (needed where returns
             can be negative, e.g. LunarLander).
+        credit: ``"trajectory"`` (the paper: every step weighted by its trajectory's
+            return). Beyond the paper, one sample per step: ``"reward_to_go"`` (``G_t``)
+            or ``"gae"`` (GAE advantages of a learned ``V(s)``; the ``gae_lambda`` and
+            ``value_*`` settings below apply only to it). See :class:`LEMLoss`.
+        gae_lambda, value_lr, value_epochs, value_minibatches, value_hidden: the critic of
+            ``credit="gae"``, as for TRPO.
     """
 
     delta: float = 1e-3
@@ -39,6 +45,18 @@ class LEMConfig:
     on_failure: str = "backtrack"
     lambda_scale: str = "absolute"
     return_transform: str | None = None
+    credit: str = "trajectory"
+    gae_lambda: float = 0.95
+    value_lr: float = 1e-3
+    value_epochs: int = 5
+    value_minibatches: int = 16
+    value_hidden: tuple[int, ...] | None = None
+
+    def validate(self) -> None:
+        if self.credit not in LEM_CREDITS:
+            raise ValueError(f"credit must be one of {LEM_CREDITS}, got {self.credit!r}")
+        if self.credit == "gae":
+            _check_critic(self)
 
 
 @dataclass
@@ -115,10 +133,21 @@ class TRPOConfig:
 
     def validate(self) -> None:
         _check_trust_region(self)
-        if not self.value_lr > 0:
-            raise ValueError(f"value_lr must be positive, got {self.value_lr}")
-        if self.value_epochs < 0 or self.value_minibatches < 1:
-            raise ValueError("value_epochs must be >= 0 and value_minibatches >= 1")
+        _check_critic(self)
+
+
+#: ``LEMConfig.credit`` values (``"gae"`` is ``LEMLoss(credit="advantage")`` + a critic).
+LEM_CREDITS = ("trajectory", "reward_to_go", "gae")
+
+
+def _check_critic(section) -> None:
+    """The value-baseline settings TRPO and LEM's ``credit="gae"`` share."""
+    if not 0 <= section.gae_lambda <= 1:
+        raise ValueError(f"gae_lambda must lie in [0, 1], got {section.gae_lambda}")
+    if not section.value_lr > 0:
+        raise ValueError(f"value_lr must be positive, got {section.value_lr}")
+    if section.value_epochs < 0 or section.value_minibatches < 1:
+        raise ValueError("value_epochs must be >= 0 and value_minibatches >= 1")
 
 
 def _check_trust_region(section) -> None:

@@ -129,9 +129,7 @@ def _parse(cell: str):
         return cell
 
 
-def plot_curve(
-    rows: list[dict], path: Path, *, title: str = "", threshold: float | None = None
-):
+def plot_curve(rows: list[dict], path: Path, *, title: str = "", threshold: float | None = None):
     """The paper's figure layout, (a) mean and (b) max undiscounted return, over env steps.
 
     The x-axis counts environment steps (runs with different batch sizes compare by eye),

@@ -67,6 +67,12 @@ def add_parser(commands) -> argparse.ArgumentParser:
     )
     tune.add_argument("--max-steps", type=int, help="T: episode cap (default the preset's, 200)")
     tune.add_argument(
+        "--beyond-paper",
+        action="store_true",
+        help="also search the named extensions beyond the paper (LEM: per-step --credit "
+        "reward_to_go/gae, its critic, --lambda-scale)",
+    )
+    tune.add_argument(
         "--sampler-seed", type=int, default=0, help="seed of the TPE sampler (default 0)"
     )
     tune.add_argument(
@@ -109,6 +115,7 @@ def run(args: argparse.Namespace, parser: argparse.ArgumentParser, argv=None) ->
             storage=args.storage,
             base_preset=args.base_preset,
             max_steps=args.max_steps,
+            beyond_paper=args.beyond_paper,
             study_name=args.study_name,
             sampler_seed=args.sampler_seed,
             reports_per_seed=args.reports_per_seed,

@@ -2,8 +2,10 @@
 
 A space turns an Optuna trial into overrides of :func:`torchrl_em.training.config.preset`
 (the same dict shape as a :data:`~torchrl_em.training.config.PRESETS` entry), so the
-best trial pastes into ``config.py`` as a new preset. Only settings the algorithms
-already have are searched: nothing beyond the paper is switched on here.
+best trial pastes into ``config.py`` as a new preset. By default only the paper's
+settings are searched; ``beyond_paper=True`` (``torchrl-em tune --beyond-paper``) adds
+the named extensions (LEM's per-step ``credit``, its critic, ``lambda_scale``), so a
+preset that uses them says so.
 
 Shared by every algorithm: the batch ``b`` (``batch_steps``), the environment copies
 (``num_envs``, dividing ``b``), the discount ``gamma`` and the hidden widths. LEM and
@@ -70,18 +72,35 @@ def _shared(trial, env: str, *, repository: bool) -> dict:
     return settings
 
 
-def lem_space(trial, env: str) -> dict:
-    """LEM (Algorithm 2): ``delta`` (eq. 13), Adam's ``lr`` on eq. 24-26, ``epochs``."""
+def lem_space(trial, env: str, beyond_paper: bool = False) -> dict:
+    """LEM (Algorithm 2): ``delta`` (eq. 13), Adam's ``lr`` on eq. 24-26, ``epochs``.
+    Beyond the paper: per-step ``credit`` (reward-to-go, or GAE with its critic's
+    ``gae_lambda``, ``value_lr``, ``value_epochs``), ``lambda_scale`` and up to 30 epochs."""
     settings = _shared(trial, env, repository=True)
-    settings["lem"] = dict(
+    lem = dict(
         delta=trial.suggest_float("delta", 1e-4, 1e-1, log=True),
         lr=trial.suggest_float("lr", 1e-4, 3e-2, log=True),
-        epochs=trial.suggest_int("epochs", 1, 10),
+        epochs=trial.suggest_int("epochs", 1, 30 if beyond_paper else 10),
     )
+    if beyond_paper:
+        credit = trial.suggest_categorical("credit", ("trajectory", "reward_to_go", "gae"))
+        lem.update(
+            credit=credit,
+            lambda_scale=trial.suggest_categorical("lambda_scale", ("absolute", "returns")),
+        )
+        if credit != "trajectory":  # per-step credits (advantages) are signed
+            lem["return_transform"] = "shift"
+        if credit == "gae":
+            lem.update(
+                gae_lambda=trial.suggest_categorical("gae_lambda", (0.9, 0.95, 0.98, 0.99)),
+                value_lr=trial.suggest_float("value_lr", 1e-4, 1e-2, log=True),
+                value_epochs=trial.suggest_int("value_epochs", 1, 10),
+            )
+    settings["lem"] = lem
     return settings
 
 
-def cbem_space(trial, env: str) -> dict:
+def cbem_space(trial, env: str, beyond_paper: bool = False) -> dict:
     """CBEM (Algorithm 1): ``delta`` (eq. 15), damping ``eps`` and noise ``sigma`` of the
     Bayesian gradient (eq. 9-12), the KL-Hessian subsample of CG (eq. 16)."""
     settings = _shared(trial, env, repository=True)
@@ -94,7 +113,7 @@ def cbem_space(trial, env: str) -> dict:
     return settings
 
 
-def trpo_space(trial, env: str) -> dict:
+def trpo_space(trial, env: str, beyond_paper: bool = False) -> dict:
     """TRPO+GAE: ``delta``, GAE's lambda and the value network's fit. On-policy, so the
     repository holds exactly the ``mu`` episodes of an update (capacity = mu)."""
     settings = _shared(trial, env, repository=False)
@@ -109,7 +128,7 @@ def trpo_space(trial, env: str) -> dict:
     return settings
 
 
-def ppo_space(trial, env: str) -> dict:
+def ppo_space(trial, env: str, beyond_paper: bool = False) -> dict:
     """PPO (TorchRL's ``ClipPPOLoss`` + GAE), rl-baselines3-zoo's ranges."""
     settings = _shared(trial, env, repository=False)
     settings["ppo"] = dict(
@@ -133,10 +152,11 @@ SPACES: dict[str, Callable] = {
 }
 
 
-def suggest(trial, algo: str, env: str) -> dict:
-    """Preset overrides for ``algo`` on ``env`` drawn from its space."""
+def suggest(trial, algo: str, env: str, *, beyond_paper: bool = False) -> dict:
+    """Preset overrides for ``algo`` on ``env`` drawn from its space (with the named
+    extensions beyond the paper when ``beyond_paper``; CBEM, TRPO and PPO have none)."""
     if algo not in SPACES:
         raise ValueError(f"no search space for algo {algo!r}; choose one of {sorted(SPACES)}")
     if env not in SCALES:
         raise ValueError(f"no search space for env {env!r}; choose one of {sorted(SCALES)}")
-    return SPACES[algo](trial, env)
+    return SPACES[algo](trial, env, beyond_paper)

@@ -32,7 +32,9 @@ from torchrl_em.tuning.seeds import DEFAULT_TUNING_SEEDS, check_tuning_seeds
 from torchrl_em.tuning.space import SPACES, suggest
 
 #: Study attributes that must match when a study is resumed.
-IDENTITY = ("algo", "env", "budget", "seeds", "base_preset", "max_steps")
+IDENTITY = ("algo", "env", "budget", "seeds", "base_preset", "max_steps", "beyond_paper")
+#: What a study stored before an identity key existed means (older studies resume).
+IDENTITY_DEFAULTS = {"beyond_paper": False}
 #: ``storage`` value of a throw-away study kept in memory (not resumable; for tests).
 MEMORY = "memory"
 
@@ -57,6 +59,8 @@ class TuneSettings:
             ``"memory"`` keeps a throw-away study in memory.
         base_preset: the preset the space's overrides apply to (``paper``).
         max_steps: ``T``; ``None`` keeps the preset's (200).
+        beyond_paper: search the named extensions beyond the paper too
+            (:func:`~torchrl_em.tuning.space.suggest`).
         study_name: ``None`` means ``ALGO-ENV``.
         sampler_seed: seed of the TPE sampler (offset by the trials already run).
         reports_per_seed: intermediate values reported per seed (pruning points).
@@ -74,6 +78,7 @@ class TuneSettings:
     storage: str | None = None
     base_preset: str = "paper"
     max_steps: int | None = None
+    beyond_paper: bool = False
     study_name: str | None = None
     sampler_seed: int = 0
     reports_per_seed: int = 10
@@ -139,7 +144,7 @@ def git_commit() -> str:
 
 def trial_overrides(trial, settings: TuneSettings) -> dict:
     """The preset overrides of one trial: its space's draw, the budget's iterations, T."""
-    overrides = suggest(trial, settings.algo, settings.env)
+    overrides = suggest(trial, settings.algo, settings.env, beyond_paper=settings.beyond_paper)
     overrides["iterations"] = max(1, math.ceil(settings.budget / overrides["batch_steps"]))
     if settings.max_steps is not None:
         overrides["max_steps"] = settings.max_steps
@@ -263,7 +268,7 @@ def open_study(settings: TuneSettings):
     sampler_offset = 0
     if resumed:
         probe = optuna.load_study(study_name=settings.name, storage=storage)
-        stored = {k: probe.user_attrs.get(k) for k in IDENTITY}
+        stored = {k: probe.user_attrs.get(k, IDENTITY_DEFAULTS.get(k)) for k in IDENTITY}
         if stored != settings.identity():
             raise ValueError(
                 f"study {settings.name!r} in {settings.storage_url} was started with "

@@ -1,0 +1,113 @@
+"""ValueBaseline (GAE + a fitted V(s)), shared by TRPO and LEM's credit="gae"."""
+
+import pytest
+import torch
+from torchrl.objectives.value import GAE
+
+from tests.conftest import make_actor, make_trajectories
+from torchrl_em.objectives import LEMLoss
+from torchrl_em.optimizers import LEM, ValueBaseline, make_value_network
+
+
+def _td():
+    td = make_trajectories(mu=8, T=10, seed=3, reward_scale=4.0)
+    return td
+
+
+def test_advantages_are_torchrl_gae_standardised_over_valid_steps():
+    torch.manual_seed(0)
+    network = make_value_network(4, (8,))
+    critic = ValueBaseline(network, gamma=0.9, gae_lambda=0.8)
+    td = _td()
+    mask = td["collector", "mask"]
+    advantage, target = critic.advantages(td, mask)
+    raw = GAE(gamma=0.9, lmbda=0.8, value_network=network)(td.copy())["advantage"].squeeze(-1)
+    valid = raw[mask]
+    torch.testing.assert_close(advantage[mask], (valid - valid.mean()) / valid.std())
+    assert (advantage[~mask] == 0).all() and target.shape == (*mask.shape, 1)
+
+
+def test_fit_reduces_the_value_loss_and_state_round_trips():
+    torch.manual_seed(0)
+    critic = ValueBaseline(gamma=0.9, lr=1e-2, epochs=20, minibatches=4, hidden=(16,))
+    td = _td()
+    mask = td["collector", "mask"]
+    _, target = critic.advantages(td, mask)  # builds the default network
+    before = (critic.value_network(td.copy())["state_value"][mask] - target[mask]).pow(2).mean()
+    after = critic.fit(td, mask, target)
+    assert after < 0.5 * before
+    other = ValueBaseline(make_value_network(4, (16,)), lr=1e-2)
+    other.load_state_dict(critic.state_dict())
+    for p, q in zip(
+        critic.value_network.parameters(), other.value_network.parameters(), strict=True
+    ):
+        torch.testing.assert_close(p, q)
+
+
+def test_lem_with_gae_credit_updates_policy_and_critic_within_delta():
+    torch.manual_seed(0)
+    actor = make_actor(hidden=16)
+    td = _td()
+    loss = LEMLoss(actor, credit="advantage", return_transform="shift")
+    critic = ValueBaseline(make_value_network(4, (16,)), lr=1e-2)
+    lem = LEM(loss, torch.optim.Adam(loss.parameters(), lr=0.05), delta=1e-3, critic=critic)
+    value_before = [p.detach().clone() for p in critic.value_network.parameters()]
+    applied = 0
+    for _ in range(4):
+        out = lem.step(td)
+        assert out["kl"].item() <= 1e-3 * (1 + 1e-6)
+        assert torch.isfinite(out["value_loss"])
+        applied += int(out["applied"])
+    assert applied >= 3
+    assert any(
+        not torch.equal(p, q)
+        for p, q in zip(value_before, critic.value_network.parameters(), strict=True)
+    )
+    state = lem.state_dict()
+    assert "critic" in state and "value_network" in state["critic"]
+
+
+def test_shared_gradient_equals_per_try_path_with_per_step_credit():
+    results = []
+    for shared in (True, False):
+        torch.manual_seed(0)
+        actor = make_actor(hidden=16).double()
+        td = _td()
+        td["observation"] = td["observation"].double()
+        td["next", "reward"] = td["next", "reward"].double()
+        loss = LEMLoss(actor, credit="reward_to_go")
+        lem = LEM(
+            loss, torch.optim.SGD(loss.parameters(), lr=5.0), delta=1e-3, shared_gradient=shared
+        )
+        outs = [lem.step(td) for _ in range(3)]
+        results.append((outs, [p.detach().clone() for p in actor.parameters()]))
+    (outs_a, params_a), (outs_b, params_b) = results
+    assert sum(o["tries"].item() for o in outs_a) >= 4  # several lambdas were tried
+    for a, b in zip(outs_a, outs_b, strict=True):
+        assert a["tries"].item() == b["tries"].item()
+    for p, q in zip(params_a, params_b, strict=True):
+        torch.testing.assert_close(p, q, rtol=1e-5, atol=1e-6)
+
+
+def test_critic_and_credit_must_match():
+    actor = make_actor()
+    with pytest.raises(ValueError, match="needs a learned baseline"):
+        loss = LEMLoss(actor, credit="advantage")
+        LEM(loss, torch.optim.Adam(loss.parameters()))
+    with pytest.raises(ValueError, match="does not use one"):
+        loss = LEMLoss(actor)
+        LEM(loss, torch.optim.Adam(loss.parameters()), critic=ValueBaseline())
+
+
+@pytest.mark.parametrize(
+    "kwargs, message",
+    [
+        (dict(gamma=0.0), "gamma"),
+        (dict(gae_lambda=1.5), "gae_lambda"),
+        (dict(lr=0.0), "value_lr"),
+        (dict(minibatches=0), "value_minibatches"),
+    ],
+)
+def test_bad_critic_settings_raise(kwargs, message):
+    with pytest.raises(ValueError, match=message):
+        ValueBaseline(**kwargs)
