@@ -31,6 +31,9 @@ class Scale:
     num_envs: tuple[int, ...]
     mu: tuple[int, ...]
     hidden: tuple[str, ...]
+    #: ``mu`` for LEM's per-step credits (``--beyond-paper``): every state of every
+    #: trajectory is a sample there, so fewer, recent episodes suffice.
+    mu_per_step: tuple[int, ...] = (10, 20, 40)
 
 
 SCALES: dict[str, Scale] = {
@@ -45,6 +48,7 @@ SCALES: dict[str, Scale] = {
         num_envs=(16, 32, 64),
         mu=(40, 80, 160, 320),
         hidden=("64x64", "150x150"),
+        mu_per_step=(16, 32, 64),
     ),
 }
 SCALES["bipedalwalker"] = SCALES["lunarlander"]
@@ -57,7 +61,7 @@ def hidden_sizes(text: str) -> tuple[int, ...]:
     return tuple(int(h) for h in text.split("x"))
 
 
-def _shared(trial, env: str, *, repository: bool) -> dict:
+def _shared(trial, env: str, *, repository: bool, per_step: bool = False) -> dict:
     scale = SCALES[env]
     settings = dict(
         batch_steps=trial.suggest_categorical("batch_steps", scale.batch_steps),
@@ -66,7 +70,7 @@ def _shared(trial, env: str, *, repository: bool) -> dict:
         hidden=hidden_sizes(trial.suggest_categorical("hidden", scale.hidden)),
     )
     if repository:
-        mu = trial.suggest_categorical("mu", scale.mu)
+        mu = trial.suggest_categorical("mu", scale.mu_per_step if per_step else scale.mu)
         factor = trial.suggest_categorical("capacity_factor", (1, 2, 4))
         settings.update(mu=mu, capacity=mu * factor)
     return settings
@@ -75,8 +79,9 @@ def _shared(trial, env: str, *, repository: bool) -> dict:
 def lem_space(trial, env: str, beyond_paper: bool = False) -> dict:
     """LEM (Algorithm 2): ``delta`` (eq. 13), Adam's ``lr`` on eq. 24-26, ``epochs``.
     Beyond the paper: per-step ``credit`` (reward-to-go, or GAE with its critic's
-    ``gae_lambda``, ``value_lr``, ``value_epochs``), ``lambda_scale`` and up to 30 epochs."""
-    settings = _shared(trial, env, repository=True)
+    ``gae_lambda``, ``value_lr``, ``value_epochs``), ``lambda_scale``, ``lambda_init`` (the
+    M-step's target, eq. 23, grows as lambda shrinks) and up to 30 epochs."""
+    settings = _shared(trial, env, repository=True, per_step=beyond_paper)
     lem = dict(
         delta=trial.suggest_float("delta", 1e-4, 1e-1, log=True),
         lr=trial.suggest_float("lr", 1e-4, 3e-2, log=True),
@@ -87,6 +92,7 @@ def lem_space(trial, env: str, beyond_paper: bool = False) -> dict:
         lem.update(
             credit=credit,
             lambda_scale=trial.suggest_categorical("lambda_scale", ("absolute", "returns")),
+            lambda_init=trial.suggest_float("lambda_init", 1e-3, 1e2, log=True),
         )
         if credit != "trajectory":  # per-step credits (advantages) are signed
             lem["return_transform"] = "shift"
