@@ -222,3 +222,15 @@ def test_a_study_from_before_beyond_paper_resumes_and_a_mismatch_is_refused(tmp_
     assert len(read_trials(tmp_path)) == 2
     with pytest.raises(ValueError, match="was started with"):
         tune(settings(tmp_path, trials=3, beyond_paper=True))
+
+
+def test_beyond_paper_study_on_a_continuous_env_round_trips_its_best_command(tmp_path):
+    out = tmp_path / "pendulum"
+    extra = ("--env", "pendulum", "--seeds", "1000", "--beyond-paper", "--sampler-seed", "2")
+    assert main(tune_args(out, *extra, trials=2)) == 0
+    assert [r["state"] for r in read_trials(out)] == ["COMPLETE", "COMPLETE"]
+    best = json.loads((out / "best.json").read_text())
+    assert "credit" in best["preset_overrides"]["lem"]  # the extension was searched
+    args = build_parser().parse_args(best["train_command"].replace("SEED", "1000").split()[1:])
+    ran = preset("lem", "pendulum", "paper", seed=1000, **best["preset_overrides"])
+    assert config_from_args(args) == ran and best["not_expressible_as_train_flags"] == []

@@ -52,6 +52,23 @@ SCALES: dict[str, Scale] = {
     ),
 }
 SCALES["bipedalwalker"] = SCALES["lunarlander"]
+# Continuous control (beyond the paper): LunarLander's scale for its continuous twins;
+# Pendulum's 200-step episodes like CartPole's; MuJoCo's 1000-step episodes, few per batch.
+SCALES["lunarlander-continuous"] = SCALES["lunarlander"]
+SCALES["bipedalwalker-continuous"] = SCALES["lunarlander"]
+SCALES["pendulum"] = Scale(
+    batch_steps=(800, 2000, 4000),
+    num_envs=(4, 10, 20),
+    mu=(10, 20, 40),
+    hidden=("32x32", "64x64"),
+)
+SCALES["hopper"] = SCALES["halfcheetah"] = Scale(
+    batch_steps=(2048, 4096, 8192),
+    num_envs=(4, 8, 16),
+    mu=(4, 8, 16),
+    hidden=("64x64", "150x150"),
+    mu_per_step=(4, 8, 16),
+)
 
 GAMMAS = (0.95, 0.98, 0.99, 0.995, 0.999, 1.0)
 
