@@ -100,6 +100,12 @@ def build_parser() -> argparse.ArgumentParser:
         help="collector processes, each with --num-envs copies (default 1)",
     )
     train.add_argument(
+        "--async-collection",
+        action="store_true",
+        help="collect the next batch in a background process while updating on the last "
+        "(one update of policy lag; resume not exact)",
+    )
+    train.add_argument(
         "--checkpoint-every",
         type=int,
         default=10,
@@ -299,6 +305,7 @@ def main(argv: list[str] | None = None) -> int:
                     progress=not args.no_progress,
                     stop_when_solved=args.stop_when_solved,
                     workers=args.workers,
+                    async_collection=args.async_collection,
                     checkpoint_every=args.checkpoint_every,
                     resume=args.resume,
                     overwrite=args.overwrite,

@@ -1,5 +1,7 @@
-"""Multiprocess collection: MultiSyncCollector workers, each a vector env."""
+"""Multiprocess collection: MultiSyncCollector workers, each a vector env, and the
+background MultiAsyncCollector of ``async_collection``."""
 
+import pytest
 import torch
 
 from torchrl_em.data import MASK_KEY, EpisodeRepository
@@ -9,10 +11,11 @@ from torchrl_em.training.algorithms import build_algorithm
 from torchrl_em.training.loop import _make_collector, shutdown_collector
 
 
-def test_two_workers_give_whole_episodes_and_lose_no_step():
-    config = preset("lem", "cartpole", batch_steps=240, num_envs=4, max_steps=60)
+@pytest.mark.parametrize("workers, async_collection", [(2, False), (1, True)])
+def test_two_workers_give_whole_episodes_and_lose_no_step(workers, async_collection):
+    config = preset("lem", "cartpole", batch_steps=240 // (3 - workers), num_envs=4, max_steps=60)
     algorithm = build_algorithm(config, make_env("cartpole", num_envs=1))
-    _, collector = _make_collector(config, algorithm.policy, workers=2)
+    _, collector = _make_collector(config, algorithm.policy, workers, async_collection)
     repository = EpisodeRepository(capacity=10_000, max_steps=60)
     collected = stored = 0
     batches = iter(collector)
@@ -35,8 +38,8 @@ def test_two_workers_give_whole_episodes_and_lose_no_step():
     finally:
         batches.close()
         shutdown_collector(collector)  # collector.shutdown() alone: pytest hangs at exit
-    assert batch.shape[:-1].numel() == 8, batch.shape  # 2 workers x 4 env copies
-    assert stored + repository.assembler.pending_steps == collected == 2400
+    assert batch.shape[:-1].numel() == 4 * workers, batch.shape  # workers x 4 env copies
+    assert stored + repository.assembler.pending_steps == collected == 2400 // (3 - workers)
     assert len(repository) > 20
 
 
@@ -45,6 +48,15 @@ def test_training_with_two_workers_pushes_weights_and_learns():
     result = train(config, progress=False, workers=2)
     first = [r["mean_return"] for r in result.rows[:5] if r["mean_return"] == r["mean_return"]]
     assert result.rows[-1]["avg100"] > sum(first) / len(first) + 15
+
+
+def test_async_collection_overlaps_the_update_and_learns():
+    config = preset("lem", "cartpole", "tuned", seed=0, batch_steps=208, iterations=40)
+    result = train(config, progress=False, async_collection=True)
+    first = [r["mean_return"] for r in result.rows[:5] if r["mean_return"] == r["mean_return"]]
+    assert result.rows[-1]["avg100"] > sum(first) / len(first) + 15  # weights reach the worker
+    with pytest.raises(ValueError, match="use it with workers=1"):
+        train(config, progress=False, workers=2, async_collection=True)
 
 
 def test_two_worker_run_killed_interrupted_resumed_and_a_finished_resume_exits(tmp_path):

@@ -58,12 +58,19 @@ class TrainResult:
         return int(self.rows[-1]["env_steps"]) if self.rows else 0
 
 
-def _make_collector(config: TrainConfig, policy, workers: int):
+def _make_collector(config: TrainConfig, policy, workers: int, async_collection: bool = False):
     common = dict(
         frames_per_batch=config.batch_steps, total_frames=-1, auto_register_policy_transforms=False
     )
     # Same actions and batches, less per-step overhead (torchrl_em/envs/collection.py).
     policy = collection_policy(policy)
+    if async_collection:
+        # One collector process that runs ahead: it steps the envs for the next batch
+        # while this process updates on the last one (TorchRL's MultiAsyncCollector).
+        factory = env_factory(config.env, num_envs=config.num_envs, max_steps=config.max_steps)
+        collector = Collector([factory], policy, num_collectors=1, sync=False, **common)
+        collector.set_seed(config.seed)
+        return None, collector
     if workers == 1:
         env = make_env(
             config.env, num_envs=config.num_envs, max_steps=config.max_steps, seed=config.seed
@@ -97,6 +104,7 @@ def train(
     progress: bool = True,
     stop_when_solved: bool = False,
     workers: int = 1,
+    async_collection: bool = False,
     checkpoint_every: int = 0,
     resume: bool = False,
     overwrite: bool = False,
@@ -112,6 +120,11 @@ def train(
     Args:
         workers: collector processes (each with ``config.num_envs`` env copies); policy
             weights are pushed to them after every update.
+        async_collection: collect in one background process that overlaps the update
+            (TorchRL's ``MultiAsyncCollector``): each batch is collected while the
+            previous one is learned from, so it comes from the policy of one update
+            earlier (the episode repository already mixes older policies' episodes).
+            Needs ``workers == 1``; resume is then not exact (as with several workers).
         checkpoint_every: iterations between checkpoints, plus one at the last iteration
             (0: none). Needs ``out_dir``.
         resume: continue from ``out_dir/checkpoint.pt`` (``ValueError`` if there is
@@ -137,6 +150,11 @@ def train(
         raise ValueError(f"workers must be >= 1, got {workers}")
     if checkpoint_every < 0:
         raise ValueError(f"checkpoint_every must be >= 0, got {checkpoint_every}")
+    if async_collection and workers != 1:
+        raise ValueError(
+            "async_collection runs one background collector: use it with workers=1 "
+            f"(got workers={workers})"
+        )
     if workers > 1 and config.batch_steps % (workers * config.num_envs):
         raise ValueError(
             f"batch_steps ({config.batch_steps}) must be divisible by workers x num_envs "
@@ -180,8 +198,8 @@ def train(
     with deferred_interrupts() as interrupted:
         try:
             if not finished:
-                with signals_blocked_in_children(workers > 1):  # signals: for this process
-                    env, collector = _make_collector(config, actor, workers)
+                with signals_blocked_in_children(workers > 1 or async_collection):
+                    env, collector = _make_collector(config, actor, workers, async_collection)
             if checkpoint is not None:
                 try:
                     first, env_steps, elapsed = _restore(
@@ -235,7 +253,7 @@ def train(
                     diagnostics = algorithm.update.step(batch).to_dict()
                 elif len(repository) >= 2:
                     diagnostics = algorithm.update.step(repository.sample(config.mu)).to_dict()
-                if workers > 1:
+                if workers > 1 or async_collection:
                     collector.update_policy_weights_()
                 t2 = time.perf_counter()
                 diagnostics = {k: _scalar(v) for k, v in diagnostics.items()}
