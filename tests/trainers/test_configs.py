@@ -9,7 +9,9 @@ from pathlib import Path
 import pytest
 import torch
 
-pytest.importorskip("hydra", reason='the Hydra configs need the extra: pip install "torchrl-em[hydra]"')
+pytest.importorskip(
+    "hydra", reason='the Hydra configs need the extra: pip install "torchrl-em[hydra]"'
+)
 
 from hydra import compose, initialize_config_dir  # noqa: E402
 from hydra.errors import ConfigCompositionException  # noqa: E402
@@ -69,9 +71,7 @@ def test_each_config_instantiates_to_a_trainer_that_trains(name, cls, tmp_path):
 
 
 def test_lunarlander_env_and_the_collector_run_the_trainers_policy(tmp_path):
-    cfg = config(
-        "trainer=cbem", "env=lunarlander", "trainer.total_frames=800", log_dir=tmp_path
-    )
+    cfg = config("trainer=cbem", "env=lunarlander", "trainer.total_frames=800", log_dir=tmp_path)
     assert cfg.env.name == "lunarlander" and cfg.trainer.max_steps == 200
     trainer = instantiate(cfg.trainer)
     assert trainer.policy.module[0].module[0].in_features == 8  # LunarLander's 8 observations
@@ -84,10 +84,14 @@ def test_lem_takes_the_envs_preset_return_transform(tmp_path):
     undefined below -lambda/e^2); CartPole's preset has none."""
     from torchrl_em.objectives.lem import RETURN_TRANSFORMS
 
-    lunar = instantiate(config("env=lunarlander", "trainer.total_frames=800", log_dir=tmp_path).trainer)
+    lunar = instantiate(
+        config("env=lunarlander", "trainer.total_frames=800", log_dir=tmp_path).trainer
+    )
     cartpole = instantiate(config("trainer.total_frames=800", log_dir=tmp_path).trainer)
     chosen = instantiate(
-        config("trainer.return_transform=minmax", "trainer.total_frames=800", log_dir=tmp_path).trainer
+        config(
+            "trainer.return_transform=minmax", "trainer.total_frames=800", log_dir=tmp_path
+        ).trainer
     )
     for trainer in (lunar, cartpole, chosen):
         trainer.collector.shutdown()
@@ -131,3 +135,26 @@ def test_configs_are_registered_beside_torchrls():
     assert {"cartpole.yaml", "lunarlander.yaml", "gym.yaml"} <= set(repo["env"])
     for cls in (LEMTrainerConfig, CBEMTrainerConfig, TRPOTrainerConfig):
         assert cls._target_.startswith("torchrl_em.trainers.configs._make_")
+
+
+def test_continuous_env_gets_a_gaussian_policy_and_lem_per_step_credit(tmp_path):
+    """Beyond the paper through Hydra: Pendulum's torque gets a Gaussian actor, and LEM's
+    ``credit: gae`` builds its critic; the trainer runs."""
+    cfg = config(
+        "env=pendulum",
+        "trainer.credit=gae",
+        "trainer.return_transform=shift",
+        "trainer.total_frames=1600",
+        "trainer.mu=4",
+        "env.num_envs=4",
+        log_dir=tmp_path,
+    )
+    trainer = instantiate(cfg.trainer)
+    update = trainer.update
+    assert update.critic is not None and update.loss_module.credit == "advantage"
+    from tensordict import TensorDict
+
+    dist = trainer.policy.get_dist(TensorDict({"observation": torch.zeros(3)}, []))
+    assert "Normal" in type(dist).__name__
+    trainer.train()
+    assert trainer.collected_frames == 1600

@@ -207,6 +207,7 @@ class LEMTrainer(EpisodeTrainer):
         max_tries: int = 10,
         on_failure: str = "backtrack",
         lambda_scale: str = "absolute",
+        critic=None,
         **kwargs,
     ) -> None:
         if not isinstance(loss_module, LEMLoss):
@@ -225,6 +226,7 @@ class LEMTrainer(EpisodeTrainer):
             max_tries=max_tries,
             on_failure=on_failure,
             lambda_scale=lambda_scale,
+            critic=critic,
         )
         super().__init__(update=update, policy=loss_module.actor_network, **kwargs)
 

@@ -7,7 +7,7 @@
 TorchRL's configs, which register theirs), so one YAML composes both::
 
     defaults:
-      - env: cartpole          # ours: cartpole | lunarlander | bipedalwalker
+      - env: cartpole          # ours: cartpole | lunarlander | bipedalwalker | pendulum ...
       - collector: sync        # TorchRL's CollectorConfig
       - logger: csv            # TorchRL's CSVLoggerConfig (tensorboard, wandb, ...)
       - trainer: lem           # ours: lem | cbem | trpo
@@ -16,7 +16,7 @@ TorchRL's configs, which register theirs), so one YAML composes both::
 and ``hydra.utils.instantiate(cfg.trainer).train()`` runs it (``examples/hydra/train.py``).
 
 The collector config must be partial (``_partial_: true``): the trainer builds the
-categorical policy from the env's specs (``hidden`` sizes) and hands it to the collector,
+policy from the env's specs (categorical, or Gaussian for continuous actions) (``hidden`` sizes) and hands it to the collector,
 so that the collector runs the very module the update trains. Hydra itself rejects a key a
 config does not declare and a value of the wrong type; the trainers raise ``ValueError`` for
 bad values (``mu: 1``, ``delta: 0``).
@@ -35,8 +35,9 @@ from torchrl.trainers.algorithms.configs.envs import EnvConfig
 from torchrl.trainers.algorithms.configs.trainers import TrainerConfig
 
 from torchrl_em.envs.make import ENVS
-from torchrl_em.models import make_categorical_actor
+from torchrl_em.models import make_actor
 from torchrl_em.objectives.lem import LEMLoss
+from torchrl_em.optimizers.critic import ValueBaseline, make_value_network
 from torchrl_em.trainers.algorithms import CBEMTrainer, LEMTrainer, TRPOTrainer
 from torchrl_em.training.config import PRESETS
 
@@ -58,7 +59,8 @@ class EMEnvConfig(EnvConfig):
     its env and the trainer for a probe of the specs.
 
     Attributes:
-        name: ``cartpole``, ``lunarlander`` or ``bipedalwalker``.
+        name: one of :data:`torchrl_em.envs.ENVS` (``cartpole``, ``lunarlander``,
+            ``bipedalwalker``; beyond the paper ``pendulum``, ``lunarlander-continuous``, ...).
         num_envs: copies stepped together in one process.
         max_steps: ``T``, the episode cap (Table I: 200).
         seed: seed of the copies (``None``: unseeded).
@@ -121,7 +123,10 @@ class LEMTrainerConfig(EpisodeTrainerConfig):
     may be a partial TorchRL optimizer config (``optimizer: adam``); default Adam(lr).
     ``return_transform: preset`` takes the env's paper preset (``shift`` on LunarLander and
     BipedalWalker, whose negative returns eq. 23's Lambert-W target cannot take; none on
-    CartPole); ``null``, ``shift`` or ``minmax`` choose one.
+    CartPole); ``null``, ``shift`` or ``minmax`` choose one. ``credit``: ``trajectory``
+    (the paper), or beyond it ``reward_to_go`` or ``gae`` (a learned ``V(s)`` of the policy's
+    widths, with ``gae_lambda`` and the ``value_*`` fields; per-step advantages are signed,
+    so set ``return_transform: shift``). See :class:`~torchrl_em.objectives.LEMLoss`.
     """
 
     gamma: float = 0.99
@@ -135,6 +140,11 @@ class LEMTrainerConfig(EpisodeTrainerConfig):
     max_tries: int = 10
     on_failure: str = "backtrack"
     lambda_scale: str = "absolute"
+    credit: str = "trajectory"
+    gae_lambda: float = 0.95
+    value_lr: float = 1e-3
+    value_epochs: int = 5
+    value_minibatches: int = 16
     _target_: str = "torchrl_em.trainers.configs._make_lem_trainer"
 
 
@@ -185,7 +195,8 @@ def _policy_and_collector(kwargs: dict):
     """Pop ``env``, ``collector``, ``hidden``; return (actor, collector running it)."""
     make_env, collector, hidden = kwargs.pop("env"), kwargs.pop("collector"), kwargs.pop("hidden")
     probe = make_env()
-    actor = make_categorical_actor(probe, tuple(hidden))
+    actor = make_actor(probe, tuple(hidden))  # categorical, or Gaussian for torques
+    obs_dim = probe.observation_spec["observation"].shape[-1]
     probe.close()
     if isinstance(collector, BaseCollector):
         collector.shutdown()
@@ -193,7 +204,7 @@ def _policy_and_collector(kwargs: dict):
             "the collector config must be partial (collector._partial_=true): the trainer "
             "builds the policy and the collector must run that very module"
         )
-    return actor, collector(policy=actor)
+    return actor, collector(policy=actor), obs_dim
 
 
 def _preset_return_transform(make_env) -> str | None:
@@ -212,22 +223,44 @@ def _make_lem_trainer(**kwargs) -> LEMTrainer:
     return_transform = kwargs.pop("return_transform")
     if return_transform == "preset":
         return_transform = _preset_return_transform(kwargs["env"])
-    actor, collector = _policy_and_collector(kwargs)
-    loss = LEMLoss(actor, gamma=kwargs.pop("gamma"), return_transform=return_transform)
+    hidden = tuple(kwargs["hidden"])
+    actor, collector, obs_dim = _policy_and_collector(kwargs)
+    gamma, credit = kwargs.pop("gamma"), kwargs.pop("credit")
+    critic_settings = {
+        k: kwargs.pop(k) for k in ("gae_lambda", "value_lr", "value_epochs", "value_minibatches")
+    }
+    critic = None
+    if credit == "gae":
+        critic = ValueBaseline(
+            make_value_network(obs_dim, hidden),
+            gamma=gamma,
+            gae_lambda=critic_settings["gae_lambda"],
+            lr=critic_settings["value_lr"],
+            epochs=critic_settings["value_epochs"],
+            minibatches=critic_settings["value_minibatches"],
+        )
+    loss = LEMLoss(
+        actor,
+        gamma=gamma,
+        return_transform=return_transform,
+        credit="advantage" if credit == "gae" else credit,
+    )
     optimizer = kwargs.pop("optimizer")
     if optimizer is not None and not isinstance(optimizer, torch.optim.Optimizer):
         optimizer = optimizer(loss.parameters())  # a partial optimizer config
-    return LEMTrainer(collector=collector, loss_module=loss, optimizer=optimizer, **kwargs)
+    return LEMTrainer(
+        collector=collector, loss_module=loss, optimizer=optimizer, critic=critic, **kwargs
+    )
 
 
 def _make_cbem_trainer(**kwargs) -> CBEMTrainer:
-    actor, collector = _policy_and_collector(kwargs)
+    actor, collector, _ = _policy_and_collector(kwargs)
     return CBEMTrainer(collector=collector, actor_network=actor, **kwargs)
 
 
 def _make_trpo_trainer(**kwargs) -> TRPOTrainer:
     value_hidden = kwargs["value_hidden"] or kwargs["hidden"]  # None: the policy's widths
-    actor, collector = _policy_and_collector(kwargs)
+    actor, collector, _ = _policy_and_collector(kwargs)
     kwargs["value_hidden"] = tuple(value_hidden)
     return TRPOTrainer(collector=collector, actor_network=actor, **kwargs)
 
