@@ -5,6 +5,10 @@ with 1 vs 2 worker processes.
 
     python benchmarks/bench_throughput.py                      # every preset below
     python benchmarks/bench_throughput.py --runs lem:lunarlander:paper,cbem:lunarlander:paper
+    # collection overlapping the update (train(async_collection=True)): wall clock only,
+    # since the collection then runs in another process
+    python benchmarks/bench_throughput.py --clock wall \
+        --runs lem:lunarlander:paper,lem:lunarlander:paper:async
 """
 
 from __future__ import annotations
@@ -35,11 +39,14 @@ DEFAULT_RUNS = (
 MEASURED_STEPS = {"cartpole": 16_000, "lunarlander": 24_000, "bipedalwalker": 24_000}
 
 
-def loop_fps(config, skip: int, workers: int = 1) -> tuple[float, float, float]:
+def loop_fps(
+    config, skip: int, workers: int = 1, async_collection: bool = False
+) -> tuple[float, float, float]:
     """Env steps per second of the loop, of its collection alone, and the update's seconds
     per iteration, over the iterations after the first ``skip`` (warm-up, worker start,
-    repository filling)."""
-    result = train(config, progress=False, workers=workers)
+    repository filling). With ``async_collection`` "collection" is the wait for the next
+    batch (the part of collection the update did not hide)."""
+    result = train(config, progress=False, workers=workers, async_collection=async_collection)
     rows = result.rows[skip:]
     steps = rows[-1]["env_steps"] - result.rows[skip - 1]["env_steps"]
     seconds = rows[-1]["seconds"] - result.rows[skip - 1]["seconds"]
@@ -111,14 +118,17 @@ def main() -> None:
     print("|---|---|---|---|---|---|---|---|---|---|---|")
     for run in args.runs.split(","):
         algo, env, name, *extra = run.split(":")  # e.g. lem:cartpole:paper:num_envs=100
-        overrides = {k: int(v) for k, v in (item.split("=") for item in extra)}
+        async_collection = "async" in extra
+        if async_collection and args.clock != "wall":
+            parser.error("an :async run collects in another process: measure it with --clock wall")
+        overrides = {k: int(v) for k, v in (e.split("=") for e in extra if e != "async")}
         base = preset(algo, env, name, **overrides)
         iterations = max(3, math.ceil(MEASURED_STEPS[env] / base.batch_steps))
         config = preset(algo, env, name, iterations=iterations + args.skip, **overrides)
         key = (env, config.num_envs)
         if key not in raw:
             raw[key] = raw_vector_env_fps(env, config.num_envs, config.max_steps, steps=64_000)
-        fps, collect_fps, update = loop_fps(config, args.skip)
+        fps, collect_fps, update = loop_fps(config, args.skip, async_collection=async_collection)
         print(
             f"| {algo} | {env} | {name}{''.join(' ' + e for e in extra)} | {config.num_envs} | {config.batch_steps} | {fps:,.0f} "
             f"| {collect_fps:,.0f} | {update:.3f} | {raw[key]:,.0f} | {fps / raw[key]:.2f} "
