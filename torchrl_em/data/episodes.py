@@ -95,7 +95,9 @@ class EpisodeAssembler:
         is_start = starts_row.clone()
         is_start[1:] |= done[:-1]
         start_idx = is_start.nonzero().squeeze(-1)  # [n_segments]
-        end_idx = torch.cat([start_idx[1:], torch.tensor([flat.shape[0]], device=device)])  # exclusive
+        end_idx = torch.cat(
+            [start_idx[1:], torch.tensor([flat.shape[0]], device=device)]
+        )  # exclusive
         complete = done[end_idx - 1]
         lengths = end_idx - start_idx
         too_long = lengths > self.max_steps
@@ -157,7 +159,9 @@ class EpisodeRepository:
         self.capacity = capacity
         self.assembler = EpisodeAssembler(max_steps)
         self._sampler = SamplerWithoutReplacement()
-        self.buffer = ReplayBuffer(storage=LazyTensorStorage(capacity, device=device), sampler=self._sampler)
+        self.buffer = ReplayBuffer(
+            storage=LazyTensorStorage(capacity, device=device), sampler=self._sampler
+        )
 
     def __len__(self) -> int:
         return len(self.buffer)

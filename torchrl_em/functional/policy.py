@@ -107,6 +107,7 @@ def _same_squash(reference: D.Distribution, new: D.Distribution) -> bool:
         return False
     if not ref_tanh:
         return True
+
     def same(a, b) -> bool:
         a, b = torch.as_tensor(a), torch.as_tensor(b)
         return bool((a.to(b.dtype) == b).all())  # broadcast: a scalar bound or one per dim

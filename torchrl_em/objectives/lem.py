@@ -300,8 +300,16 @@ class LEMLoss(LossModule):
         target = lem_target(returns, lmbda)
         return target - target.mean()
 
-    def forward(self, tensordict: TensorDictBase, *, lmbda: float | None = None) -> TensorDict:
-        """Eq. 24-25 on a ``[mu, T]`` batch; ``lmbda`` overrides :attr:`lmbda` for this call."""
+    def forward(
+        self,
+        tensordict: TensorDictBase,
+        *,
+        lmbda: float | None = None,
+        returns: torch.Tensor | None = None,
+    ) -> TensorDict:
+        """Eq. 24-25 on a ``[mu, T]`` batch; ``lmbda`` overrides :attr:`lmbda` for this call,
+        and ``returns`` (:meth:`transformed_returns` of this batch) saves recomputing them
+        (the update's epochs and lambda tries reuse one)."""
         keys = self.tensor_keys
         lmbda = self.lmbda if lmbda is None else lmbda
         mask = validate_trajectories(
@@ -321,7 +329,8 @@ class LEMLoss(LossModule):
             reference = torch.where(mask, reference, torch.zeros_like(reference))
             log_prob_ref = reference.sum(-1) if self.credit == "trajectory" else reference[mask]
 
-        returns = self.transformed_returns(tensordict)
+        if returns is None:
+            returns = self.transformed_returns(tensordict)
         target = lem_target(returns, lmbda).to(log_prob_new.dtype)  # [mu] or [N]
 
         residual = log_prob_new - log_prob_ref.detach() - target  # d_i - c_i

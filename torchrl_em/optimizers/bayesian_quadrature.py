@@ -456,6 +456,7 @@ def bayesian_quadrature(
             raise ValueError(
                 "kernel='fisher+initial_state' needs initial_observation of shape [mu, obs]"
             )
+
     def scalar(x) -> torch.Tensor:
         return torch.as_tensor(x, dtype=torch.float64, device=U.device)
 

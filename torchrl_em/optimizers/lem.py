@@ -358,7 +358,7 @@ class LEM:
                     p.grad = g
                 loss = 0.5 * weights.pow(2).sum()  # eq. 24 halved, at theta' = theta
             else:
-                loss = self.loss_module(trajectories, lmbda=lmbda)["loss_lem"]
+                loss = self.loss_module(trajectories, lmbda=lmbda, returns=returns)["loss_lem"]
                 loss.backward()
             self.optimizer.step()
             if epoch == 0:
