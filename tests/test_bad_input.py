@@ -314,8 +314,18 @@ CLI_CASES = {
     "--lambda-scale foo": ([*TRAIN, "--lambda-scale", "foo"], "lambda_scale must be one of", None),
     "--on-failure foo": ([*TRAIN, "--on-failure", "foo"], "on_failure must be one of", None),
     "--credit foo": ([*TRAIN, "--credit", "foo"], "credit must be one of", None),
+    "--credit gae without a transform": (
+        [*TRAIN, "--credit", "gae"],
+        "set return_transform to 'shift' or 'minmax'",
+        None,
+    ),
+    "--async-collection with trpo": (
+        [*TRAIN, "--algo", "trpo", "--async-collection"],
+        "async_collection would feed trpo",
+        None,
+    ),
     "--credit gae --gae-lambda 2": (
-        [*TRAIN, "--credit", "gae", "--gae-lambda", "2"],
+        [*TRAIN, "--credit", "gae", "--return-transform", "shift", "--gae-lambda", "2"],
         "gae_lambda must lie in [0, 1]",
         None,
     ),

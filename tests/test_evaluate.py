@@ -28,7 +28,9 @@ def run_dir(tmp_path_factory):
 
 def test_config_json_round_trips(run_dir):
     config, policy = load_run(run_dir)
-    assert json.loads(json.dumps(config.to_dict())) == json.loads((run_dir / "config.json").read_text())
+    assert json.loads(json.dumps(config.to_dict())) == json.loads(
+        (run_dir / "config.json").read_text()
+    )
     saved = torch.load(run_dir / "policy.pt", weights_only=True)
     for name, value in policy.state_dict().items():
         torch.testing.assert_close(value, saved[name])
@@ -38,7 +40,16 @@ def test_evaluate_prints_statistics_and_writes_a_gif(run_dir, tmp_path, capsys):
     pytest.importorskip("imageio", reason='video needs the extra: pip install "torchrl-em[video]"')
     video = tmp_path / "episode.gif"
     code = main(
-        ["evaluate", "--run", str(run_dir), "--episodes", "12", "--video", str(video), "--no-progress"]
+        [
+            "evaluate",
+            "--run",
+            str(run_dir),
+            "--episodes",
+            "12",
+            "--video",
+            str(video),
+            "--no-progress",
+        ]
     )
     assert code == 0
     out = capsys.readouterr().out

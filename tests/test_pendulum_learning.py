@@ -30,9 +30,7 @@ EXAMPLES = Path(__file__).resolve().parents[1] / "examples"
 
 @pytest.mark.learning
 def test_lem_improves_pendulum_clearly_within_a_ci_budget():
-    config = preset(
-        "lem", "pendulum", seed=0, iterations=25, batch_steps=2000, num_envs=10, mu=10
-    )
+    config = preset("lem", "pendulum", seed=0, iterations=25, batch_steps=2000, num_envs=10, mu=10)
     result = train(config, progress=False)
     returns = [r["mean_return"] for r in result.rows]
     assert len(returns) == 25

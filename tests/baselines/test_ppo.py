@@ -1,6 +1,5 @@
 """PPO baseline: deliberate ClipPPOLoss settings, zoo presets, learning, resume."""
 
-
 import pytest
 
 from torchrl_em.envs.make import make_env

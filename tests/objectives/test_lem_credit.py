@@ -80,3 +80,13 @@ def test_trajectory_credit_is_unchanged_and_first_reward_to_go_is_the_return():
 def test_unknown_credit_raises():
     with pytest.raises(ValueError, match="credit must be one of"):
         LEMLoss(make_actor(), credit="per_step")
+
+
+def test_per_step_credit_refuses_a_trajectory_return_fn_and_misshapen_advantages():
+    with pytest.raises(ValueError, match="only with credit='trajectory'"):
+        LEMLoss(make_actor(), credit="reward_to_go", return_fn=lambda r, m: r.sum(-1))
+    td = make_trajectories(mu=4, T=5, seed=1)
+    td["advantage"] = torch.zeros(4, 5, 2)  # two values per step
+    with pytest.raises(ValueError, match="one value per step"):
+        LEMLoss(make_actor(), credit="advantage").transformed_returns(td)
+    assert "advantage" in LEMLoss(make_actor(), credit="advantage").in_keys

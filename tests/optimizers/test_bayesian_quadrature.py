@@ -181,7 +181,12 @@ def _spread_scores(mu=200, P=400, seed=0):
 
 @pytest.mark.parametrize(
     ("scale", "relative_noise", "damping", "fit_damping"),
-    [(3.0, 0.2, 1.0, True), (0.5, 0.02, 10.0, True), (10.0, 0.5, 0.3, True), (3.0, 0.2, 1.0, False)],
+    [
+        (3.0, 0.2, 1.0, True),
+        (0.5, 0.02, 10.0, True),
+        (10.0, 0.5, 0.3, True),
+        (3.0, 0.2, 1.0, False),
+    ],
 )
 def test_fit_recovers_known_hyperparameters(scale, relative_noise, damping, fit_damping):
     """Y ~ N(b, c K_eps + sigma I) with known (c, sigma, eps): the fit finds them."""
@@ -286,7 +291,9 @@ def test_fitted_gradient_is_scale_free_float32_and_finite_on_degenerate_returns(
         cos = torch.nn.functional.cosine_similarity(other.double(), est.gradient.double(), dim=0)
         assert cos > 1 - 1e-4, (factor, offset, cos)
     # Nearly equal returns (spread 1e-7 of their size): finite; exactly equal: zero.
-    near = torch.full((16,), 200.0, dtype=torch.float64) + 1e-5 * torch.randn(16, generator=g).double()
+    near = (
+        torch.full((16,), 200.0, dtype=torch.float64) + 1e-5 * torch.randn(16, generator=g).double()
+    )
     out = bayesian_quadrature(U.double(), near, **kw)
     assert all(torch.isfinite(v).all() for v in (out.gradient, *out.diagnostics().values()))
     flat = bayesian_quadrature(U, torch.full((16,), 3.0), **kw)
@@ -299,7 +306,10 @@ def test_fitted_gradient_is_scale_free_float32_and_finite_on_degenerate_returns(
 def test_fixed_defaults_make_c_nearly_a_multiple_of_the_identity():
     """The structural reason of ALGORITHMS.md: mu < P, (1, 1) -> C's spread <= 2."""
     g = torch.Generator().manual_seed(2)
-    U = torch.randn(20, 1282, generator=g, dtype=torch.float64) * torch.rand(1282, generator=g).double()
+    U = (
+        torch.randn(20, 1282, generator=g, dtype=torch.float64)
+        * torch.rand(1282, generator=g).double()
+    )
     est = bayesian_quadrature(U, torch.randn(20, generator=g))
     assert 1 < est.weight_spread.item() <= 2
 
@@ -314,7 +324,9 @@ def test_initial_state_kernel_explains_returns_that_depend_on_the_start_state():
     R = 20 * torch.sin(s0[:, 0]) + 0.1 * torch.randn(mu, generator=g, dtype=torch.float64)
     kw = dict(hyperparameters="fitted", kernel="fisher+initial_state")
     driven = bayesian_quadrature(U, R, initial_observation=s0, **kw)
-    shuffled = bayesian_quadrature(U, R, initial_observation=s0[torch.randperm(mu, generator=g)], **kw)
+    shuffled = bayesian_quadrature(
+        U, R, initial_observation=s0[torch.randperm(mu, generator=g)], **kw
+    )
     assert driven.state_scale > 10 * shuffled.state_scale
     assert driven.log_evidence > shuffled.log_evidence + 0.5
 
@@ -324,10 +336,15 @@ def test_fitted_and_extension_argument_errors():
     with pytest.raises(ValueError, match="hyperparameters"):
         bayesian_quadrature(U, torch.arange(5.0), hyperparameters="learned")
     with pytest.raises(ValueError, match="initial_observation"):
-        bayesian_quadrature(U, torch.arange(5.0), hyperparameters="fitted", kernel="fisher+initial_state")
+        bayesian_quadrature(
+            U, torch.arange(5.0), hyperparameters="fitted", kernel="fisher+initial_state"
+        )
     with pytest.raises(ValueError, match="fitted"):
         bayesian_quadrature(
-            U, torch.arange(5.0), kernel="fisher+initial_state", initial_observation=torch.zeros(5, 2)
+            U,
+            torch.arange(5.0),
+            kernel="fisher+initial_state",
+            initial_observation=torch.zeros(5, 2),
         )
 
 

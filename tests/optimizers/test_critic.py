@@ -111,3 +111,32 @@ def test_critic_and_credit_must_match():
 def test_bad_critic_settings_raise(kwargs, message):
     with pytest.raises(ValueError, match=message):
         ValueBaseline(**kwargs)
+
+
+def test_lem_state_round_trips_with_its_critic_and_refuses_a_missing_one():
+    torch.manual_seed(0)
+    td = _td()
+
+    def build(seed):
+        torch.manual_seed(seed)
+        actor = make_actor(hidden=16)
+        loss = LEMLoss(actor, credit="advantage", return_transform="shift")
+        critic = ValueBaseline(make_value_network(4, (16,)), lr=1e-2)
+        return LEM(loss, torch.optim.Adam(loss.parameters(), lr=0.05), critic=critic)
+
+    trained = build(0)
+    for _ in range(2):
+        trained.step(td)
+    fresh = build(1)
+    fresh.load_state_dict(trained.state_dict())
+    for p, q in zip(
+        fresh.critic.value_network.parameters(),
+        trained.critic.value_network.parameters(),
+        strict=True,
+    ):
+        torch.testing.assert_close(p, q)
+    assert fresh.critic.optimizer.state_dict()["state"]  # Adam moments came along
+    plain_loss = LEMLoss(make_actor(hidden=16))
+    plain = LEM(plain_loss, torch.optim.Adam(plain_loss.parameters()))
+    with pytest.raises(RuntimeError, match="holds a critic"):
+        plain.load_state_dict(trained.state_dict())

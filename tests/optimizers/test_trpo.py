@@ -82,9 +82,7 @@ def test_accepted_step_satisfies_kl_and_improves_the_surrogate():
                 out["surrogate_improvement"].item(), rel=1e-3, abs=1e-6
             )
         else:
-            assert all(
-                torch.equal(p, s) for p, s in zip(actor.parameters(), before, strict=True)
-            )
+            assert all(torch.equal(p, s) for p, s in zip(actor.parameters(), before, strict=True))
     assert accepted >= 8, accepted  # measured: 10 of 10
 
 

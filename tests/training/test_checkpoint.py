@@ -131,6 +131,18 @@ class _Interrupt(Exception):
         ("trpo", "cartpole", dict(batch_steps=400)),
         ("cbem", "lunarlander", dict(batch_steps=400, num_envs=8, mu=8, hidden=(16, 16))),
         ("lem", "lunarlander", dict(batch_steps=400, num_envs=8, mu=8, hidden=(16, 16))),
+        # beyond the paper: the critic of LEM's per-step GAE credit is restored too
+        (
+            "lem",
+            "lunarlander",
+            dict(
+                batch_steps=400,
+                num_envs=8,
+                mu=8,
+                hidden=(16, 16),
+                lem=dict(credit="gae", return_transform="shift", epochs=3),
+            ),
+        ),
     ],
 )
 def test_interrupted_run_resumes_identically(tmp_path, monkeypatch, algo, env, overrides):
@@ -202,6 +214,19 @@ def test_checkpoint_from_other_settings_is_refused(tmp_path):
         train(
             preset("lem", "cartpole", iterations=3), out_dir=tmp_path, progress=False, resume=True
         )
+
+
+def test_checkpoint_written_before_a_new_setting_existed_still_resumes(tmp_path):
+    """A checkpoint whose config lacks a field added later (``lem.credit``, ...) means that
+    field's default: it resumes, and a finished run stays finished."""
+    config = preset("lem", "cartpole", iterations=2)
+    train(config, out_dir=tmp_path, progress=False, checkpoint_every=1)
+    state = load_checkpoint(tmp_path / "checkpoint.pt")
+    for key in ("credit", "gae_lambda", "value_lr", "value_epochs", "value_minibatches"):
+        del state["config"]["lem"][key]
+    torch.save(state, tmp_path / "checkpoint.pt")
+    resumed = train(config, out_dir=tmp_path, progress=False, checkpoint_every=1, resume=True)
+    assert resumed.resumed_from == 2 and len(resumed.rows) == 2
 
 
 def test_checkpoints_need_an_output_directory():

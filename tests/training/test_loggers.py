@@ -36,9 +36,7 @@ def test_tensorboard_logger_writes_events_that_read_back(tmp_path):
     assert len(rows) == 4
     logged = accumulator.Scalars("mean_return")
     expected = [(int(r["env_steps"]), float(r["mean_return"])) for r in rows if r["mean_return"]]
-    assert [(e.step, round(e.value, 3)) for e in logged] == [
-        (s, round(v, 3)) for s, v in expected
-    ]
+    assert [(e.step, round(e.value, 3)) for e in logged] == [(s, round(v, 3)) for s, v in expected]
 
 
 def test_csv_logger_writes_one_file_per_metric(tmp_path):

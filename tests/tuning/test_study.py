@@ -3,6 +3,7 @@
 import csv
 import json
 import math
+import sqlite3
 
 import optuna
 import pytest
@@ -216,8 +217,11 @@ def test_trials_csv_is_written_after_every_trial(tmp_path, monkeypatch):
 
 def test_a_study_from_before_beyond_paper_resumes_and_a_mismatch_is_refused(tmp_path, monkeypatch):
     monkeypatch.setattr(study_module, "train", fake_train(lambda c: [10.0, 20.0]))
-    study = tune(settings(tmp_path, trials=1))
-    del study._storage.get_study_user_attrs(study._study_id)["beyond_paper"]  # an old study
+    tune(settings(tmp_path, trials=1))
+    with sqlite3.connect(tmp_path / "study.db") as db:  # as a study from before the key
+        db.execute("DELETE FROM study_user_attributes WHERE key = 'beyond_paper'")
+    probe = optuna.load_study(study_name="lem-cartpole", storage=f"sqlite:///{tmp_path}/study.db")
+    assert "beyond_paper" not in probe.user_attrs
     tune(settings(tmp_path, trials=2))  # resumes: a missing key means False
     assert len(read_trials(tmp_path)) == 2
     with pytest.raises(ValueError, match="was started with"):

@@ -6,7 +6,7 @@ import json
 import math
 from pathlib import Path
 
-from torchrl_em.training.config import PRESETS, TrainConfig, preset
+from torchrl_em.training.config import PRESETS, TrainConfig, preset, with_section_defaults
 from torchrl_em.training.loop import train
 from torchrl_em.training.metrics import read_metrics
 from torchrl_em.training.run_dir import CHECKPOINT_FILE, check_writable_directory
@@ -88,7 +88,7 @@ def reproduce(
         if (
             result_path.exists()
             # compared as stored: JSON turns tuples into lists
-            and json.loads(result_path.read_text())["config"]
+            and with_section_defaults(json.loads(result_path.read_text())["config"])
             == json.loads(json.dumps(config.to_dict()))
         ):
             result = json.loads(result_path.read_text())

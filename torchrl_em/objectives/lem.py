@@ -187,6 +187,11 @@ class LEMLoss(LossModule):
         super().__init__()
         if credit not in CREDITS:
             raise ValueError(f"credit must be one of {CREDITS}, got {credit!r}")
+        if return_fn is not None and credit != "trajectory":
+            raise ValueError(
+                f"return_fn maps a trajectory to one return; credit={credit!r} weights each "
+                "step by its own value instead (pass return_fn only with credit='trajectory')"
+            )
         self.credit = credit
         if isinstance(return_transform, str):
             if return_transform not in RETURN_TRANSFORMS:
@@ -222,7 +227,8 @@ class LEMLoss(LossModule):
     @property
     def in_keys(self) -> list[NestedKey]:
         keys = self.tensor_keys
-        return [keys.action, keys.mask, keys.reward, *self.actor_network.in_keys]
+        extra = [keys.advantage] if self.credit == "advantage" else []
+        return [keys.action, keys.mask, keys.reward, *extra, *self.actor_network.in_keys]
 
     @property
     def out_keys(self) -> list[str]:
@@ -260,7 +266,13 @@ class LEMLoss(LossModule):
             mask = mask.squeeze(-1)
         mask = mask.bool()
         if self.credit == "advantage":
-            values = _require(tensordict, keys.advantage, "advantage").reshape(mask.shape)
+            values = _require(tensordict, keys.advantage, "advantage")
+            if values.shape not in (mask.shape, (*mask.shape, 1)):
+                raise ValueError(
+                    f"LEMLoss: the advantage entry has shape {tuple(values.shape)}; expected "
+                    f"{tuple(mask.shape)} or {(*mask.shape, 1)} (one value per step)"
+                )
+            values = values.reshape(mask.shape)
         else:
             reward = _require(tensordict, keys.reward, "reward")
             if not reward.is_floating_point():

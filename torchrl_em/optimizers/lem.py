@@ -15,6 +15,7 @@ from torchrl_em.functional.policy import (
     detached_distribution,
     mean_state_kl,
     policy_distribution,
+    step_log_prob,
 )
 from torchrl_em.objectives.lem import LEMLoss
 from torchrl_em.optimizers.critic import ValueBaseline
@@ -182,9 +183,11 @@ class LEM:
         return state
 
     def load_state_dict(self, state: dict) -> None:
-        self.optimizer.load_state_dict(state["optimizer"])
+        if state.get("critic") and self.critic is None:
+            raise RuntimeError("this LEM state holds a critic: build LEM with critic=")
         if self.critic is not None and state.get("critic"):
-            self.critic.load_state_dict(state["critic"])
+            self.critic.load_state_dict(state["critic"])  # first: it may refuse
+        self.optimizer.load_state_dict(state["optimizer"])
 
     def _policy(self, trajectories: TensorDictBase):
         loss = self.loss_module
@@ -261,7 +264,8 @@ class LEM:
             reference = detached_distribution(dist)  # pi_theta, detached
             trajectories = trajectories.copy()
             trajectories.set(
-                keys.reference_log_prob, reference.log_prob(trajectories.get(keys.action))
+                keys.reference_log_prob,
+                step_log_prob(reference, trajectories.get(keys.action), mask),  # [mu, T]
             )
 
         saved_params = [p.detach().clone() for p in self._params]

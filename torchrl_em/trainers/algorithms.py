@@ -11,8 +11,9 @@ update) into it.
 Why not ``torchrl.trainers.algorithms.OnPolicyTrainer`` (PPO's base): it does not forward
 an ``optimization_stepper`` (our updates own their optimizer and line search); it wires a
 ``GAE`` value-estimator hook on ``loss_module.critic_network`` (LEM and CBEM weight whole
-trajectories by their return, eq. 1 and 24, and have no critic; TRPO computes GAE itself,
-per padded episode); and its replay buffer flattens the batch into transitions, while our
+trajectories by their return, eq. 1 and 24, and have no critic; TRPO, and LEM with the
+beyond-the-paper ``credit="gae"``, compute GAE themselves per padded episode, with
+:class:`~torchrl_em.optimizers.ValueBaseline`); and its replay buffer flattens the batch into transitions, while our
 updates need ``mu`` whole episodes ``[mu, T]``. What it does that fits is kept here too:
 the collector receives the new weights after every batch (``UpdateWeights``), and a
 ``checkpoint=`` (``torchrl.checkpoint.Checkpoint``) saves the policy, the update's state

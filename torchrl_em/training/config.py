@@ -57,6 +57,12 @@ class LEMConfig:
             raise ValueError(f"credit must be one of {LEM_CREDITS}, got {self.credit!r}")
         if self.credit == "gae":
             _check_critic(self)
+            if self.return_transform is None:
+                raise ValueError(
+                    "credit='gae' weights steps by standardised advantages, which are negative "
+                    "below the mean: set return_transform to 'shift' or 'minmax' "
+                    "(--return-transform shift)"
+                )
 
 
 @dataclass
@@ -541,6 +547,18 @@ PRESETS.update(
 PRESETS[("trpo", "pendulum", "paper")] = dict(mu=20, capacity=20, trpo=dict(delta=1e-3))
 for _mujoco in ("hopper", "halfcheetah"):  # b = 8000 holds 8 whole 1000-step episodes
     PRESETS[("trpo", _mujoco, "paper")] = dict(mu=8, capacity=8, trpo=dict(delta=1e-3))
+
+
+def with_section_defaults(stored: dict) -> dict:
+    """A stored :meth:`TrainConfig.to_dict` with the algorithm-section fields added since it
+    was written filled with their defaults (e.g. ``lem.credit``), so that checkpoints and
+    finished runs of earlier versions still compare equal to the same settings today."""
+    stored = dict(stored)
+    for section, cls in ALGO_CONFIGS.items():
+        if isinstance(stored.get(section), dict):
+            defaults = dataclasses.asdict(cls())
+            stored[section] = {**defaults, **stored[section]}
+    return stored
 
 
 def preset(algo: str, env: str, name: str = "paper", **overrides) -> TrainConfig:

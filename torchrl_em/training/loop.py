@@ -8,6 +8,7 @@ episodes drawn from ``D`` or on the raw batch (PPO, DQN).
 
 from __future__ import annotations
 
+import copy
 import json
 import math
 import time
@@ -27,7 +28,7 @@ from torchrl_em.envs.make import env_factory, env_spec, make_env, restore_env, s
 from torchrl_em.functional.returns import undiscounted_returns
 from torchrl_em.training.algorithms import Algorithm, build_algorithm
 from torchrl_em.training.checkpoint import CheckpointError, load_checkpoint, save_checkpoint
-from torchrl_em.training.config import TrainConfig
+from torchrl_em.training.config import TrainConfig, with_section_defaults
 from torchrl_em.training.health import UpdateMonitor
 from torchrl_em.training.interrupts import (
     TrainingInterrupted,
@@ -62,14 +63,22 @@ def _make_collector(config: TrainConfig, policy, workers: int, async_collection:
     common = dict(
         frames_per_batch=config.batch_steps, total_frames=-1, auto_register_policy_transforms=False
     )
+    actor = policy
     # Same actions and batches, less per-step overhead (torchrl_em/envs/collection.py).
     policy = collection_policy(policy)
     if async_collection:
         # One collector process that runs ahead: it steps the envs for the next batch
-        # while this process updates on the last one (TorchRL's MultiAsyncCollector).
+        # while this process updates on the last one (TorchRL's MultiAsyncCollector). It
+        # runs a copy of the policy: TorchRL maps the worker's parameters onto the
+        # collector policy's (shared) memory, and the worker keeps acting during the
+        # update, which must not expose its trial steps (rejected lambda tries, line-search
+        # points). :func:`_publish_weights` copies the accepted parameters after each update.
         factory = env_factory(config.env, num_envs=config.num_envs, max_steps=config.max_steps)
+        actor_copy = copy.deepcopy(actor)
+        policy = collection_policy(actor_copy)
         collector = Collector([factory], policy, num_collectors=1, sync=False, **common)
         collector.set_seed(config.seed)
+        collector._torchrl_em_actor_copy = actor_copy
         return None, collector
     if workers == 1:
         env = make_env(
@@ -82,6 +91,17 @@ def _make_collector(config: TrainConfig, policy, workers: int, async_collection:
     collector = Collector([factory] * workers, policy, num_collectors=workers, sync=True, **common)
     collector.set_seed(config.seed)
     return None, collector
+
+
+def _publish_weights(collector, actor) -> None:
+    """Send the actor's current parameters to the collector's workers: copied into the
+    async collector's own actor (shared with its worker), then TorchRL's weight sync."""
+    actor_copy = getattr(collector, "_torchrl_em_actor_copy", None)
+    if actor_copy is not None:
+        with torch.no_grad():
+            for target, source in zip(actor_copy.parameters(), actor.parameters(), strict=True):
+                target.copy_(source)
+    collector.update_policy_weights_()
 
 
 def shutdown_collector(collector) -> None:
@@ -121,10 +141,13 @@ def train(
         workers: collector processes (each with ``config.num_envs`` env copies); policy
             weights are pushed to them after every update.
         async_collection: collect in one background process that overlaps the update
-            (TorchRL's ``MultiAsyncCollector``): each batch is collected while the
-            previous one is learned from, so it comes from the policy of one update
-            earlier (the episode repository already mixes older policies' episodes).
+            (TorchRL's ``MultiAsyncCollector``, on its own copy of the policy): each batch
+            is collected while the previous one is learned from, so it comes from the
+            policy of (about) one update earlier (the episode repository already mixes
+            older policies' episodes).
             Needs ``workers == 1``; resume is then not exact (as with several workers).
+            Refused for TRPO and REINFORCE (on-policy updates that take the current policy
+            as the behaviour policy); PPO's ratio uses the log-probs recorded at collection.
         checkpoint_every: iterations between checkpoints, plus one at the last iteration
             (0: none). Needs ``out_dir``.
         resume: continue from ``out_dir/checkpoint.pt`` (``ValueError`` if there is
@@ -150,6 +173,12 @@ def train(
         raise ValueError(f"workers must be >= 1, got {workers}")
     if checkpoint_every < 0:
         raise ValueError(f"checkpoint_every must be >= 0, got {checkpoint_every}")
+    if async_collection and config.algo in ("trpo", "reinforce"):
+        raise ValueError(
+            f"async_collection would feed {config.algo} batches of the previous policy while "
+            "its update takes the current one as the behaviour policy (on-policy): use it "
+            "with lem, cbem, ppo or dqn"
+        )
     if async_collection and workers != 1:
         raise ValueError(
             "async_collection runs one background collector: use it with workers=1 "
@@ -170,7 +199,7 @@ def train(
         checkpoint_path = prepare_run_directory(out, resume=resume, overwrite=overwrite)
         if checkpoint_path is not None:
             checkpoint = load_checkpoint(checkpoint_path)
-            if checkpoint["config"] != config.to_dict():
+            if with_section_defaults(checkpoint["config"]) != config.to_dict():
                 raise CheckpointError(
                     f"{checkpoint_path} was written by a different configuration; "
                     "use another --out, the same settings, or --overwrite"
@@ -233,6 +262,8 @@ def train(
                 initial=first - 1,
                 total=config.iterations,
             )
+            if collector is not None and async_collection:
+                _publish_weights(collector, actor)  # the restored parameters, if resumed
             batches = iter(collector) if collector is not None else None
             for iteration in bar:
                 if tracker.solved_at is not None and stop_when_solved:
@@ -254,7 +285,7 @@ def train(
                 elif len(repository) >= 2:
                     diagnostics = algorithm.update.step(repository.sample(config.mu)).to_dict()
                 if workers > 1 or async_collection:
-                    collector.update_policy_weights_()
+                    _publish_weights(collector, actor)
                 t2 = time.perf_counter()
                 diagnostics = {k: _scalar(v) for k, v in diagnostics.items()}
                 solved = tracker.check(iteration, env_steps)

@@ -25,6 +25,7 @@ COLUMNS = [
     "backtracks",
     "step_fraction",
     "loss",
+    "value_loss",
     "seconds",
     "collect_seconds",
     "update_seconds",
