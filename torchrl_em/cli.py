@@ -142,8 +142,9 @@ def build_parser() -> argparse.ArgumentParser:
     )
     reproduce.add_argument(
         "--algos",
-        default="cbem,lem,trpo,dqn,reinforce,ppo",
-        help="comma-separated algorithms (default all six)",
+        default=None,
+        help="comma-separated algorithms (default: all six that have the --preset for "
+        "--env: on continuous-action envs every one but DQN)",
     )
     reproduce.add_argument("--seeds", default="0,1,2", help="comma-separated seeds (default 0,1,2)")
     reproduce.add_argument(
@@ -220,6 +221,15 @@ def config_from_args(args: argparse.Namespace):
     return preset(
         args.algo, args.env, args.preset, seed=args.seed, **common, **{args.algo: section}
     )
+
+
+def _reproduce_algos(args) -> list[str]:
+    """``--algos``, or every algorithm with a ``--preset`` for ``--env`` (in Table I's order)."""
+    from torchrl_em.experiments.reproduce import ALL_ALGOS
+
+    if args.algos is not None:
+        return [a.strip() for a in args.algos.split(",") if a.strip()]
+    return [a for a in ALL_ALGOS if (a, args.env, args.preset) in PRESETS]
 
 
 def settings_warnings(config) -> list[str]:
@@ -337,7 +347,7 @@ def main(argv: list[str] | None = None) -> int:
         try:
             table = reproduce(
                 args.env,
-                [a.strip() for a in args.algos.split(",") if a.strip()],
+                _reproduce_algos(args),
                 seeds,
                 args.out,
                 preset_name=args.preset,

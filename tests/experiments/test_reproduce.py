@@ -60,3 +60,20 @@ def test_reproduce_rejects_bad_input_before_running(tmp_path, args, message):
     proc = subprocess.run(cmd, capture_output=True, text=True, timeout=60)
     assert proc.returncode == 2 and message in proc.stderr
     assert not (tmp_path / "r").exists()
+
+
+def test_default_algos_are_those_with_a_preset_for_the_env():
+    from torchrl_em.cli import _reproduce_algos, build_parser
+
+    parse = build_parser().parse_args
+    assert _reproduce_algos(parse(["reproduce", "--env", "cartpole"])) == [
+        "cbem", "lem", "trpo", "dqn", "reinforce", "ppo"
+    ]  # fmt: skip
+    assert _reproduce_algos(parse(["reproduce", "--env", "pendulum"])) == [
+        "cbem",
+        "lem",
+        "trpo",
+        "reinforce",
+        "ppo",
+    ]  # fmt: skip  (no DQN for torques)
+    assert _reproduce_algos(parse(["reproduce", "--algos", "lem, ppo"])) == ["lem", "ppo"]
