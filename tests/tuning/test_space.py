@@ -63,3 +63,16 @@ def test_optuna_presets_are_their_studies_best_trials(algo):
     assert best["tuning_seeds"] == [1000, 1001] and best["algo"] == algo
     from_study = preset(algo, "cartpole", "paper", seed=0, **best["preset_overrides"])
     assert preset(algo, "cartpole", "optuna", seed=0) == from_study
+
+
+def test_lunarlander_optuna_gae_preset_is_its_studys_best_trial():
+    """Beyond the paper: LEM's per-step GAE preset is exactly its study's best.json."""
+    import json
+    from pathlib import Path
+
+    folder = Path(__file__).parents[2] / "benchmarks/results/tuning/lunarlander200-lem-beyond"
+    best = json.loads((folder / "best.json").read_text())
+    assert best["tuning_seeds"] == [1000] and best["algo"] == "lem"
+    from_study = preset("lem", "lunarlander", "paper", seed=0, **best["preset_overrides"])
+    assert preset("lem", "lunarlander", "optuna-gae", seed=0) == from_study
+    assert preset("lem", "lunarlander", "paper").lem.credit == "trajectory"  # off in paper

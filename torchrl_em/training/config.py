@@ -478,6 +478,33 @@ PRESETS: dict[tuple[str, str, str], dict] = {
         capacity=20,
         cbem=dict(delta=3e-3, fisher_damping=1.0, noise=1.0, hessian_subsample=1),
     ),
+    # Beyond the paper: LEM with per-step GAE credit (LEMConfig.credit; its critic is
+    # TRPO's ValueBaseline). Best trial (10) of `torchrl-em tune --algo lem --env
+    # lunarlander --beyond-paper --trials 30 --budget 500000 --seeds 1000 --startup-trials 4
+    # --reports-per-seed 8 --out benchmarks/results/tuning/lunarlander200-lem-beyond`
+    # (stopped at 14 trials: 7 complete, 6 pruned, 1 interrupted), T = 200, tuning seed
+    # 1000 only; 245 iterations = 501,760 env steps. Exactly its best.json.
+    ("lem", "lunarlander", "optuna-gae"): dict(
+        iterations=245,
+        batch_steps=2048,
+        num_envs=16,
+        gamma=1.0,
+        hidden=(150, 150),
+        mu=64,
+        capacity=64,
+        lem=dict(
+            delta=0.003415523241485134,
+            lr=0.0008715336856386281,
+            epochs=19,
+            credit="gae",
+            lambda_scale="returns",
+            lambda_init=0.04778381441994374,
+            return_transform="shift",
+            gae_lambda=0.9,
+            value_lr=0.007712360106768204,
+            value_epochs=10,
+        ),
+    ),
     # TRPO is on-policy: capacity = mu, so each update uses the latest mu finished
     # episodes. CartPole (b = 800): 20 episodes is the latest batch while episodes last
     # <= 40 steps, and the last ~5 batches once they last 200. LunarLander (b = 8000,
