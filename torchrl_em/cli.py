@@ -229,7 +229,8 @@ def _reproduce_algos(args) -> list[str]:
 
     if args.algos is not None:
         return [a.strip() for a in args.algos.split(",") if a.strip()]
-    return [a for a in ALL_ALGOS if (a, args.env, args.preset) in PRESETS]
+    found = [a for a in ALL_ALGOS if (a, args.env, args.preset) in PRESETS]
+    return found or list(ALL_ALGOS)  # none: let reproduce name the unknown preset
 
 
 def settings_warnings(config) -> list[str]:
