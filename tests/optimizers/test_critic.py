@@ -67,28 +67,6 @@ def test_lem_with_gae_credit_updates_policy_and_critic_within_delta():
     assert "critic" in state and "value_network" in state["critic"]
 
 
-def test_shared_gradient_equals_per_try_path_with_per_step_credit():
-    results = []
-    for shared in (True, False):
-        torch.manual_seed(0)
-        actor = make_actor(hidden=16).double()
-        td = _td()
-        td["observation"] = td["observation"].double()
-        td["next", "reward"] = td["next", "reward"].double()
-        loss = LEMLoss(actor, credit="reward_to_go")
-        lem = LEM(
-            loss, torch.optim.SGD(loss.parameters(), lr=5.0), delta=1e-3, shared_gradient=shared
-        )
-        outs = [lem.step(td) for _ in range(3)]
-        results.append((outs, [p.detach().clone() for p in actor.parameters()]))
-    (outs_a, params_a), (outs_b, params_b) = results
-    assert sum(o["tries"].item() for o in outs_a) >= 4  # several lambdas were tried
-    for a, b in zip(outs_a, outs_b, strict=True):
-        assert a["tries"].item() == b["tries"].item()
-    for p, q in zip(params_a, params_b, strict=True):
-        torch.testing.assert_close(p, q, rtol=1e-5, atol=1e-6)
-
-
 def test_critic_and_credit_must_match():
     actor = make_actor()
     with pytest.raises(ValueError, match="needs a learned baseline"):

@@ -186,9 +186,11 @@ def test_backtracking_keeps_a_fraction_of_the_last_try_under_adam():
     assert 0 < out["kl"].item() <= 1e-4
 
 
-def test_shared_gradient_equals_one_loss_pass_per_try():
+@pytest.mark.parametrize("credit", ["trajectory", "reward_to_go"])
+def test_shared_gradient_equals_one_loss_pass_per_try(credit):
     """The one-forward path (eq. 26 linear in the modified rewards) gives the same update
-    as running the loss forward/backward for every lambda try."""
+    as running the loss forward/backward for every lambda try, for whole-trajectory and
+    (beyond the paper) per-step samples."""
     for name, lr in (("sgd", 5.0), ("adam", 0.05)):
         results = []
         for shared in (True, False):
@@ -196,7 +198,7 @@ def test_shared_gradient_equals_one_loss_pass_per_try():
             actor.double()  # float64: Adam turns float32 rounding of tiny gradients into steps
             td["observation"] = td["observation"].double()
             td["next", "reward"] = td["next", "reward"].double()
-            loss = LEMLoss(actor)
+            loss = LEMLoss(actor, credit=credit)
             cls = torch.optim.Adam if name == "adam" else torch.optim.SGD
             lem = LEM(loss, cls(loss.parameters(), lr=lr), delta=1e-3, shared_gradient=shared)
             outs = [lem.step(td) for _ in range(3)]

@@ -36,6 +36,15 @@ def discounted_returns(
             f"reward and mask must be tensors, got {type(reward).__name__} and "
             f"{type(mask).__name__}"
         )
+    reward, mask = _checked(reward, mask, gamma, dtype)
+    steps = torch.arange(reward.shape[-1], device=reward.device, dtype=reward.dtype)
+    discounts = torch.pow(torch.as_tensor(gamma, dtype=reward.dtype), steps)  # [T]
+    return torch.where(mask, reward, torch.zeros_like(reward)).mul(discounts).sum(-1)
+
+
+def _checked(reward, mask, gamma: float, dtype):
+    """``(reward, mask)`` as ``[mu, T]`` float and bool tensors, or the error naming what is
+    wrong (shared by :func:`discounted_returns` and :func:`rewards_to_go`)."""
     if reward.is_complex():
         raise TypeError(f"rewards must be real, got {reward.dtype}")
     if not reward.is_floating_point():
@@ -52,9 +61,7 @@ def discounted_returns(
         )
     if not 0.0 < gamma <= 1.0:
         raise ValueError(f"gamma must lie in (0, 1], got {gamma}")
-    steps = torch.arange(reward.shape[-1], device=reward.device, dtype=reward.dtype)
-    discounts = torch.pow(torch.as_tensor(gamma, dtype=reward.dtype), steps)  # [T]
-    return torch.where(mask, reward, torch.zeros_like(reward)).mul(discounts).sum(-1)
+    return reward, mask
 
 
 def undiscounted_returns(
@@ -73,15 +80,8 @@ def rewards_to_go(reward: torch.Tensor, mask: torch.Tensor, gamma: float) -> tor
     >>> rewards_to_go(r, torch.tensor([[True, True, False]]), 0.5)
     tensor([[1.5000, 1.0000, 0.0000]])
     """
-    if reward.dim() == mask.dim() + 1 and reward.shape[-1] == 1:
-        reward = reward.squeeze(-1)
-    if reward.shape != mask.shape:
-        raise ValueError(
-            f"reward shape {tuple(reward.shape)} does not match mask {tuple(mask.shape)}"
-        )
-    if not 0.0 < gamma <= 1.0:
-        raise ValueError(f"gamma must lie in (0, 1], got {gamma}")
-    reward = torch.where(mask.bool(), reward, torch.zeros_like(reward))
+    reward, mask = _checked(reward, mask, gamma, None)
+    reward = torch.where(mask, reward, torch.zeros_like(reward))
     out = torch.empty_like(reward)
     running = torch.zeros_like(reward[..., 0])
     for t in range(reward.shape[-1] - 1, -1, -1):  # T vector ops: no gamma^-t overflow

@@ -94,12 +94,7 @@ class TRPO:
     ) -> None:
         if not (delta > 0 and math.isfinite(delta)):
             raise ValueError(f"delta must be positive and finite, got {delta}")
-        if not 0 < gamma <= 1:
-            raise ValueError(f"gamma must lie in (0, 1], got {gamma}")
-        if not 0 <= gae_lambda <= 1:
-            raise ValueError(f"gae_lambda must lie in [0, 1], got {gae_lambda}")
-        if value_epochs < 0 or value_minibatches < 1:
-            raise ValueError("value_epochs must be >= 0 and value_minibatches >= 1")
+        # gamma, gae_lambda and the value settings are checked by ValueBaseline below
         self.actor = actor
         self.delta = delta
         self.gamma = gamma
