@@ -39,6 +39,7 @@ import torchrl_em.optimizers.trust_region as trust_region
 import torchrl_em.training.loop as loop_module
 from torchrl_em.data.episodes import EpisodeRepository
 from torchrl_em.objectives.lem import LEMLoss
+from torchrl_em.optimizers.critic import ValueBaseline
 from torchrl_em.optimizers.lem import LEM
 from torchrl_em.optimizers.trpo import TRPO
 from torchrl_em.training import preset, train
@@ -117,7 +118,8 @@ def patched(timers: Timers):
         patch(trust_region, attr, "update: CG (incl. its FVPs)")
     patch(trust_region, "backtracking_line_search", "update: line search")
     patch(GAE, "forward", "update: GAE")
-    patch(TRPO, "_fit_value", "update: value fit")
+    patch(TRPO, "_fit_value", "update: value fit")  # older versions
+    patch(ValueBaseline, "fit", "update: value fit")
 
     def update_step(name, step):
         @functools.wraps(step)
@@ -165,9 +167,10 @@ def patched(timers: Timers):
             setattr(owner, attr, original)
 
 
-def profile(algo: str, env: str, name: str, iterations: int, skip: int, engine: dict) -> dict:
+def profile(
+    algo: str, env: str, name: str, iterations: int, skip: int, engine: dict, **overrides
+) -> dict:
     """Mean ms per measured iteration of each part, plus loop totals from the loop's rows."""
-    overrides = {}
     if engine and algo in ("cbem", "trpo"):
         overrides[algo] = engine
     config = preset(algo, env, name, iterations=iterations + skip, **overrides)
@@ -241,6 +244,7 @@ def main() -> None:
         "--fvp", default=None, help="Fisher-vector product of the CBEM/TRPO engine, if supported"
     )
     parser.add_argument("--clock", choices=("cpu", "wall"), default="cpu")
+    parser.add_argument("--max-steps", type=int, default=None, help="T (default the preset's)")
     args = parser.parse_args()
     torch.set_num_threads(1)
     if args.clock == "cpu":
@@ -254,7 +258,8 @@ def main() -> None:
         small = env == "cartpole"
         iterations = args.iterations or (20 if small else 4)
         skip = args.skip or (3 if small else 2)
-        prof = profile(algo, env, name, iterations, skip, engine)
+        extra = {} if args.max_steps is None else {"max_steps": args.max_steps}
+        prof = profile(algo, env, name, iterations, skip, engine, **extra)
         print_profile(f"{algo} {env} {name}", prof)
 
 

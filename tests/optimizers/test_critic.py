@@ -14,17 +14,31 @@ def _td():
     return td
 
 
-def test_advantages_are_torchrl_gae_standardised_over_valid_steps():
+@pytest.mark.parametrize("truncate", [False, True])
+def test_advantages_are_torchrl_gae_standardised_over_valid_steps(truncate):
+    """V on the valid states only gives TorchRL's GAE over the whole padded batch, on
+    every valid step (terminated and time-limit-truncated episode ends)."""
     torch.manual_seed(0)
     network = make_value_network(4, (8,))
     critic = ValueBaseline(network, gamma=0.9, gae_lambda=0.8)
     td = _td()
     mask = td["collector", "mask"]
+    if truncate:  # half the episodes end on the time limit: GAE bootstraps V(s_T)
+        td["next", "terminated"][::2] = False
+        td["next", "truncated"] = td["next", "done"] & ~td["next", "terminated"]
+    assert mask.sum() > 20 and not mask.all()  # padding exercised
     advantage, target = critic.advantages(td, mask)
-    raw = GAE(gamma=0.9, lmbda=0.8, value_network=network)(td.copy())["advantage"].squeeze(-1)
+    full = GAE(gamma=0.9, lmbda=0.8, value_network=network)(td.copy())
+    raw = full["advantage"].squeeze(-1)
     valid = raw[mask]
     torch.testing.assert_close(advantage[mask], (valid - valid.mean()) / valid.std())
+    torch.testing.assert_close(target[mask], full["value_target"][mask])
     assert (advantage[~mask] == 0).all() and target.shape == (*mask.shape, 1)
+    if truncate:  # the bootstrap mattered: terminated-everywhere targets differ
+        ended = td.copy()
+        ended["next", "terminated"] = ended["next", "done"].clone()
+        ended_target = GAE(gamma=0.9, lmbda=0.8, value_network=network)(ended)["value_target"]
+        assert not torch.allclose(ended_target[mask], target[mask])
 
 
 def test_fit_reduces_the_value_loss_and_state_round_trips():

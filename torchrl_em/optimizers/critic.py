@@ -80,11 +80,10 @@ class ValueBaseline:
     def _set_value_network(self, value_network: TensorDictModule) -> None:
         self.value_network = value_network
         self.optimizer = torch.optim.Adam(value_network.parameters(), lr=self.lr)
+        # V(s) is evaluated here on the valid states only (see advantages); GAE gets
+        # the values and runs its recursion.
         self.gae = GAE(
-            gamma=self.gamma,
-            lmbda=self.gae_lambda,
-            value_network=value_network,
-            average_gae=False,
+            gamma=self.gamma, lmbda=self.gae_lambda, value_network=None, average_gae=False
         )
 
     def ensure_network(self, trajectories: TensorDictBase) -> None:
@@ -102,10 +101,26 @@ class ValueBaseline:
         """``(advantage [mu, T], value_target [mu, T, 1])`` by GAE with the current ``V``;
         episode ends and time-limit truncation come from ``("next", "done")`` and
         ``("next", "terminated")``. ``normalize`` standardises the advantages over the
-        valid steps. Padding holds 0."""
+        valid steps. Padding holds 0.
+
+        ``V`` is evaluated on the valid states and their next states only (one forward
+        of ``2N`` states instead of ``2 mu T``: at T = 1000 most of a padded batch is
+        padding); padded positions get ``V = 0``, which the episode ends keep out of
+        every valid step's advantage."""
         self.ensure_network(trajectories)
+        in_keys = self.value_network.in_keys
+        batch = trajectories.select(*in_keys, "next", strict=False).copy()
+        states = trajectories.select(*in_keys)[mask]  # [N]
+        next_states = trajectories.get("next").select(*in_keys)[mask]  # [N]
         with torch.no_grad():
-            batch = self.gae(trajectories.copy())
+            both = torch.cat([states, next_states])  # [2N]
+            values = self.value_network(both).get(VALUE_KEY)  # [2N, 1]
+        n = states.shape[0]
+        for key, value in ((VALUE_KEY, values[:n]), (("next", VALUE_KEY), values[n:])):
+            full = value.new_zeros(*mask.shape, *value.shape[1:])
+            batch.set(key, full.index_put((mask,), value))
+        with torch.no_grad():
+            batch = self.gae(batch)
         advantage = batch.get("advantage").squeeze(-1)  # [mu, T]
         valid = advantage[mask]
         if normalize and valid.numel() > 1:
