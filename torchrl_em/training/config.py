@@ -574,6 +574,19 @@ PRESETS.update(
 PRESETS[("trpo", "pendulum", "paper")] = dict(mu=20, capacity=20, trpo=dict(delta=1e-3))
 for _mujoco in ("hopper", "halfcheetah"):  # b = 8000 holds 8 whole 1000-step episodes
     PRESETS[("trpo", _mujoco, "paper")] = dict(mu=8, capacity=8, trpo=dict(delta=1e-3))
+# rl-baselines3-zoo's PPO hyperparameters (hyperparams/ppo.yml) for the continuous tasks.
+# Pendulum-v1 ("Tuned" there): 4 envs x 1024 steps, 10 epochs of 64, lambda 0.95, gamma
+# 0.9, lr 1e-3, 1e5 steps; the zoo's gSDE exploration is not available here (plain
+# TanhNormal). LunarLanderContinuous: the zoo's LunarLander settings (as above).
+PRESETS[("ppo", "pendulum", "tuned")] = dict(
+    iterations=49,
+    batch_steps=4096,
+    num_envs=4,
+    gamma=0.9,
+    hidden=(64, 64),
+    ppo=dict(lr=1e-3, gae_lambda=0.95, epochs=10, minibatch_size=64),
+)
+PRESETS[("ppo", "lunarlander-continuous", "tuned")] = PRESETS[("ppo", "lunarlander", "tuned")]
 
 
 def with_section_defaults(stored: dict) -> dict:
