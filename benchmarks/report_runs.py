@@ -53,11 +53,38 @@ def summary_line(label: str, runs: list[dict]) -> str:
     )
 
 
+def steps_to(rows: list[dict], threshold: float) -> float:
+    """Env steps at the first iteration whose 100-episode mean reaches ``threshold``."""
+    hit = next((r for r in rows if r["avg100"] >= threshold), None)  # NaN compares False
+    return math.nan if hit is None else hit["env_steps"]
+
+
+def threshold_lines(groups: dict, thresholds: list[float]) -> list[str]:
+    """Per label and threshold: seeds that reached it, median steps (over those), per seed."""
+    head = "| runs | " + " | ".join(f"env steps to {t:g} (reached; per seed)" for t in thresholds)
+    lines = [head + " |", "|---|" + "---|" * len(thresholds)]
+    for label, runs in groups.items():
+        cells = []
+        for t in thresholds:
+            steps = [steps_to(r["rows"], t) for r in runs]
+            hit = [x for x in steps if not math.isnan(x)]
+            median = f"{statistics.median(hit):,.0f}" if hit else "-"
+            per = " / ".join("-" if math.isnan(x) else f"{x:,.0f}" for x in steps)
+            cells.append(f"{median} ({len(hit)}/{len(runs)}; {per})")
+        lines.append(f"| {label} | " + " | ".join(cells) + " |")
+    return lines
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--env", required=True)
     parser.add_argument("--out", required=True, help="folder for runs.md and runs.png")
     parser.add_argument("--runs", nargs="+", required=True, help="LABEL=GLOB of run folders")
+    parser.add_argument(
+        "--thresholds",
+        default="",
+        help="comma-separated 100-episode-mean levels: adds env steps to reach each",
+    )
     args = parser.parse_args()
     groups = {}
     for spec in args.runs:
@@ -74,6 +101,9 @@ def main() -> None:
         "|---|---|---|---|---|---|---|---|",
     ]
     lines += [summary_line(label, runs) for label, runs in groups.items()]
+    if args.thresholds:
+        thresholds = [float(t) for t in args.thresholds.split(",")]
+        lines += [""] + threshold_lines(groups, thresholds)
     (out / "runs.md").write_text("\n".join(lines) + "\n")
     write_figure(args.env, groups, out / "runs.png")
     print("\n".join(lines))
