@@ -138,9 +138,23 @@ class ValueBaseline:
         target = value_target[mask]  # [N, 1]
         n = states.shape[0]
         size = max(1, math.ceil(n / self.minibatches))
+        network = self.value_network
+        if (
+            isinstance(network, TensorDictModule)
+            and len(network.in_keys) == 1
+            and list(network.out_keys) == [VALUE_KEY]
+        ):
+            # One input tensor (the default network): index tensors, not TensorDicts (the
+            # same operations; per-minibatch TensorDict overhead dominates small batches).
+            states = states.get(network.in_keys[0])
+            module = network.module
 
-        def value(td: TensorDictBase) -> torch.Tensor:
-            return self.value_network(td.copy()).get(VALUE_KEY)  # [n, 1]
+            def value(x: torch.Tensor) -> torch.Tensor:
+                return module(x)  # [n, 1]
+        else:
+
+            def value(td: TensorDictBase) -> torch.Tensor:
+                return network(td.copy()).get(VALUE_KEY)  # [n, 1]
 
         for _ in range(self.epochs):
             order = torch.randperm(n)
