@@ -1,5 +1,7 @@
 """ValueBaseline (GAE + a fitted V(s)), shared by TRPO and LEM's credit="gae"."""
 
+import copy
+
 import pytest
 import torch
 from torchrl.objectives.value import GAE
@@ -132,3 +134,34 @@ def test_lem_state_round_trips_with_its_critic_and_refuses_a_missing_one():
     plain = LEM(plain_loss, torch.optim.Adam(plain_loss.parameters()))
     with pytest.raises(RuntimeError, match="holds a critic"):
         plain.load_state_dict(trained.state_dict())
+
+
+def test_fit_on_tensors_equals_the_tensordict_path():
+    """The default network's tensor fast path takes exactly the generic path's steps."""
+
+    class Generic(torch.nn.Module):  # any TensorDict-in, TensorDict-out value module
+        def __init__(self, inner):
+            super().__init__()
+            self.inner, self.in_keys = inner, inner.in_keys
+
+        def forward(self, td):
+            return self.inner(td)
+
+    td = _td()
+    mask = td["collector", "mask"]
+    torch.manual_seed(0)
+    network = make_value_network(4, (8,))
+    twin = copy.deepcopy(network)
+    fast = ValueBaseline(network, lr=1e-2, epochs=3, minibatches=4)
+    generic = ValueBaseline(Generic(twin), lr=1e-2, epochs=3, minibatches=4)
+    _, target = fast.advantages(td, mask)
+    losses = []
+    for critic in (fast, generic):
+        torch.manual_seed(1)
+        losses.append(critic.fit(td, mask, target))
+    assert torch.equal(losses[0], losses[1])
+    for p, q in zip(network.parameters(), twin.parameters(), strict=True):
+        assert torch.equal(p, q)
+    assert not torch.equal(
+        next(network.parameters()), next(make_value_network(4, (8,)).parameters())
+    )
