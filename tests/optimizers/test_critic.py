@@ -152,6 +152,7 @@ def test_fit_on_tensors_equals_the_tensordict_path():
     torch.manual_seed(0)
     network = make_value_network(4, (8,))
     twin = copy.deepcopy(network)
+    initial = next(network.parameters()).detach().clone()
     fast = ValueBaseline(network, lr=1e-2, epochs=3, minibatches=4)
     generic = ValueBaseline(Generic(twin), lr=1e-2, epochs=3, minibatches=4)
     _, target = fast.advantages(td, mask)
@@ -162,6 +163,4 @@ def test_fit_on_tensors_equals_the_tensordict_path():
     assert torch.equal(losses[0], losses[1])
     for p, q in zip(network.parameters(), twin.parameters(), strict=True):
         assert torch.equal(p, q)
-    assert not torch.equal(
-        next(network.parameters()), next(make_value_network(4, (8,)).parameters())
-    )
+    assert not torch.equal(next(network.parameters()), initial)  # the fit moved them
