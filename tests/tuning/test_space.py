@@ -4,7 +4,7 @@ import optuna
 import pytest
 
 from torchrl_em.training.config import preset
-from torchrl_em.tuning.space import SCALES, SPACES, suggest
+from torchrl_em.tuning.space import GAMMAS, SCALES, SPACES, suggest
 from torchrl_em.tuning.study import TuneSettings, trial_overrides
 
 
@@ -13,16 +13,18 @@ from torchrl_em.tuning.study import TuneSettings, trial_overrides
 def test_random_draws_build_valid_configs(algo, env):
     study = optuna.create_study(sampler=optuna.samplers.RandomSampler(seed=0))
     settings = TuneSettings(algo=algo, env=env, trials=1, budget=10_000, progress=False)
-    built = 0
+    built, gammas = 0, set()
     for _ in range(25):
         trial = study.ask()
         overrides = trial_overrides(trial, settings)
         config = preset(algo, env, "paper", **overrides)
+        gammas.add(config.gamma)
         assert config.batch_steps % config.num_envs == 0
         assert config.iterations * config.batch_steps >= settings.budget
         assert config.repository_capacity >= config.mu
         built += 1
     assert built == 25
+    assert gammas <= set(SCALES[env].gammas or GAMMAS) and len(gammas) >= 3  # per-env discounts
 
 
 def test_beyond_paper_space_draws_each_credit_and_builds_valid_configs():

@@ -34,6 +34,8 @@ class Scale:
     #: ``mu`` for LEM's per-step credits (``--beyond-paper``): every state of every
     #: trajectory is a sample there, so fewer, recent episodes suffice.
     mu_per_step: tuple[int, ...] = (10, 20, 40)
+    #: discounts searched (``None``: :data:`GAMMAS`)
+    gammas: tuple[float, ...] | None = None
 
 
 SCALES: dict[str, Scale] = {
@@ -56,11 +58,14 @@ SCALES["bipedalwalker"] = SCALES["lunarlander"]
 # Pendulum's 200-step episodes like CartPole's; MuJoCo's 1000-step episodes, few per batch.
 SCALES["lunarlander-continuous"] = SCALES["lunarlander"]
 SCALES["bipedalwalker-continuous"] = SCALES["lunarlander"]
+# Pendulum's reward is dense and a swing-up pays off within ~20 steps: short horizons
+# (rl-baselines3-zoo's tuned PPO and SAC use gamma 0.9 to 0.98).
 SCALES["pendulum"] = Scale(
     batch_steps=(800, 2000, 4000),
     num_envs=(4, 10, 20),
     mu=(10, 20, 40),
     hidden=("32x32", "64x64"),
+    gammas=(0.9, 0.95, 0.98, 0.99),
 )
 SCALES["hopper"] = SCALES["halfcheetah"] = Scale(
     batch_steps=(2048, 4096, 8192),
@@ -83,7 +88,7 @@ def _shared(trial, env: str, *, repository: bool, per_step: bool = False) -> dic
     settings = dict(
         batch_steps=trial.suggest_categorical("batch_steps", scale.batch_steps),
         num_envs=trial.suggest_categorical("num_envs", scale.num_envs),
-        gamma=trial.suggest_categorical("gamma", GAMMAS),
+        gamma=trial.suggest_categorical("gamma", scale.gammas or GAMMAS),
         hidden=hidden_sizes(trial.suggest_categorical("hidden", scale.hidden)),
     )
     if repository:
