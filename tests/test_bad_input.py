@@ -314,6 +314,7 @@ CLI_CASES = {
     "--lambda-scale foo": ([*TRAIN, "--lambda-scale", "foo"], "lambda_scale must be one of", None),
     "--on-failure foo": ([*TRAIN, "--on-failure", "foo"], "on_failure must be one of", None),
     "--credit foo": ([*TRAIN, "--credit", "foo"], "credit must be one of", None),
+    "--minibatches 0": ([*TRAIN, "--minibatches", "0"], "minibatches must be >= 1", None),
     "--credit gae without a transform": (
         [*TRAIN, "--credit", "gae"],
         "set return_transform to 'shift' or 'minmax'",

@@ -21,6 +21,11 @@ ALGO_OPTIONS: dict[str, tuple[str, type]] = {
     "lr": ("LEM: learning rate alpha of eq. 26 (Table I: 1e-3)", float),
     "optimizer": ("LEM: adam (default) or sgd (eq. 26 literally)", str),
     "epochs": ("LEM: optimizer steps on the loss per lambda try", int),
+    "minibatches": (
+        "LEM, beyond the paper: optimizer steps per epoch, each on a random 1/n of the "
+        "samples (1: the full batch)",
+        int,
+    ),
     "lambda_init": ("LEM: first Lagrange multiplier of the search (1)", float),
     "lambda_factor": ("LEM: growth of lambda between tries (10)", float),
     "max_tries": ("LEM: lambda tries per update (10)", int),

@@ -90,3 +90,31 @@ def test_per_step_credit_refuses_a_trajectory_return_fn_and_misshapen_advantages
     with pytest.raises(ValueError, match="one value per step"):
         LEMLoss(make_actor(), credit="advantage").transformed_returns(td)
     assert "advantage" in LEMLoss(make_actor(), credit="advantage").in_keys
+
+
+def test_a_flat_batch_of_valid_steps_gives_the_padded_batchs_loss_and_gradient():
+    """LEMLoss on the valid steps as a flat [N] batch (LEM's minibatches) = on [mu, T]."""
+    torch.manual_seed(0)
+    actor = make_actor(hidden=16)
+    td = make_trajectories(mu=6, T=9, seed=2, reward_scale=3.0)
+    mask = td["collector", "mask"]
+    assert 20 <= mask.sum() < mask.numel()  # padding present, many steps
+    loss = LEMLoss(actor, credit="reward_to_go", return_transform="shift")
+    with torch.no_grad():  # a reference policy other than the current one
+        ref = step_log_prob(policy_distribution(actor, td), td["action"], mask) - 0.1
+    td["reference_log_prob"] = ref
+    returns = loss.transformed_returns(td)
+    padded = loss(td, lmbda=2.0, returns=returns)
+    grad_padded = _grad_of(loss, padded["loss_lem"])
+    flat = td.select("observation", "action", "reference_log_prob")[mask]
+    flat_out = loss(flat, lmbda=2.0, returns=returns)
+    torch.testing.assert_close(flat_out["loss_lem"], padded["loss_lem"])
+    torch.testing.assert_close(_grad_of(loss, flat_out["loss_lem"]), grad_padded)
+    with pytest.raises(ValueError, match="needs returns="):
+        loss(flat, lmbda=2.0)
+
+
+def _grad_of(loss_module, value):
+    loss_module.zero_grad()
+    value.backward()
+    return torch.cat([p.grad.reshape(-1) for p in loss_module.parameters()])

@@ -5,6 +5,7 @@ import torch
 
 from tests.conftest import make_actor, make_trajectories
 from torchrl_em.functional import mean_state_kl, policy_distribution
+from torchrl_em.functional.policy import step_log_prob
 from torchrl_em.objectives import LEMLoss
 from torchrl_em.optimizers import LEM
 
@@ -119,6 +120,7 @@ def test_diverging_update_is_rolled_back():
         (dict(lambda_factor=1.0), "lambda_factor"),
         (dict(max_tries=0), "max_tries"),
         (dict(on_failure="retry"), "on_failure"),
+        (dict(minibatches=0), "minibatches"),
     ],
 )
 def test_bad_settings_raise(kwargs, message):
@@ -285,3 +287,65 @@ def test_bad_bound_settings_raise(kwargs, message):
     loss = LEMLoss(make_actor())
     with pytest.raises(ValueError, match=message):
         LEM(loss, torch.optim.Adam(loss.parameters()), **kwargs)
+
+
+@pytest.mark.parametrize("credit", ["trajectory", "reward_to_go"])
+def test_minibatches_step_on_each_random_part_of_the_samples(credit):
+    """minibatches=k: k SGD steps per epoch, each the loss gradient of 1/k of the samples
+    (trajectories, or valid steps), drawn by one randperm per epoch."""
+    actor, td = _setup()
+    reference = copy.deepcopy(actor)
+    kwargs = dict(credit=credit, return_transform="shift")
+    loss = LEMLoss(actor, **kwargs)
+    lem = LEM(
+        loss, torch.optim.SGD(loss.parameters(), lr=0.05), delta=10.0, epochs=2, minibatches=3
+    )
+    torch.manual_seed(7)
+    out = lem.step(td)
+    assert out["tries"].item() == 1 and out["applied"].item()
+
+    # the same steps by hand on the copy
+    ref_loss = LEMLoss(reference, **kwargs)
+    opt = torch.optim.SGD(ref_loss.parameters(), lr=0.05)
+    mask = td["collector", "mask"]
+    with torch.no_grad():
+        dist = policy_distribution(reference, td)
+        td = td.copy()
+        td["reference_log_prob"] = step_log_prob(dist, td["action"], mask)
+    returns = ref_loss.transformed_returns(td)
+    samples = (
+        td
+        if credit == "trajectory"
+        else td.select("observation", "action", "reference_log_prob")[mask]
+    )
+    n = returns.shape[0]
+    assert n >= 10  # 10 trajectories, or every valid step
+    torch.manual_seed(7)
+    steps = 0
+    for _ in range(2):
+        for index in torch.randperm(n).tensor_split(3):
+            opt.zero_grad()
+            ref_loss(samples[index], lmbda=out["lambda"].item(), returns=returns[index])[
+                "loss_lem"
+            ].backward()
+            opt.step()
+            steps += 1
+    assert steps == 6
+    for p, q in zip(actor.parameters(), reference.parameters(), strict=True):
+        torch.testing.assert_close(p, q)
+
+
+def test_minibatches_keep_every_applied_update_within_delta():
+    actor, td = _setup()
+    loss = LEMLoss(actor, credit="reward_to_go", return_transform="shift")
+    lem = LEM(
+        loss, torch.optim.Adam(loss.parameters(), lr=0.05), delta=1e-3, epochs=3, minibatches=4
+    )
+    applied = 0
+    for _ in range(6):
+        before = copy.deepcopy(actor)
+        out = lem.step(td)
+        if out["applied"].item():
+            applied += 1
+            assert _independent_kl(before, actor, td) <= 1e-3 * (1 + 1e-4)
+    assert applied >= 4

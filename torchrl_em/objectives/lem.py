@@ -321,9 +321,17 @@ class LEMLoss(LossModule):
     ) -> TensorDict:
         """Eq. 24-25 on a ``[mu, T]`` batch; ``lmbda`` overrides :attr:`lmbda` for this call,
         and ``returns`` (:meth:`transformed_returns` of this batch) saves recomputing them
-        (the update's epochs and lambda tries reuse one)."""
+        (the update's epochs and lambda tries reuse one).
+
+        With per-step ``credit`` the input may also be a flat batch ``[n]`` of steps (the
+        valid steps of a ``[mu, T]`` batch, or a minibatch of them, as
+        :class:`~torchrl_em.optimizers.LEM` ``minibatches`` uses): each entry is one
+        sample, and ``returns`` (its transformed credit values ``[n]``) is required,
+        since rewards-to-go and the batch's return transform need whole episodes."""
         keys = self.tensor_keys
         lmbda = self.lmbda if lmbda is None else lmbda
+        if tensordict.batch_dims == 1 and self.credit != "trajectory":
+            return self._flat_forward(tensordict, lmbda, returns)
         mask = validate_trajectories(
             tensordict, mask_key=keys.mask, reward_key=keys.reward, who="LEMLoss"
         )
@@ -343,6 +351,31 @@ class LEMLoss(LossModule):
 
         if returns is None:
             returns = self.transformed_returns(tensordict)
+        return self._loss(log_prob_new, log_prob_ref, returns, lmbda)
+
+    def _flat_forward(self, steps: TensorDictBase, lmbda: float, returns) -> TensorDict:
+        """:meth:`forward` on a flat batch of steps ``[n]`` (per-step credit)."""
+        keys = self.tensor_keys
+        if returns is None or returns.shape != steps.shape:
+            raise ValueError(
+                f"LEMLoss: a flat batch of {steps.shape[0]} steps needs returns= of shape "
+                f"{tuple(steps.shape)} (the transformed credit of each step), got "
+                f"{None if returns is None else tuple(returns.shape)}"
+            )
+        if steps.shape[0] < 2:
+            raise ValueError("LEMLoss: a flat batch needs at least 2 steps (eq. 25's mean)")
+        with self.actor_network_params.to_module(self.actor_network):
+            dist = policy_distribution(self.actor_network, steps, logits_key=keys.logits)
+        check_supported_policy(dist)
+        action = _require(steps, keys.action, "action")
+        valid = torch.ones(steps.shape, dtype=torch.bool, device=action.device)
+        log_prob_new = step_log_prob(dist, action, valid)  # [n]
+        reference = steps.get(keys.reference_log_prob, None)
+        log_prob_ref = log_prob_new.detach() if reference is None else reference.reshape(-1)
+        return self._loss(log_prob_new, log_prob_ref, returns, lmbda)
+
+    def _loss(self, log_prob_new, log_prob_ref, returns, lmbda: float) -> TensorDict:
+        """Eq. 24-25 from the samples' log-probs and (transformed) returns."""
         target = lem_target(returns, lmbda).to(log_prob_new.dtype)  # [mu] or [N]
 
         residual = log_prob_new - log_prob_ref.detach() - target  # d_i - c_i

@@ -66,6 +66,13 @@ class LEM:
     (Adam's regime), saving the remaining tries. Resetting Adam's moments per try does not
     help: a fresh Adam step ignores lambda entirely.
 
+    **Minibatches (beyond the paper).** ``minibatches=k`` splits each epoch into ``k``
+    optimizer steps, each on the loss of a random ``1/k`` of the samples (trajectories,
+    or valid steps with per-step credit; eq. 25's mean is then the minibatch's), as PPO
+    does: more steps per pass over the repository, so fewer ``epochs`` for the same
+    progress. The KL check and the bound stay on the whole batch. The first step then
+    is a minibatch's, so the shared first-step gradient is not used.
+
     **One pass for every lambda.** At ``theta' = theta`` the LEM gradient is linear in eq.
     26's modified rewards: ``grad = -sum_i R_hat_i(lambda) grad log Pr(xi_i)``. With
     ``epochs=1`` the per-trajectory log-probs are computed once with their graph kept and
@@ -100,6 +107,8 @@ class LEM:
             overshoots up to ~1e11 x delta).
         shared_gradient (bool): one forward for every lambda's first step (see above);
             False runs the loss per try (the reference path; same numbers).
+        minibatches (int): optimizer steps per epoch, each on a random ``1/minibatches``
+            of the samples (>= 1; 1 is the paper's full-batch step). See above.
         critic (ValueBaseline): the learned baseline of ``LEMLoss(credit="advantage")``
             (beyond the paper): each :meth:`step` writes its GAE advantages, standardised
             over the valid steps, as the loss's ``advantage`` entry, then fits ``V(s)``
@@ -124,6 +133,7 @@ class LEM:
         backtrack_factor: float = 0.5,
         max_backtracks: int = 20,
         shared_gradient: bool = True,
+        minibatches: int = 1,
         critic: ValueBaseline | None = None,
     ) -> None:
         if not (delta > 0 and math.isfinite(delta)):
@@ -146,6 +156,8 @@ class LEM:
             raise ValueError(f"backtrack_factor must lie in (0, 1), got {backtrack_factor}")
         if max_backtracks < 1:
             raise ValueError(f"max_backtracks must be >= 1, got {max_backtracks}")
+        if minibatches < 1:
+            raise ValueError(f"minibatches must be >= 1, got {minibatches}")
         wants_critic = getattr(loss_module, "credit", "trajectory") == "advantage"
         if wants_critic and critic is None:
             raise ValueError(
@@ -172,6 +184,7 @@ class LEM:
         self.backtrack_factor = backtrack_factor
         self.max_backtracks = max_backtracks
         self.shared_gradient = shared_gradient
+        self.minibatches = minibatches
         self._params = [p for group in optimizer.param_groups for p in group["params"]]
 
     def state_dict(self) -> dict:
@@ -254,7 +267,7 @@ class LEM:
         lambdas = self.lambdas(returns)
 
         first_step = None  # (log Pr [mu] with its graph, leaves): every lambda's first step
-        if self.shared_gradient:
+        if self.shared_gradient and self.minibatches == 1:
             log_prob, leaves, dist = self._reference_log_prob_graph(trajectories, mask)
             first_step = (log_prob, leaves)
         else:
@@ -267,6 +280,7 @@ class LEM:
                 keys.reference_log_prob,
                 step_log_prob(reference, trajectories.get(keys.action), mask),  # [mu, T]
             )
+        samples = self._samples(trajectories, mask)
 
         saved_params = [p.detach().clone() for p in self._params]
         saved_state = copy.deepcopy(self.optimizer.state_dict())
@@ -282,7 +296,7 @@ class LEM:
         for tries, lmbda in enumerate(lambdas, start=1):
             if tries > 1:
                 restore()
-            loss_value = self._take_steps(trajectories, returns, lmbda, first_step)
+            loss_value = self._take_steps(samples, returns, lmbda, first_step)
             kl = self._state_kl(reference, trajectories, mask).item()
             diverged = not (
                 math.isfinite(kl) and all(torch.isfinite(p).all() for p in self._params)
@@ -346,28 +360,55 @@ class LEM:
             out.set("value_loss", self.critic.fit(trajectories, mask, value_target))
         return out
 
-    def _take_steps(self, trajectories, returns, lmbda: float, first_step) -> float:
-        """``epochs`` optimizer steps on the LEM loss at ``lmbda``; returns the first loss."""
-        first_loss = math.nan
-        for epoch in range(self.epochs):
-            self.optimizer.zero_grad(set_to_none=True)
-            if epoch == 0 and first_step is not None:
-                # eq. 26 at theta' = theta: grad of the loss = -sum_i R_hat_i grad log Pr_i
-                log_prob_sum, leaves = first_step
-                weights = LEMLoss.modified_rewards(returns, lmbda).to(log_prob_sum.dtype)
-                grads = torch.autograd.grad(
-                    log_prob_sum, leaves, grad_outputs=-weights, retain_graph=True
-                )
-                for p, g in zip(self._params, grads, strict=True):
-                    p.grad = g
-                loss = 0.5 * weights.pow(2).sum()  # eq. 24 halved, at theta' = theta
-            else:
-                loss = self.loss_module(trajectories, lmbda=lmbda, returns=returns)["loss_lem"]
-                loss.backward()
-            self.optimizer.step()
-            if epoch == 0:
-                first_loss = loss.item()
-        return first_loss
+    def _samples(self, trajectories: TensorDictBase, mask: torch.Tensor) -> TensorDictBase:
+        """What the loss's minibatches index: the ``[mu, T]`` trajectories, or with
+        per-step credit and ``minibatches > 1`` the flat batch of valid steps ``[N]`` (in
+        ``mask`` order, like the returns) holding only what the loss reads."""
+        loss = self.loss_module
+        if self.minibatches == 1 or loss.credit == "trajectory":
+            return trajectories
+        keys = loss.tensor_keys
+        in_keys = list(loss.actor_network.in_keys)
+        return trajectories.select(*in_keys, keys.action, keys.reference_log_prob)[mask]
+
+    def _batches(self, n: int) -> list[torch.Tensor | None]:
+        """One epoch's minibatch indices into ``n`` samples (``[None]``: the whole batch).
+        Each minibatch holds at least 2 samples (eq. 25 takes their mean)."""
+        k = min(self.minibatches, n // 2)
+        if k <= 1:
+            return [None]
+        return list(torch.randperm(n).tensor_split(k))
+
+    def _take_steps(self, samples, returns, lmbda: float, first_step) -> float:
+        """``epochs`` optimizer steps (times ``minibatches``) on the LEM loss at
+        ``lmbda``; returns the first step's loss."""
+        losses = [
+            self._step_once(samples, returns, lmbda, first_step, epoch, index)
+            for epoch in range(self.epochs)
+            for index in self._batches(returns.shape[0])
+        ]
+        return losses[0]
+
+    def _step_once(self, samples, returns, lmbda, first_step, epoch, index) -> float:
+        """One optimizer step on the loss of the samples ``index`` (``None``: all)."""
+        self.optimizer.zero_grad(set_to_none=True)
+        if epoch == 0 and first_step is not None:
+            # eq. 26 at theta' = theta: grad of the loss = -sum_i R_hat_i grad log Pr_i
+            log_prob_sum, leaves = first_step
+            weights = LEMLoss.modified_rewards(returns, lmbda).to(log_prob_sum.dtype)
+            grads = torch.autograd.grad(
+                log_prob_sum, leaves, grad_outputs=-weights, retain_graph=True
+            )
+            for p, g in zip(self._params, grads, strict=True):
+                p.grad = g
+            loss = 0.5 * weights.pow(2).sum()  # eq. 24 halved, at theta' = theta
+        else:
+            if index is not None:
+                samples, returns = samples[index], returns[index]
+            loss = self.loss_module(samples, lmbda=lmbda, returns=returns)["loss_lem"]
+            loss.backward()
+        self.optimizer.step()
+        return loss.item()
 
 
 def _diagnostics(

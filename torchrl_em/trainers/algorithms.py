@@ -172,6 +172,8 @@ class LEMTrainer(EpisodeTrainer):
         lr (float): learning rate ``alpha`` of eq. 26 for the default optimizer (Table I 1e-3).
         delta, epochs, lambda_init, lambda_factor, max_tries, on_failure, lambda_scale: the
             lambda search (:class:`~torchrl_em.optimizers.LEM`; Table I: delta 1e-3).
+        minibatches (int): optimizer steps per epoch, each on 1/n of the samples (beyond
+            the paper; 1 = full batch).
         **kwargs: :class:`EpisodeTrainer`'s (``collector``, ``total_frames``, ``mu``, ...).
 
     Examples:
@@ -208,6 +210,7 @@ class LEMTrainer(EpisodeTrainer):
         max_tries: int = 10,
         on_failure: str = "backtrack",
         lambda_scale: str = "absolute",
+        minibatches: int = 1,
         critic=None,
         **kwargs,
     ) -> None:
@@ -227,6 +230,7 @@ class LEMTrainer(EpisodeTrainer):
             max_tries=max_tries,
             on_failure=on_failure,
             lambda_scale=lambda_scale,
+            minibatches=minibatches,
             critic=critic,
         )
         super().__init__(update=update, policy=loss_module.actor_network, **kwargs)

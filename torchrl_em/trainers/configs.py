@@ -140,6 +140,7 @@ class LEMTrainerConfig(EpisodeTrainerConfig):
     max_tries: int = 10
     on_failure: str = "backtrack"
     lambda_scale: str = "absolute"
+    minibatches: int = 1
     credit: str = "trajectory"
     gae_lambda: float = 0.95
     value_lr: float = 1e-3

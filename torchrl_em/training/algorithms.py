@@ -56,6 +56,7 @@ def build_lem(config: TrainConfig, actor, env: EnvBase) -> LEM:
         max_tries=settings.max_tries,
         on_failure=settings.on_failure,
         lambda_scale=settings.lambda_scale,
+        minibatches=settings.minibatches,
         critic=critic,
     )
 

@@ -18,6 +18,9 @@ class LEMConfig:
         optimizer: ``"adam"`` (default, rllab's first-order default) or ``"sgd"`` (eq. 26
             literally: one plain gradient step; learns very slowly, see ALGORITHMS.md).
         epochs: optimizer steps on the LEM loss per lambda try (1 to ~20).
+        minibatches: beyond the paper, optimizer steps per epoch, each on a random 1/n
+            of the samples (1, the paper's full batch, to ~32); see
+            :class:`torchrl_em.optimizers.LEM`.
         lambda_init, lambda_factor, max_tries: the lambda search (1, x10, 10 tries).
         on_failure: when no lambda fits delta: ``"backtrack"`` (default: shrink the last
             try's change until the KL meets delta, so every applied step obeys the bound
@@ -39,6 +42,7 @@ class LEMConfig:
     lr: float = 1e-3
     optimizer: str = "adam"
     epochs: int = 1
+    minibatches: int = 1
     lambda_init: float = 1.0
     lambda_factor: float = 10.0
     max_tries: int = 10
@@ -367,6 +371,10 @@ class TrainConfig:
             ),
             (self.lem.lr > 0, f"lr must be positive, got {self.lem.lr}"),
             (self.lem.epochs >= 1, f"epochs must be >= 1, got {self.lem.epochs}"),
+            (
+                self.lem.minibatches >= 1,
+                f"minibatches must be >= 1, got {self.lem.minibatches}",
+            ),
             (
                 self.lem.optimizer in OPTIMIZERS,
                 f"optimizer must be one of {sorted(OPTIMIZERS)}, got {self.lem.optimizer!r}",

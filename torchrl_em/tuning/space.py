@@ -102,7 +102,8 @@ def lem_space(trial, env: str, beyond_paper: bool = False) -> dict:
     """LEM (Algorithm 2): ``delta`` (eq. 13), Adam's ``lr`` on eq. 24-26, ``epochs``.
     Beyond the paper: per-step ``credit`` (reward-to-go, or GAE with its critic's
     ``gae_lambda``, ``value_lr``, ``value_epochs``), ``lambda_scale``, ``lambda_init`` (the
-    M-step's target, eq. 23, grows as lambda shrinks) and up to 30 epochs."""
+    M-step's target, eq. 23, grows as lambda shrinks), ``minibatches`` per epoch and up to
+    30 epochs."""
     settings = _shared(trial, env, repository=True, per_step=beyond_paper)
     lem = dict(
         delta=trial.suggest_float("delta", 1e-4, 1e-1, log=True),
@@ -116,6 +117,8 @@ def lem_space(trial, env: str, beyond_paper: bool = False) -> dict:
             lambda_scale=trial.suggest_categorical("lambda_scale", ("absolute", "returns")),
             lambda_init=trial.suggest_float("lambda_init", 1e-3, 1e2, log=True),
         )
+        # Added in session 4: trials of older studies lack it (= 1, the full batch).
+        lem["minibatches"] = trial.suggest_categorical("minibatches", (1, 4, 16))
         if credit != "trajectory":  # per-step credits (advantages) are signed
             lem["return_transform"] = "shift"
         if credit == "gae":
