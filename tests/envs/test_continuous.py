@@ -113,7 +113,14 @@ def test_mujoco_envs(name, tmp_path, monkeypatch):
     _check_continuous_env(name, *MUJOCO[name], max_steps=1000)
 
 
-@pytest.mark.skipif(HAS_MUJOCO, reason="mujoco is installed: the missing-extra error cannot show")
-def test_mujoco_env_without_the_extra_names_it():
+def test_mujoco_env_without_the_extra_names_it(monkeypatch):
+    import torchrl_em.envs.make as make_module
+
+    real = make_module.importlib.util.find_spec
+    monkeypatch.setattr(  # as if mujoco were not installed (CI installs the extra)
+        make_module.importlib.util,
+        "find_spec",
+        lambda name, *args: None if name == "mujoco" else real(name, *args),
+    )
     with pytest.raises(ImportError, match=r"torchrl-em\[mujoco\]"):
         make_env("hopper")
