@@ -174,6 +174,12 @@ def test_tuning_seeds_never_overlap_the_reporting_seeds(capsys):
         (["--budget", "0"], "budget must be >= 1"),
         (["--seeds", "a,b"], "comma-separated integers"),
         (["--base-preset", "nope"], "no preset 'nope'"),
+        (["--enqueue", "{lr: 1}"], "takes a JSON object"),
+        (["--enqueue", "[1, 2]"], "takes a JSON object"),
+        (["--enqueue", '{"learning_rate": 0.01}'], "'learning_rate' is not a parameter"),
+        (["--enqueue", '{"batch_steps": 100}'], "'100' not in (96, 192, 384, 800)"),
+        (["--enqueue", '{"lr": 1.0}'], "lr=1.0 is outside the lem space"),
+        (["--enqueue", '{"credit": "gae"}'], "'credit' is not a parameter"),  # --beyond-paper
     ],
 )
 def test_bad_input_is_refused_before_any_trial(tmp_path, capsys, args, message):
@@ -193,7 +199,7 @@ def test_every_tune_option_has_a_help_line():
         "--algo", "--env", "--trials", "--budget", "--seeds", "--out", "--storage",
         "--study-name", "--base-preset", "--max-steps", "--sampler-seed",
         "--reports-per-seed", "--startup-trials", "--no-prune", "--no-progress",
-        "--beyond-paper",
+        "--beyond-paper", "--enqueue",
     }  # fmt: skip
     assert {a.option_strings[0] for a in options} == expected
     assert all(a.help and len(a.help) > 10 for a in options)
@@ -238,3 +244,20 @@ def test_beyond_paper_study_on_a_continuous_env_round_trips_its_best_command(tmp
     args = build_parser().parse_args(best["train_command"].replace("SEED", "1000").split()[1:])
     ran = preset("lem", "pendulum", "paper", seed=1000, **best["preset_overrides"])
     assert config_from_args(args) == ran and best["not_expressible_as_train_flags"] == []
+
+
+def test_enqueued_points_run_first_and_are_not_enqueued_twice(tmp_path):
+    point = {"batch_steps": 192, "num_envs": 8, "gamma": 1.0, "lr": 0.01, "epochs": 2}
+    extra = ("--seeds", "1000", "--enqueue", json.dumps(point))
+    assert main(tune_args(tmp_path, *extra, trials=2, budget=400)) == 0
+    trials = read_trials(tmp_path)
+    assert len(trials) == 2
+    first = trials[0]
+    for key, value in point.items():
+        assert float(first[f"params_{key}"]) == float(value), key
+    assert any(trials[1][f"params_{k}"] != trials[0][f"params_{k}"] for k in point)  # drawn
+    assert main(tune_args(tmp_path, *extra, trials=3, budget=400)) == 0  # resume, same point
+    trials = read_trials(tmp_path)
+    assert len(trials) == 3
+    same = [t for t in trials if all(float(t[f"params_{k}"]) == float(v) for k, v in point.items())]
+    assert len(same) == 1  # skip_if_exists: the resumed study did not run it again

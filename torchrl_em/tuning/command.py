@@ -7,6 +7,7 @@ running the command does.
 from __future__ import annotations
 
 import argparse
+import json
 import shlex
 import sys
 
@@ -87,6 +88,14 @@ def add_parser(commands) -> argparse.ArgumentParser:
         default=5,
         help="trials run to the end before the median pruner may stop one (default 5)",
     )
+    tune.add_argument(
+        "--enqueue",
+        action="append",
+        default=[],
+        metavar="JSON",
+        help="run this point first: a JSON object of trial parameters (names as in "
+        "trials.csv without params_), e.g. an existing preset's; repeatable",
+    )
     tune.add_argument("--no-prune", action="store_true", help="run every trial to its end")
     tune.add_argument("--no-progress", action="store_true", help="hide the progress bar")
     return tune
@@ -97,6 +106,16 @@ def _seeds(text: str) -> tuple[int, ...]:
         return tuple(int(s) for s in text.split(",") if s.strip())
     except ValueError:
         raise ValueError(f"--seeds takes comma-separated integers, got {text!r}") from None
+
+
+def _enqueued(text: str) -> dict:
+    try:
+        params = json.loads(text)
+    except json.JSONDecodeError as error:
+        raise ValueError(f"--enqueue takes a JSON object, got {text!r} ({error})") from None
+    if not isinstance(params, dict):
+        raise ValueError(f"--enqueue takes a JSON object, got {text!r}")
+    return params
 
 
 def run(args: argparse.Namespace, parser: argparse.ArgumentParser, argv=None) -> int:
@@ -122,6 +141,7 @@ def run(args: argparse.Namespace, parser: argparse.ArgumentParser, argv=None) ->
             prune=not args.no_prune,
             startup_trials=args.startup_trials,
             progress=not args.no_progress,
+            enqueue=tuple(_enqueued(text) for text in args.enqueue),
             command=shlex.join(["torchrl-em", *(sys.argv[1:] if argv is None else argv)]),
         )
         from torchrl_em.training.config import preset

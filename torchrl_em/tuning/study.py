@@ -67,6 +67,10 @@ class TuneSettings:
         prune: use the median pruner (``False``: every trial runs to its end).
         startup_trials: trials run to the end before the pruner may stop one.
         progress: show a progress bar over trials.
+        enqueue: trial parameters (names and values as in ``trials.csv``'s ``params_``
+            columns) to run first, e.g. the in-space point of an existing preset; the
+            rest of such a trial is drawn. Each is checked against the space up front;
+            one already in the study is not enqueued again.
     """
 
     algo: str
@@ -85,6 +89,7 @@ class TuneSettings:
     prune: bool = True
     startup_trials: int = 5
     progress: bool = True
+    enqueue: tuple[dict, ...] = ()
     command: str = field(default="", repr=False)
 
     def __post_init__(self) -> None:
@@ -108,6 +113,9 @@ class TuneSettings:
             raise ValueError(f"reports_per_seed must be >= 1, got {self.reports_per_seed}")
         if self.max_steps is not None and self.max_steps < 1:
             raise ValueError(f"max_steps must be >= 1, got {self.max_steps}")
+        self.enqueue = tuple(self.enqueue)
+        for params in self.enqueue:
+            check_in_space(params, self)
 
     @property
     def name(self) -> str:
@@ -140,6 +148,40 @@ def git_commit() -> str:
     except (OSError, subprocess.SubprocessError):
         return "unknown"
     return (head or "unknown") + ("+dirty" if dirty else "")
+
+
+def check_in_space(params: dict, settings: TuneSettings) -> None:
+    """Raise ``ValueError`` unless the space draws exactly ``params`` where it is given
+    them (a dry run of the space on a throw-away study)."""
+    try:
+        import optuna
+    except ImportError:
+        raise ValueError("--enqueue needs Optuna: pip install 'torchrl-em[tune]'") from None
+
+    if not isinstance(params, dict) or not params:
+        raise ValueError(f"an enqueued trial is a non-empty JSON object, got {params!r}")
+    optuna.logging.set_verbosity(optuna.logging.WARNING)
+    probe = optuna.create_study(sampler=optuna.samplers.RandomSampler(seed=0))
+    probe.enqueue_trial(params)
+    trial = probe.ask()
+    try:
+        trial_overrides(trial, settings)
+    except ValueError as error:
+        raise ValueError(f"enqueued trial {params}: {error}") from None
+    for key, value in params.items():
+        if key not in trial.params:
+            raise ValueError(
+                f"enqueued trial: {key!r} is not a parameter of the {settings.algo} space "
+                f"here (drawn: {sorted(trial.params)})"
+            )
+        distribution = trial.distributions[key]
+        if trial.params[key] != value or not distribution._contains(
+            distribution.to_internal_repr(value)
+        ):
+            raise ValueError(
+                f"enqueued trial: {key}={value!r} is outside the {settings.algo} space "
+                f"(the space made it {trial.params[key]!r})"
+            )
 
 
 def trial_overrides(trial, settings: TuneSettings) -> dict:
@@ -293,6 +335,8 @@ def open_study(settings: TuneSettings):
             study.set_user_attr(key, value)
         study.set_user_attr("objective", "mean over seeds of the normalised 100-episode-mean area")
         study.set_user_attr("command", settings.command)
+    for params in settings.enqueue:
+        study.enqueue_trial(params, skip_if_exists=True)
     for trial in study.get_trials(deepcopy=False, states=(TrialState.RUNNING,)):
         storage.set_trial_user_attr(
             trial._trial_id, "error", "interrupted: the process running it ended"
