@@ -78,3 +78,28 @@ def test_lunarlander_optuna_gae_preset_is_its_studys_best_trial():
     from_study = preset("lem", "lunarlander", "paper", seed=0, **best["preset_overrides"])
     assert preset("lem", "lunarlander", "optuna-gae", seed=0) == from_study
     assert preset("lem", "lunarlander", "paper").lem.credit == "trajectory"  # off in paper
+
+
+def test_cartpole_gae_presets_are_their_studys_trials():
+    """The two beyond-the-paper CartPole presets are exactly trials 14 (the study's best,
+    best.json) and 12 of the committed study, rebuilt through the search space."""
+    import json
+    from pathlib import Path
+
+    folder = Path(__file__).parents[2] / "benchmarks/results/tuning/cartpole-lem-beyond"
+    best = json.loads((folder / "best.json").read_text())
+    assert best["best_trial"] == 14 and best["tuning_seeds"] == [1000, 1001]
+    from_best = preset("lem", "cartpole", "paper", seed=0, **best["preset_overrides"])
+    assert preset("lem", "cartpole", "optuna-gae", seed=0) == from_best
+    study = optuna.load_study(study_name="lem-cartpole", storage=f"sqlite:///{folder / 'study.db'}")
+    trial = study.trials[12]
+    assert trial.state == optuna.trial.TrialState.COMPLETE
+    settings = TuneSettings(
+        algo="lem", env="cartpole", trials=1, budget=50_000, beyond_paper=True, progress=False
+    )
+    overrides = trial_overrides(optuna.trial.FixedTrial(trial.params), settings)
+    assert preset("lem", "cartpole", "optuna-gae-steps", seed=0) == preset(
+        "lem", "cartpole", "paper", seed=0, **overrides
+    )
+    solves = [trial.user_attrs.get(f"solve_steps_seed{s}") for s in (1000, 1001)]
+    assert solves == [21312, 21504]  # it solved both tuning seeds (the rule that chose it)

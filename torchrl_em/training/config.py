@@ -513,6 +513,58 @@ PRESETS: dict[tuple[str, str, str], dict] = {
             value_epochs=10,
         ),
     ),
+    # Beyond the paper, CartPole: LEM with per-step GAE credit. Study `torchrl-em tune
+    # --algo lem --env cartpole --beyond-paper --trials 40 --budget 50000 --seeds 1000,1001
+    # --out benchmarks/results/tuning/cartpole-lem-beyond` (stopped at 24 trials: 10
+    # complete, 12 pruned, 2 interrupted; 3 points enqueued by hand). "optuna-gae" is its
+    # best trial (14) by the study's objective (the curve area; it solved tuning seed 1000
+    # at 22,752 steps, not 1001 within 50k); "optuna-gae-steps" is trial 12, the one with
+    # the fewest env steps to solve over the trials that solved both tuning seeds (21,312
+    # / 21,504). Both were fixed before any reporting seed ran.
+    ("lem", "cartpole", "optuna-gae"): dict(
+        iterations=521,
+        batch_steps=96,
+        num_envs=8,
+        gamma=1.0,
+        hidden=(32, 32),
+        mu=20,
+        capacity=20,
+        lem=dict(
+            delta=0.031506492306694237,
+            lr=0.013076674141322187,
+            epochs=16,
+            credit="gae",
+            lambda_scale="returns",
+            lambda_init=0.06432925791815897,
+            minibatches=1,
+            return_transform="shift",
+            gae_lambda=0.95,
+            value_lr=0.0007930210140535553,
+            value_epochs=4,
+        ),
+    ),
+    ("lem", "cartpole", "optuna-gae-steps"): dict(
+        iterations=261,
+        batch_steps=192,
+        num_envs=8,
+        gamma=1.0,
+        hidden=(32, 32),
+        mu=20,
+        capacity=20,
+        lem=dict(
+            delta=0.01252695782363055,
+            lr=0.0009870237929809204,
+            epochs=17,
+            credit="gae",
+            lambda_scale="returns",
+            lambda_init=0.4077548404970297,
+            minibatches=1,
+            return_transform="shift",
+            gae_lambda=0.95,
+            value_lr=0.0002499154960287323,
+            value_epochs=2,
+        ),
+    ),
     # TRPO is on-policy: capacity = mu, so each update uses the latest mu finished
     # episodes. CartPole (b = 800): 20 episodes is the latest batch while episodes last
     # <= 40 steps, and the last ~5 batches once they last 200. LunarLander (b = 8000,
