@@ -103,3 +103,15 @@ def test_cartpole_gae_presets_are_their_studys_trials():
     )
     solves = [trial.user_attrs.get(f"solve_steps_seed{s}") for s in (1000, 1001)]
     assert solves == [21312, 21504]  # it solved both tuning seeds (the rule that chose it)
+
+
+def test_pendulum_optuna_gae_preset_is_its_studys_best_trial():
+    import json
+    from pathlib import Path
+
+    folder = Path(__file__).parents[2] / "benchmarks/results/tuning/pendulum-lem-beyond"
+    best = json.loads((folder / "best.json").read_text())
+    assert best["tuning_seeds"] == [1000, 1001] and best["best_trial"] == 11
+    from_study = preset("lem", "pendulum", "paper", seed=0, **best["preset_overrides"])
+    assert preset("lem", "pendulum", "optuna-gae", seed=0) == from_study
+    assert from_study.lem.minibatches == 16  # the new option is what it tuned

@@ -634,6 +634,35 @@ PRESETS.update(
 PRESETS[("trpo", "pendulum", "paper")] = dict(mu=20, capacity=20, trpo=dict(delta=1e-3))
 for _mujoco in ("hopper", "halfcheetah"):  # b = 8000 holds 8 whole 1000-step episodes
     PRESETS[("trpo", _mujoco, "paper")] = dict(mu=8, capacity=8, trpo=dict(delta=1e-3))
+# Beyond the paper, Pendulum-v1: LEM with per-step GAE credit and minibatches. Best trial
+# (11) of `torchrl-em tune --algo lem --env pendulum --beyond-paper --trials 30 --budget
+# 100000 --seeds 1000,1001 --startup-trials 6 --out
+# benchmarks/results/tuning/pendulum-lem-beyond` (stopped at 20 trials: 11 complete, 7
+# pruned, 1 interrupted; trials 1, 2, 11 and 16-19 were enqueued by hand: 11 is trial 2
+# with b = 800 on 4 copies). It solved both tuning seeds (-200 over 100 episodes) at
+# 50,400 / 44,000 env steps. Exactly its best.json.
+PRESETS[("lem", "pendulum", "optuna-gae")] = dict(
+    iterations=125,
+    batch_steps=800,
+    num_envs=4,
+    gamma=0.9,
+    hidden=(64, 64),
+    mu=10,
+    capacity=10,
+    lem=dict(
+        delta=0.02,
+        lr=0.003,
+        epochs=10,
+        credit="gae",
+        lambda_scale="returns",
+        lambda_init=0.048,
+        minibatches=16,
+        return_transform="shift",
+        gae_lambda=0.95,
+        value_lr=0.001,
+        value_epochs=10,
+    ),
+)
 # rl-baselines3-zoo's PPO hyperparameters (hyperparams/ppo.yml) for the continuous tasks.
 # Pendulum-v1 ("Tuned" there): 4 envs x 1024 steps, 10 epochs of 64, lambda 0.95, gamma
 # 0.9, lr 1e-3, 1e5 steps; the zoo's gSDE exploration is not available here (plain
