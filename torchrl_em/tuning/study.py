@@ -20,6 +20,7 @@ import copy
 import json
 import math
 import subprocess
+import warnings
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
@@ -165,7 +166,9 @@ def check_in_space(params: dict, settings: TuneSettings) -> None:
     probe.enqueue_trial(params)
     trial = probe.ask()
     try:
-        trial_overrides(trial, settings)
+        with warnings.catch_warnings():  # Optuna's out-of-range warning: refused below
+            warnings.simplefilter("ignore", UserWarning)
+            trial_overrides(trial, settings)
     except ValueError as error:
         raise ValueError(f"enqueued trial {params}: {error}") from None
     for key, value in params.items():
