@@ -127,6 +127,8 @@ class LEMTrainerConfig(EpisodeTrainerConfig):
     (the paper), or beyond it ``reward_to_go`` or ``gae`` (a learned ``V(s)`` of the policy's
     widths, with ``gae_lambda`` and the ``value_*`` fields; per-step advantages are signed,
     so set ``return_transform: shift``). See :class:`~torchrl_em.objectives.LEMLoss`.
+    ``minibatches`` (beyond the paper): optimizer steps per epoch, each on a random part
+    of the samples (:class:`~torchrl_em.optimizers.LEM`).
     """
 
     gamma: float = 0.99
