@@ -4,7 +4,7 @@ import optuna
 import pytest
 
 from torchrl_em.training.config import preset
-from torchrl_em.tuning.space import GAMMAS, SCALES, SPACES, suggest
+from torchrl_em.tuning.space import SCALES, SPACES, suggest
 from torchrl_em.tuning.study import TuneSettings, trial_overrides
 
 
@@ -24,7 +24,7 @@ def test_random_draws_build_valid_configs(algo, env):
         assert config.repository_capacity >= config.mu
         built += 1
     assert built == 25
-    assert gammas <= set(SCALES[env].gammas or GAMMAS) and len(gammas) >= 3  # per-env discounts
+    assert gammas <= set(SCALES[env].gammas) and len(gammas) >= 3  # per-env discounts
 
 
 def test_beyond_paper_space_draws_each_credit_and_builds_valid_configs():

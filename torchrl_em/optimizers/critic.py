@@ -109,17 +109,15 @@ class ValueBaseline:
         every valid step's advantage."""
         self.ensure_network(trajectories)
         in_keys = self.value_network.in_keys
-        batch = trajectories.select(*in_keys, "next", strict=False).copy()
         states = trajectories.select(*in_keys)[mask]  # [N]
         next_states = trajectories.get("next").select(*in_keys)[mask]  # [N]
-        with torch.no_grad():
-            both = torch.cat([states, next_states])  # [2N]
-            values = self.value_network(both).get(VALUE_KEY)  # [2N, 1]
+        batch = trajectories.select("next").copy()  # GAE reads rewards and episode ends
         n = states.shape[0]
-        for key, value in ((VALUE_KEY, values[:n]), (("next", VALUE_KEY), values[n:])):
-            full = value.new_zeros(*mask.shape, *value.shape[1:])
-            batch.set(key, full.index_put((mask,), value))
         with torch.no_grad():
+            values = self.value_network(torch.cat([states, next_states])).get(VALUE_KEY)
+            for key, value in ((VALUE_KEY, values[:n]), (("next", VALUE_KEY), values[n:])):
+                full = value.new_zeros(*mask.shape, *value.shape[1:])  # padding: V = 0
+                batch.set(key, full.index_put((mask,), value))
             batch = self.gae(batch)
         advantage = batch.get("advantage").squeeze(-1)  # [mu, T]
         valid = advantage[mask]

@@ -21,6 +21,9 @@ from __future__ import annotations
 from collections.abc import Callable
 from dataclasses import dataclass
 
+#: Discounts searched unless an environment's :class:`Scale` says otherwise.
+GAMMAS = (0.95, 0.98, 0.99, 0.995, 0.999, 1.0)
+
 
 #: Per-environment choices of the shared settings (multiples of every ``num_envs``).
 @dataclass(frozen=True)
@@ -34,8 +37,8 @@ class Scale:
     #: ``mu`` for LEM's per-step credits (``--beyond-paper``): every state of every
     #: trajectory is a sample there, so fewer, recent episodes suffice.
     mu_per_step: tuple[int, ...] = (10, 20, 40)
-    #: discounts searched (``None``: :data:`GAMMAS`)
-    gammas: tuple[float, ...] | None = None
+    #: discounts searched
+    gammas: tuple[float, ...] = GAMMAS
 
 
 SCALES: dict[str, Scale] = {
@@ -75,8 +78,6 @@ SCALES["hopper"] = SCALES["halfcheetah"] = Scale(
     mu_per_step=(4, 8, 16),
 )
 
-GAMMAS = (0.95, 0.98, 0.99, 0.995, 0.999, 1.0)
-
 
 def hidden_sizes(text: str) -> tuple[int, ...]:
     """``"64x64"`` -> ``(64, 64)`` (Optuna's categorical values must be plain scalars)."""
@@ -88,7 +89,7 @@ def _shared(trial, env: str, *, repository: bool, per_step: bool = False) -> dic
     settings = dict(
         batch_steps=trial.suggest_categorical("batch_steps", scale.batch_steps),
         num_envs=trial.suggest_categorical("num_envs", scale.num_envs),
-        gamma=trial.suggest_categorical("gamma", scale.gammas or GAMMAS),
+        gamma=trial.suggest_categorical("gamma", scale.gammas),
         hidden=hidden_sizes(trial.suggest_categorical("hidden", scale.hidden)),
     )
     if repository:
