@@ -7,7 +7,10 @@ actions, measured in the same run.
 
     python benchmarks/bench_cartpole_solve.py --algos lem,cbem,ppo --presets tuned --seeds 0,1,2,3,4
 
-(a preset an algorithm lacks is skipped).
+(a preset an algorithm lacks is skipped). ``--async-collection`` adds, for each preset, the
+same runs with collection in a background process overlapping the update
+(``train(async_collection=True)``): the policy then acts one update behind, and the table
+shows what that lag costs in env steps to solve.
 """
 
 from __future__ import annotations
@@ -35,18 +38,27 @@ def main() -> None:
     parser.add_argument(
         "--results", default="benchmarks/_work/cartpole_solve.json", help="resumable cache"
     )
+    parser.add_argument(
+        "--async-collection",
+        action="store_true",
+        help="also run each preset with train(async_collection=True), side by side",
+    )
     args = parser.parse_args()
     torch.set_num_threads(1)
     seeds = [int(s) for s in args.seeds.split(",")]
 
     summary = []
-    for algo, name in [(a, n) for a in args.algos.split(",") for n in args.presets.split(",")]:
+    modes = [False, True] if args.async_collection else [False]
+    cases = [
+        (a, n, m) for a in args.algos.split(",") for n in args.presets.split(",") for m in modes
+    ]
+    for algo, name, overlap in cases:
         if (algo, "cartpole", name) not in PRESETS:
             continue
 
-        def run_one(seed, name=name, algo=algo):
+        def run_one(seed, name=name, algo=algo, overlap=overlap):
             config = preset(algo, "cartpole", name, seed=seed)
-            result = train(config, progress=False, stop_when_solved=True)
+            result = train(config, progress=False, stop_when_solved=True, async_collection=overlap)
             rows = result.rows
             collect = sum(r["collect_seconds"] for r in rows)
             solved = result.solved_at
@@ -58,12 +70,13 @@ def main() -> None:
                 "num_envs": config.num_envs,
             }
 
-        runs = run_seeds(f"{algo}-{name}", seeds, run_one, Path(args.results))
-        runs = [runs[f"{algo}-{name}/seed{s}"] for s in seeds]
+        label = f"{algo}-{name}" + ("-async" if overlap else "")
+        runs = run_seeds(label, seeds, run_one, Path(args.results))
+        runs = [runs[f"{label}/seed{s}"] for s in seeds]
         raw = raw_vector_env_fps("cartpole", runs[0]["num_envs"], 200)
         summary.append(
             (
-                f"{algo} {name}",
+                f"{algo} {name}" + (" async" if overlap else ""),
                 sum(r["solved_steps"] is not None for r in runs),
                 median_or_none([r["solved_steps"] for r in runs]),
                 median_or_none([r["solved_seconds"] for r in runs]),
