@@ -76,3 +76,16 @@ def actor():
 @pytest.fixture
 def trajectories():
     return make_trajectories()
+
+
+def learning_columns(rows):
+    """Metrics rows without their wall-clock columns (``seconds``, ``*_seconds``), NaN made
+    comparable: what two runs of the same config must agree on exactly."""
+    return [
+        {
+            k: None if v != v else v
+            for k, v in row.items()
+            if k != "seconds" and not k.endswith("_seconds")
+        }
+        for row in rows
+    ]

@@ -173,6 +173,13 @@ def build_parser() -> argparse.ArgumentParser:
         "--workers", type=int, default=1, help="collector processes per run (default 1)"
     )
     reproduce.add_argument(
+        "--jobs",
+        type=int,
+        default=1,
+        help="runs at once, each in its own process (default 1; the same results as one "
+        "at a time); about one per free core",
+    )
+    reproduce.add_argument(
         "--checkpoint-every",
         type=int,
         default=10,
@@ -341,6 +348,7 @@ def main(argv: list[str] | None = None) -> int:
             return 1
         print(train_summary(config, result, out))
     elif args.command == "reproduce":
+        from torchrl_em.experiments.jobs import RunsFailed
         from torchrl_em.experiments.reproduce import reproduce
         from torchrl_em.training.checkpoint import CheckpointError
         from torchrl_em.training.interrupts import TrainingInterrupted
@@ -360,6 +368,7 @@ def main(argv: list[str] | None = None) -> int:
                 budget=args.budget,
                 checkpoint_every=args.checkpoint_every,
                 workers=args.workers,
+                jobs=args.jobs,
                 progress=not args.no_progress,
                 overrides=overrides,
             )
@@ -368,6 +377,9 @@ def main(argv: list[str] | None = None) -> int:
         except TrainingInterrupted as stop:
             print(f"{stop}: saved; rerun the same command to resume", file=sys.stderr)
             return stop.exit_code
+        except RunsFailed as error:
+            print(f"torchrl-em reproduce: error: {error}", file=sys.stderr)
+            return 1
         print(table.read_text())
         print(f"wrote {table} and {table.with_suffix('.png')}")
     elif args.command == "tune":

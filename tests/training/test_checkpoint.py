@@ -10,22 +10,9 @@ import pytest
 import torch
 
 import torchrl_em.training.loop as loop
+from tests.conftest import learning_columns as _learning_columns
 from torchrl_em.training import preset, train
 from torchrl_em.training.checkpoint import CheckpointError, load_checkpoint
-
-TIMING = {"seconds"}  # and every "*_seconds" column
-
-
-def _learning_columns(rows):
-    """Rows without wall-clock columns, NaN made comparable."""
-    return [
-        {
-            k: None if v != v else v
-            for k, v in row.items()
-            if k not in TIMING and not k.endswith("_seconds")
-        }
-        for row in rows
-    ]
 
 
 def _read(path):

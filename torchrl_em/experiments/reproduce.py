@@ -50,6 +50,7 @@ def reproduce(
     budget: float = 1.0,
     checkpoint_every: int = 10,
     workers: int = 1,
+    jobs: int = 1,
     progress: bool = True,
     overrides: dict | None = None,
 ) -> Path:
@@ -58,7 +59,9 @@ def reproduce(
     Each run lives in ``out_dir/runs/ALGO-seedS`` (``metrics.csv``, ``curve.png``,
     ``policy.pt``, checkpoints). A finished run has a ``result.json`` and is skipped; an
     interrupted one resumes from its last checkpoint, with the same results as an
-    uninterrupted run. Returns the path of the markdown table.
+    uninterrupted run. ``jobs > 1`` runs that many at once, each in its own process
+    (:mod:`torchrl_em.experiments.jobs`; the same results as one at a time). Returns the
+    path of the markdown table.
     """
     from torchrl_em.experiments.report import summarize, write_figure, write_table
 
@@ -72,6 +75,8 @@ def reproduce(
         )
     if not seeds:
         raise ValueError("give at least one seed")
+    if jobs < 1:
+        raise ValueError(f"jobs must be >= 1, got {jobs}")
     configs = {
         (algo, seed): run_config(
             algo, env, seed, preset_name=preset_name, budget=budget, **(overrides or {})
@@ -81,37 +86,64 @@ def reproduce(
     }  # built up front: bad settings fail before any run starts
     out = Path(out_dir)
     check_writable_directory(out)
+    run_dirs = {key: out / "runs" / f"{key[0]}-seed{key[1]}" for key in configs}
+    pending = [key for key in configs if finished_result(run_dirs[key], configs[key]) is None]
+    if jobs > 1 and len(pending) > 1:
+        from torchrl_em.experiments.jobs import Job, run_jobs
+
+        run_jobs(
+            [
+                Job(
+                    name=run_dirs[key].name,
+                    target=run_and_record,
+                    args=(configs[key], run_dirs[key], checkpoint_every, workers, False),
+                    progress_file=run_dirs[key] / "metrics.csv",
+                    iterations=configs[key].iterations,
+                )
+                for key in pending
+            ],
+            jobs,
+            progress=progress,
+        )
+    else:
+        for key in pending:
+            run_and_record(configs[key], run_dirs[key], checkpoint_every, workers, progress)
     runs = {}
     for (algo, seed), config in configs.items():
-        run_dir = out / "runs" / f"{algo}-seed{seed}"
-        result_path = run_dir / RESULT_FILE
-        if (
-            result_path.exists()
-            # compared as stored: JSON turns tuples into lists
-            and with_section_defaults(json.loads(result_path.read_text())["config"])
-            == json.loads(json.dumps(config.to_dict()))
-        ):
-            result = json.loads(result_path.read_text())
-        else:
-            # Continue from the run's checkpoint; without one, start it again (a run killed
-            # before its first checkpoint leaves only partial metrics behind).
-            resume = (run_dir / CHECKPOINT_FILE).is_file()
-            run = train(
-                config,
-                out_dir=run_dir,
-                progress=progress,
-                checkpoint_every=checkpoint_every,
-                resume=resume,
-                overwrite=not resume,
-                workers=workers,
-            )
-            result = {
-                "config": config.to_dict(),
-                "solved_at": run.solved_at,
-                "seconds": run.seconds,
-            }
-            result_path.write_text(json.dumps(result, indent=2))
+        run_dir = run_dirs[algo, seed]
+        result = finished_result(run_dir, config)
         runs.setdefault(algo, []).append({**result, "rows": read_metrics(run_dir / "metrics.csv")})
     summary = summarize(env, runs)
     write_figure(env, runs, out / f"{env}.png")
     return write_table(env, summary, out / f"{env}.md", budget=budget, preset_name=preset_name)
+
+
+def finished_result(run_dir: Path, config: TrainConfig) -> dict | None:
+    """The ``result.json`` of a run of ``config`` that finished in ``run_dir``, else ``None``."""
+    result_path = run_dir / RESULT_FILE
+    if not result_path.exists():
+        return None
+    result = json.loads(result_path.read_text())
+    # compared as stored: JSON turns tuples into lists
+    stored = with_section_defaults(result["config"])
+    return result if stored == json.loads(json.dumps(config.to_dict())) else None
+
+
+def run_and_record(
+    config: TrainConfig, run_dir: Path, checkpoint_every: int, workers: int, progress: bool
+) -> None:
+    """Train ``config`` in ``run_dir`` and write its ``result.json``. Continues from the
+    run's checkpoint; without one, starts again (a run killed before its first checkpoint
+    leaves only partial metrics behind)."""
+    resume = (run_dir / CHECKPOINT_FILE).is_file()
+    run = train(
+        config,
+        out_dir=run_dir,
+        progress=progress,
+        checkpoint_every=checkpoint_every,
+        resume=resume,
+        overwrite=not resume,
+        workers=workers,
+    )
+    result = {"config": config.to_dict(), "solved_at": run.solved_at, "seconds": run.seconds}
+    (run_dir / RESULT_FILE).write_text(json.dumps(result, indent=2))
