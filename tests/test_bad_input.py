@@ -315,6 +315,7 @@ CLI_CASES = {
     "--on-failure foo": ([*TRAIN, "--on-failure", "foo"], "on_failure must be one of", None),
     "--credit foo": ([*TRAIN, "--credit", "foo"], "credit must be one of", None),
     "--minibatches 0": ([*TRAIN, "--minibatches", "0"], "minibatches must be >= 1", None),
+    "--adapt-lr 1": ([*TRAIN, "--adapt-lr", "1"], "adapt_lr must be a factor > 1", None),
     "--credit gae without a transform": (
         [*TRAIN, "--credit", "gae"],
         "set return_transform to 'shift' or 'minmax'",

@@ -26,6 +26,11 @@ ALGO_OPTIONS: dict[str, tuple[str, type]] = {
         "samples (1: the full batch)",
         int,
     ),
+    "adapt_lr": (
+        "LEM, beyond the paper: factor of a KL-adaptive learning rate (e.g. 1.5: lr / 1.5 "
+        "after a step over delta, x 1.5 after one below delta/2); unset: lr stays fixed",
+        float,
+    ),
     "lambda_init": ("LEM: first Lagrange multiplier of the search (1)", float),
     "lambda_factor": ("LEM: growth of lambda between tries (10)", float),
     "max_tries": ("LEM: lambda tries per update (10)", int),

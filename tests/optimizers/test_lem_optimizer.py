@@ -349,3 +349,68 @@ def test_minibatches_keep_every_applied_update_within_delta():
             applied += 1
             assert _independent_kl(before, actor, td) <= 1e-3 * (1 + 1e-4)
     assert applied >= 4
+
+
+@pytest.mark.parametrize("start_lr", [1e-4, 0.1])
+def test_adapt_lr_moves_the_rate_until_delta_binds(start_lr):
+    """From a timid Adam rate adapt_lr doubles the rate after each step below delta / 2;
+    from a reckless one it halves it after each step that overshot delta. Either way the
+    applied KL settles near delta (within the x4 band one factor of 2 in the rate
+    makes), every applied step meets delta, and the rate is the optimizer's own (so
+    checkpoints carry it)."""
+    actor, td = _setup()
+    loss = LEMLoss(actor)
+    optimizer = torch.optim.Adam(loss.parameters(), lr=start_lr)
+    lem = LEM(loss, optimizer, delta=1e-3, adapt_lr=2.0)
+    grew = shrank = 0
+    late_kls = []
+    for i in range(20):
+        before_rate = optimizer.param_groups[0]["lr"]
+        before = copy.deepcopy(actor)
+        out = lem.step(td)
+        rate = optimizer.param_groups[0]["lr"]
+        assert out["lr"].item() == pytest.approx(rate)
+        if out["applied"].item():
+            assert _independent_kl(before, actor, td) <= 1e-3 * (1 + 1e-4)
+        if out["backtracks"].item() > 0 or not out["accepted"].item():
+            shrank += 1
+            assert rate == pytest.approx(before_rate / 2)
+        elif out["kl"].item() < 5e-4:
+            grew += 1
+            assert rate == pytest.approx(before_rate * 2)
+        else:
+            assert rate == before_rate
+        if i >= 14:
+            late_kls.append(out["kl"].item())
+    assert (grew >= 3) if start_lr < 1e-3 else (shrank >= 3), (grew, shrank)
+    assert all(1e-3 / 10 <= kl <= 1e-3 for kl in late_kls), late_kls
+    assert 1e-4 < rate < 0.1
+
+
+def test_adapt_lr_respects_its_bounds_and_off_leaves_the_rate_alone():
+    actor, td = _setup()
+    loss = LEMLoss(actor)
+    optimizer = torch.optim.Adam(loss.parameters(), lr=1e-4)
+    lem = LEM(loss, optimizer, delta=1e-1, adapt_lr=10.0, lr_bounds=(1e-5, 2e-3))
+    for _ in range(3):
+        lem.step(td)
+    assert optimizer.param_groups[0]["lr"] == 2e-3  # 1e-4 x 10 x 10, capped
+    other = LEMLoss(make_actor(hidden=16))
+    plain = LEM(other, torch.optim.Adam(other.parameters(), lr=1e-4))
+    out = plain.step(td)
+    assert "lr" not in out.keys() and plain.optimizer.param_groups[0]["lr"] == 1e-4
+
+
+@pytest.mark.parametrize(
+    "kwargs, message",
+    [
+        (dict(adapt_lr=1.0), "adapt_lr"),
+        (dict(adapt_lr=float("inf")), "adapt_lr"),
+        (dict(adapt_lr=1.5, lr_bounds=(1e-2, 1e-3)), "lr_bounds"),
+        (dict(adapt_lr=1.5, lr_bounds=(0.0, 1e-3)), "lr_bounds"),
+    ],
+)
+def test_bad_adapt_lr_settings_raise(kwargs, message):
+    loss = LEMLoss(make_actor())
+    with pytest.raises(ValueError, match=message):
+        LEM(loss, torch.optim.Adam(loss.parameters()), **kwargs)

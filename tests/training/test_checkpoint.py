@@ -130,6 +130,8 @@ class _Interrupt(Exception):
                 lem=dict(credit="gae", return_transform="shift", epochs=3),
             ),
         ),
+        # beyond the paper: the KL-adaptive learning rate lives in the optimizer's state
+        ("lem", "cartpole", dict(batch_steps=400, lem=dict(adapt_lr=2.0))),
     ],
 )
 def test_interrupted_run_resumes_identically(tmp_path, monkeypatch, algo, env, overrides):

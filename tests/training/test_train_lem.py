@@ -1,6 +1,7 @@
 """End-to-end LEM runs on CartPole: a seeded learning test and the CLI's outputs."""
 
 import csv
+import math
 import subprocess
 import sys
 
@@ -35,6 +36,21 @@ def test_training_improves_and_logs_every_iteration(tmp_path):
     assert len(accepted) >= 60
     assert all(0 < r["kl"] <= config.lem.delta for r in accepted)
     assert all(r.get("kl", 0) == 0 for r in result.rows if r["status"] != "accepted")
+
+
+def test_adapt_lr_moves_the_learning_rate_and_logs_it():
+    """Beyond the paper: with adapt_lr=2 on LEM's paper settings (Adam 1e-3, delta 1e-3)
+    the rate after each update, in the lr column, is 1e-3 times a power of 2 and moves
+    (CartPole's first steps sit near delta: it goes up and back down); every applied step
+    still meets delta."""
+    config = preset("lem", "cartpole", "paper", seed=0, iterations=12, lem=dict(adapt_lr=2.0))
+    rows = train(config, progress=False).rows
+    rates = [r["lr"] for r in rows if r["status"] == "accepted"]
+    assert len(rates) >= 10
+    powers = [math.log2(rate / 1e-3) for rate in rates]
+    assert all(abs(k - round(k)) < 1e-4 for k in powers), rates
+    assert len({round(k) for k in powers}) >= 2, rates
+    assert all(0 < r["kl"] <= config.lem.delta for r in rows if r["status"] == "accepted")
 
 
 def test_cli_writes_metrics_curve_and_weights(tmp_path):

@@ -73,6 +73,15 @@ class LEM:
     progress. The KL check and the bound stay on the whole batch. The first step then
     is a minibatch's, so the shared first-step gradient is not used.
 
+    **KL-adaptive learning rate (beyond the paper).** Under Adam the step length is set by
+    the learning rate, and ``delta`` only caps it: on LunarLander the tuned preset's
+    applied steps have a KL of ~5e-5 against ``delta = 3.4e-3``. ``adapt_lr=f`` (> 1)
+    makes ``delta`` the step-size knob, as PPO's KL-adaptive schedules do: after each
+    update, the optimizer's learning rate is divided by ``f`` if the last try overshot
+    ``delta`` (the step was backtracked, rejected or diverged), and multiplied by ``f`` if
+    the applied KL stayed below ``delta / 2``, within ``lr_bounds``. The rate lives in the
+    optimizer's state, so checkpoints carry it.
+
     **One pass for every lambda.** At ``theta' = theta`` the LEM gradient is linear in eq.
     26's modified rewards: ``grad = -sum_i R_hat_i(lambda) grad log Pr(xi_i)``. With
     ``epochs=1`` the per-trajectory log-probs are computed once with their graph kept and
@@ -109,6 +118,9 @@ class LEM:
             False runs the loss per try (the reference path; same numbers).
         minibatches (int): optimizer steps per epoch, each on a random ``1/minibatches``
             of the samples (>= 1; 1 is the paper's full-batch step). See above.
+        adapt_lr (float): the factor of the KL-adaptive learning rate (> 1), or ``None``
+            (default: the optimizer's rate is left alone). See above.
+        lr_bounds (tuple): ``(lowest, highest)`` learning rate ``adapt_lr`` may set.
         critic (ValueBaseline): the learned baseline of ``LEMLoss(credit="advantage")``
             (beyond the paper): each :meth:`step` writes its GAE advantages, standardised
             over the valid steps, as the loss's ``advantage`` entry, then fits ``V(s)``
@@ -134,6 +146,8 @@ class LEM:
         max_backtracks: int = 20,
         shared_gradient: bool = True,
         minibatches: int = 1,
+        adapt_lr: float | None = None,
+        lr_bounds: tuple[float, float] = (1e-5, 1e-1),
         critic: ValueBaseline | None = None,
     ) -> None:
         if not (delta > 0 and math.isfinite(delta)):
@@ -158,6 +172,11 @@ class LEM:
             raise ValueError(f"max_backtracks must be >= 1, got {max_backtracks}")
         if minibatches < 1:
             raise ValueError(f"minibatches must be >= 1, got {minibatches}")
+        if adapt_lr is not None and not (adapt_lr > 1 and math.isfinite(adapt_lr)):
+            raise ValueError(f"adapt_lr must be a finite factor > 1 or None, got {adapt_lr}")
+        low, high = lr_bounds
+        if not (0 < low <= high and math.isfinite(high)):
+            raise ValueError(f"lr_bounds must be 0 < lowest <= highest < inf, got {lr_bounds}")
         wants_critic = getattr(loss_module, "credit", "trajectory") == "advantage"
         if wants_critic and critic is None:
             raise ValueError(
@@ -185,6 +204,8 @@ class LEM:
         self.max_backtracks = max_backtracks
         self.shared_gradient = shared_gradient
         self.minibatches = minibatches
+        self.adapt_lr = adapt_lr
+        self.lr_bounds = (float(low), float(high))
         self._params = [p for group in optimizer.param_groups for p in group["params"]]
 
     def state_dict(self) -> dict:
@@ -340,6 +361,9 @@ class LEM:
         if not applied:
             kl, fraction = 0.0, 0.0
         self.optimizer.zero_grad(set_to_none=True)
+        if self.adapt_lr is not None:
+            overshot = diverged or not accepted or backtracks > 0
+            self._adapt_learning_rate(overshot=overshot, small=applied and kl < self.delta / 2)
         out = _diagnostics(
             kl=kl,
             lmbda=lmbda,
@@ -352,7 +376,19 @@ class LEM:
             kl_search=kl_search,
             loss=loss_value,
         )
+        if self.adapt_lr is not None:
+            out.set("lr", torch.tensor(self.optimizer.param_groups[0]["lr"]))
         return self._fit_critic(out, trajectories, mask, value_target)
+
+    def _adapt_learning_rate(self, *, overshot: bool, small: bool) -> None:
+        """``adapt_lr``: divide every group's rate by the factor after an overshoot,
+        multiply it after a step well inside ``delta``, within ``lr_bounds``."""
+        if not (overshot or small):
+            return
+        factor = 1 / self.adapt_lr if overshot else self.adapt_lr
+        low, high = self.lr_bounds
+        for group in self.optimizer.param_groups:
+            group["lr"] = min(high, max(low, group["lr"] * factor))
 
     def _fit_critic(self, out: TensorDict, trajectories, mask, value_target) -> TensorDict:
         """Fit the critic (if any) after the policy update; adds ``value_loss``."""

@@ -57,6 +57,7 @@ def build_lem(config: TrainConfig, actor, env: EnvBase) -> LEM:
         on_failure=settings.on_failure,
         lambda_scale=settings.lambda_scale,
         minibatches=settings.minibatches,
+        adapt_lr=settings.adapt_lr,
         critic=critic,
     )
 

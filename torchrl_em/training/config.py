@@ -21,6 +21,9 @@ class LEMConfig:
         minibatches: beyond the paper, optimizer steps per epoch, each on a random 1/n
             of the samples (1, the paper's full batch, to ~32); see
             :class:`torchrl_em.optimizers.LEM`.
+        adapt_lr: beyond the paper, the factor (e.g. 1.5) of a KL-adaptive learning rate
+            that makes ``delta`` set the step length under Adam; ``None`` (default) keeps
+            ``lr`` fixed. See :class:`torchrl_em.optimizers.LEM`.
         lambda_init, lambda_factor, max_tries: the lambda search (1, x10, 10 tries).
         on_failure: when no lambda fits delta: ``"backtrack"`` (default: shrink the last
             try's change until the KL meets delta, so every applied step obeys the bound
@@ -43,6 +46,7 @@ class LEMConfig:
     optimizer: str = "adam"
     epochs: int = 1
     minibatches: int = 1
+    adapt_lr: float | None = None
     lambda_init: float = 1.0
     lambda_factor: float = 10.0
     max_tries: int = 10
@@ -374,6 +378,10 @@ class TrainConfig:
             (
                 self.lem.minibatches >= 1,
                 f"minibatches must be >= 1, got {self.lem.minibatches}",
+            ),
+            (
+                self.lem.adapt_lr is None or self.lem.adapt_lr > 1,
+                f"adapt_lr must be a factor > 1 (or unset), got {self.lem.adapt_lr}",
             ),
             (
                 self.lem.optimizer in OPTIMIZERS,

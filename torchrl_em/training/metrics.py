@@ -26,6 +26,7 @@ COLUMNS = [
     "step_fraction",
     "loss",
     "value_loss",
+    "lr",
     "seconds",
     "collect_seconds",
     "update_seconds",
