@@ -174,6 +174,8 @@ class LEMTrainer(EpisodeTrainer):
             lambda search (:class:`~torchrl_em.optimizers.LEM`; Table I: delta 1e-3).
         minibatches (int): optimizer steps per epoch, each on 1/n of the samples (beyond
             the paper; 1 = full batch).
+        adapt_lr (float, optional): factor of LEM's KL-adaptive learning rate (beyond the
+            paper; ``None`` keeps the optimizer's rate fixed).
         **kwargs: :class:`EpisodeTrainer`'s (``collector``, ``total_frames``, ``mu``, ...).
 
     Examples:
@@ -211,6 +213,7 @@ class LEMTrainer(EpisodeTrainer):
         on_failure: str = "backtrack",
         lambda_scale: str = "absolute",
         minibatches: int = 1,
+        adapt_lr: float | None = None,
         critic=None,
         **kwargs,
     ) -> None:
@@ -231,6 +234,7 @@ class LEMTrainer(EpisodeTrainer):
             on_failure=on_failure,
             lambda_scale=lambda_scale,
             minibatches=minibatches,
+            adapt_lr=adapt_lr,
             critic=critic,
         )
         super().__init__(update=update, policy=loss_module.actor_network, **kwargs)

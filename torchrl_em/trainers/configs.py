@@ -128,7 +128,8 @@ class LEMTrainerConfig(EpisodeTrainerConfig):
     widths, with ``gae_lambda`` and the ``value_*`` fields; per-step advantages are signed,
     so set ``return_transform: shift``). See :class:`~torchrl_em.objectives.LEMLoss`.
     ``minibatches`` (beyond the paper): optimizer steps per epoch, each on a random part
-    of the samples (:class:`~torchrl_em.optimizers.LEM`).
+    of the samples; ``adapt_lr`` (beyond the paper): the factor of a KL-adaptive learning
+    rate, ``null`` to keep ``lr`` fixed (:class:`~torchrl_em.optimizers.LEM`).
     """
 
     gamma: float = 0.99
@@ -143,6 +144,7 @@ class LEMTrainerConfig(EpisodeTrainerConfig):
     on_failure: str = "backtrack"
     lambda_scale: str = "absolute"
     minibatches: int = 1
+    adapt_lr: float | None = None
     credit: str = "trajectory"
     gae_lambda: float = 0.95
     value_lr: float = 1e-3
