@@ -125,6 +125,10 @@ def run_jobs(jobs: Sequence[Job], max_parallel: int, *, progress: bool = True) -
                 bar.refresh()
             time.sleep(0.5)
     finally:
+        for process in running.values():  # only on an error here: let the runs save, then end
+            if process.exitcode is None:
+                os.kill(process.pid, signal.SIGTERM)
+                process.join()
         for s, old in previous.items():
             signal.signal(s, old)
         if bar is not None:
