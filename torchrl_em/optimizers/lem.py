@@ -284,7 +284,7 @@ class LEM:
         if not spread > 1e-6 * returns.abs().max().clamp_min(1.0):
             # R_hat = W_i - mean W is 0 for every lambda: no direction (eq. 26).
             out = _diagnostics(skipped=True)
-            return self._fit_critic(out, trajectories, mask, value_target)
+            return self._finish(out, trajectories, mask, value_target)
         lambdas = self.lambdas(returns)
 
         first_step = None  # (log Pr [mu] with its graph, leaves): every lambda's first step
@@ -376,6 +376,10 @@ class LEM:
             kl_search=kl_search,
             loss=loss_value,
         )
+        return self._finish(out, trajectories, mask, value_target)
+
+    def _finish(self, out: TensorDict, trajectories, mask, value_target) -> TensorDict:
+        """Every update's end, skipped or not: log the rate (``adapt_lr``), fit the critic."""
         if self.adapt_lr is not None:
             out.set("lr", torch.tensor(self.optimizer.param_groups[0]["lr"]))
         return self._fit_critic(out, trajectories, mask, value_target)
