@@ -316,6 +316,11 @@ CLI_CASES = {
     "--credit foo": ([*TRAIN, "--credit", "foo"], "credit must be one of", None),
     "--minibatches 0": ([*TRAIN, "--minibatches", "0"], "minibatches must be >= 1", None),
     "--adapt-lr 1": ([*TRAIN, "--adapt-lr", "1"], "adapt_lr must be a factor > 1", None),
+    "--adapt-lambda 0.5": (
+        [*TRAIN, "--adapt-lambda", "0.5"],
+        "adapt_lambda must be a factor > 1",
+        None,
+    ),
     "--credit gae without a transform": (
         [*TRAIN, "--credit", "gae"],
         "set return_transform to 'shift' or 'minmax'",

@@ -31,6 +31,12 @@ ALGO_OPTIONS: dict[str, tuple[str, type]] = {
         "after a step over delta, x 1.5 after one below delta/2); unset: lr stays fixed",
         float,
     ),
+    "adapt_lambda": (
+        "LEM, beyond the paper: carry the lambda search over updates, its start / F after "
+        "a step below delta/2 (e.g. 3), so delta binds; unset: every search starts at "
+        "--lambda-init",
+        float,
+    ),
     "lambda_init": ("LEM: first Lagrange multiplier of the search (1)", float),
     "lambda_factor": ("LEM: growth of lambda between tries (10)", float),
     "max_tries": ("LEM: lambda tries per update (10)", int),

@@ -414,3 +414,64 @@ def test_bad_adapt_lr_settings_raise(kwargs, message):
     loss = LEMLoss(make_actor())
     with pytest.raises(ValueError, match=message):
         LEM(loss, torch.optim.Adam(loss.parameters()), **kwargs)
+
+
+def test_adapt_lambda_carries_the_search_over_updates_until_delta_binds():
+    """Beyond the paper: with plain SGD (where lambda sets the step, KL ~ 1 / lambda^2)
+    and a start far too cautious (KL ~1e-8 against delta), the search starts each
+    update where the last one ended, one factor lower after a step below delta / 2. The
+    transitions follow that rule exactly, the start both falls and is pushed back up by
+    the search, every applied step meets delta, and the late steps use most of it."""
+    actor, td = _setup()
+    loss = LEMLoss(actor)
+    delta, factor = 1e-3, 2.0
+    lem = LEM(
+        loss,
+        torch.optim.SGD(loss.parameters(), lr=5.0),
+        delta=delta,
+        lambda_init=1e6,
+        lambda_factor=factor,
+        adapt_lambda=factor,
+    )
+    lowered = searched = 0
+    late_kls = []
+    for i in range(30):
+        start = lem.lambda_init * lem.lambda_start
+        before = copy.deepcopy(actor)
+        out = lem.step(td)
+        tries, lmbda, kl = out["tries"].item(), out["lambda"].item(), out["kl"].item()
+        assert lmbda == pytest.approx(start * factor ** (tries - 1))
+        assert out["applied"].item() and _independent_kl(before, actor, td) <= delta * (1 + 1e-4)
+        searched += tries > 1
+        expected = lmbda / factor if (kl < delta / 2 and out["backtracks"].item() == 0) else lmbda
+        lowered += expected < lmbda
+        assert lem.lambda_init * lem.lambda_start == pytest.approx(expected)
+        if i >= 20:
+            late_kls.append(kl)
+    assert lowered >= 5 and searched >= 3, (lowered, searched)
+    assert all(delta / 8 <= kl <= delta for kl in late_kls), late_kls
+    # the paper (adapt_lambda off) starts every search at lambda_init: the KL stays tiny
+    paper = LEMLoss(copy.deepcopy(actor))
+    off = LEM(paper, torch.optim.SGD(paper.parameters(), lr=5.0), delta=delta, lambda_init=1e6)
+    out = off.step(td)
+    assert out["lambda"].item() == 1e6 and out["kl"].item() < delta / 100
+
+
+def test_adapt_lambda_start_is_checkpointed_and_bad_factors_raise():
+    actor, td = _setup()
+    loss = LEMLoss(actor)
+    lem = LEM(loss, torch.optim.SGD(loss.parameters(), lr=5.0), lambda_init=1e6, adapt_lambda=3.0)
+    for _ in range(3):
+        lem.step(td)
+    assert lem.lambda_start == pytest.approx(3.0**-3)
+    other = LEMLoss(copy.deepcopy(actor))
+    resumed = LEM(other, torch.optim.SGD(other.parameters(), lr=5.0), adapt_lambda=3.0)
+    resumed.load_state_dict(lem.state_dict())
+    assert resumed.lambda_start == lem.lambda_start
+    plain = LEM(other, torch.optim.SGD(other.parameters(), lr=5.0))
+    assert "lambda_start" not in plain.state_dict()
+    resumed.load_state_dict(plain.state_dict())  # an older checkpoint: the paper's start
+    assert resumed.lambda_start == 1.0
+    for bad in (1.0, 0.5, float("inf")):
+        with pytest.raises(ValueError, match="adapt_lambda"):
+            LEM(loss, torch.optim.SGD(loss.parameters(), lr=1.0), adapt_lambda=bad)

@@ -146,6 +146,7 @@ def test_continuous_env_gets_a_gaussian_policy_and_lem_per_step_credit(tmp_path)
         "trainer.return_transform=shift",
         "trainer.minibatches=4",
         "trainer.adapt_lr=1.5",
+        "trainer.adapt_lambda=3.0",
         "trainer.total_frames=1600",
         "trainer.mu=4",
         "env.num_envs=4",
@@ -154,7 +155,7 @@ def test_continuous_env_gets_a_gaussian_policy_and_lem_per_step_credit(tmp_path)
     trainer = instantiate(cfg.trainer)
     update = trainer.update
     assert update.critic is not None and update.loss_module.credit == "advantage"
-    assert update.minibatches == 4 and update.adapt_lr == 1.5
+    assert update.minibatches == 4 and update.adapt_lr == 1.5 and update.adapt_lambda == 3.0
     from tensordict import TensorDict
 
     dist = trainer.policy.get_dist(TensorDict({"observation": torch.zeros(3)}, []))

@@ -132,6 +132,8 @@ class _Interrupt(Exception):
         ),
         # beyond the paper: the KL-adaptive learning rate lives in the optimizer's state
         ("lem", "cartpole", dict(batch_steps=400, lem=dict(adapt_lr=2.0))),
+        # and the adaptive lambda start in LEM's own state
+        ("lem", "cartpole", dict(batch_steps=400, lem=dict(adapt_lambda=3.0))),
     ],
 )
 def test_interrupted_run_resumes_identically(tmp_path, monkeypatch, algo, env, overrides):

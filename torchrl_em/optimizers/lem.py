@@ -27,6 +27,8 @@ REFERENCE_LOG_PROB = "reference_log_prob"
 ON_FAILURE = ("backtrack", "reject", "keep_last")
 #: How ``lambda_init`` is read: as lambda itself, or relative to the spread of the returns.
 LAMBDA_SCALES = ("absolute", "returns")
+#: Range of ``adapt_lambda``'s start, relative to ``lambda_init``.
+LAMBDA_START_BOUNDS = (1e-6, 1e6)
 
 
 class LEM:
@@ -82,6 +84,17 @@ class LEM:
     the applied KL stayed below ``delta / 2``, within ``lr_bounds``. The rate lives in the
     optimizer's state, so checkpoints carry it.
 
+    **Adaptive lambda start (beyond the paper).** The paper starts every search at the
+    same lambda, so once the first try's KL is below ``delta`` the search never runs and
+    ``delta`` does nothing (the tuned LunarLander preset: KL ~1e-5 against 3.4e-3).
+    ``adapt_lambda=f`` (> 1) carries the search over updates, as a dual ascent on the KL
+    constraint would: the next search starts at the lambda of the kept try, divided by
+    ``f`` when the applied KL stayed below ``delta / 2`` without backtracking (a smaller
+    lambda means a larger M-step target, eq. 23), and multiplied by ``lambda_factor``
+    after a diverged try. The start is relative (to ``lambda_init``, and to the returns'
+    spread with ``lambda_scale="returns"``), bounded by ``LAMBDA_START_BOUNDS``, and
+    checkpointed with :meth:`state_dict`.
+
     **One pass for every lambda.** At ``theta' = theta`` the LEM gradient is linear in eq.
     26's modified rewards: ``grad = -sum_i R_hat_i(lambda) grad log Pr(xi_i)``. With
     ``epochs=1`` the per-trajectory log-probs are computed once with their graph kept and
@@ -121,6 +134,9 @@ class LEM:
         adapt_lr (float): the factor of the KL-adaptive learning rate (> 1), or ``None``
             (default: the optimizer's rate is left alone). See above.
         lr_bounds (tuple): ``(lowest, highest)`` learning rate ``adapt_lr`` may set.
+        adapt_lambda (float): the factor by which the adaptive lambda start falls after a
+            step below ``delta / 2`` (> 1), or ``None`` (default: every search starts at
+            ``lambda_init``, the paper). See above.
         critic (ValueBaseline): the learned baseline of ``LEMLoss(credit="advantage")``
             (beyond the paper): each :meth:`step` writes its GAE advantages, standardised
             over the valid steps, as the loss's ``advantage`` entry, then fits ``V(s)``
@@ -148,6 +164,7 @@ class LEM:
         minibatches: int = 1,
         adapt_lr: float | None = None,
         lr_bounds: tuple[float, float] = (1e-5, 1e-1),
+        adapt_lambda: float | None = None,
         critic: ValueBaseline | None = None,
     ) -> None:
         if not (delta > 0 and math.isfinite(delta)):
@@ -174,6 +191,10 @@ class LEM:
             raise ValueError(f"minibatches must be >= 1, got {minibatches}")
         if adapt_lr is not None and not (adapt_lr > 1 and math.isfinite(adapt_lr)):
             raise ValueError(f"adapt_lr must be a finite factor > 1 or None, got {adapt_lr}")
+        if adapt_lambda is not None and not (adapt_lambda > 1 and math.isfinite(adapt_lambda)):
+            raise ValueError(
+                f"adapt_lambda must be a finite factor > 1 or None, got {adapt_lambda}"
+            )
         low, high = lr_bounds
         if not (0 < low <= high and math.isfinite(high)):
             raise ValueError(f"lr_bounds must be 0 < lowest <= highest < inf, got {lr_bounds}")
@@ -206,12 +227,17 @@ class LEM:
         self.minibatches = minibatches
         self.adapt_lr = adapt_lr
         self.lr_bounds = (float(low), float(high))
+        self.adapt_lambda = adapt_lambda
+        #: where the next search starts, relative to ``lambda_init`` (1 unless adapt_lambda)
+        self.lambda_start = 1.0
         self._params = [p for group in optimizer.param_groups for p in group["params"]]
 
     def state_dict(self) -> dict:
         """The optimizer's state, and the critic's if any (the parameters belong to the
         actor)."""
         state = {"optimizer": self.optimizer.state_dict()}
+        if self.adapt_lambda is not None:
+            state["lambda_start"] = self.lambda_start
         if self.critic is not None:
             state["critic"] = self.critic.state_dict()
         return state
@@ -222,6 +248,7 @@ class LEM:
         if self.critic is not None and state.get("critic"):
             self.critic.load_state_dict(state["critic"])  # first: it may refuse
         self.optimizer.load_state_dict(state["optimizer"])
+        self.lambda_start = float(state.get("lambda_start", 1.0))
 
     def _policy(self, trajectories: TensorDictBase):
         loss = self.loss_module
@@ -254,8 +281,9 @@ class LEM:
 
     def lambdas(self, returns: torch.Tensor) -> list[float]:
         """The lambda of each try: ``lambda_init * lambda_factor^k`` (times the spread of
-        ``returns`` with ``lambda_scale="returns"``)."""
-        base = self.lambda_init
+        ``returns`` with ``lambda_scale="returns"``, and the adaptive start with
+        ``adapt_lambda``)."""
+        base = self.lambda_init * self.lambda_start
         if self.lambda_scale == "returns":
             base *= float(returns.max() - returns.min())
         return [base * self.lambda_factor**k for k in range(self.max_tries)]
@@ -364,6 +392,10 @@ class LEM:
         if self.adapt_lr is not None:
             overshot = diverged or not accepted or backtracks > 0
             self._adapt_learning_rate(overshot=overshot, small=applied and kl < self.delta / 2)
+        if self.adapt_lambda is not None:
+            self._adapt_lambda_start(
+                tries, diverged=diverged, small=applied and backtracks == 0 and kl < self.delta / 2
+            )
         out = _diagnostics(
             kl=kl,
             lmbda=lmbda,
@@ -393,6 +425,17 @@ class LEM:
         low, high = self.lr_bounds
         for group in self.optimizer.param_groups:
             group["lr"] = min(high, max(low, group["lr"] * factor))
+
+    def _adapt_lambda_start(self, tries: int, *, diverged: bool, small: bool) -> None:
+        """``adapt_lambda``: the next search starts at the last try's lambda, lowered by the
+        factor after a small step, raised one ``lambda_factor`` after a diverged try."""
+        start = self.lambda_start * self.lambda_factor ** (tries - 1)
+        if diverged:
+            start *= self.lambda_factor
+        elif small:
+            start /= self.adapt_lambda
+        low, high = LAMBDA_START_BOUNDS
+        self.lambda_start = min(high, max(low, start))
 
     def _fit_critic(self, out: TensorDict, trajectories, mask, value_target) -> TensorDict:
         """Fit the critic (if any) after the policy update; adds ``value_loss``."""

@@ -176,6 +176,8 @@ class LEMTrainer(EpisodeTrainer):
             the paper; 1 = full batch).
         adapt_lr (float, optional): factor of LEM's KL-adaptive learning rate (beyond the
             paper; ``None`` keeps the optimizer's rate fixed).
+        adapt_lambda (float, optional): factor of LEM's adaptive lambda start (beyond the
+            paper; ``None``: every search starts at ``lambda_init``).
         **kwargs: :class:`EpisodeTrainer`'s (``collector``, ``total_frames``, ``mu``, ...).
 
     Examples:
@@ -214,6 +216,7 @@ class LEMTrainer(EpisodeTrainer):
         lambda_scale: str = "absolute",
         minibatches: int = 1,
         adapt_lr: float | None = None,
+        adapt_lambda: float | None = None,
         critic=None,
         **kwargs,
     ) -> None:
@@ -235,6 +238,7 @@ class LEMTrainer(EpisodeTrainer):
             lambda_scale=lambda_scale,
             minibatches=minibatches,
             adapt_lr=adapt_lr,
+            adapt_lambda=adapt_lambda,
             critic=critic,
         )
         super().__init__(update=update, policy=loss_module.actor_network, **kwargs)

@@ -129,7 +129,8 @@ class LEMTrainerConfig(EpisodeTrainerConfig):
     so set ``return_transform: shift``). See :class:`~torchrl_em.objectives.LEMLoss`.
     ``minibatches`` (beyond the paper): optimizer steps per epoch, each on a random part
     of the samples; ``adapt_lr`` (beyond the paper): the factor of a KL-adaptive learning
-    rate, ``null`` to keep ``lr`` fixed (:class:`~torchrl_em.optimizers.LEM`).
+    rate, ``null`` to keep ``lr`` fixed; ``adapt_lambda`` (beyond the paper): carry the
+    lambda search over updates (:class:`~torchrl_em.optimizers.LEM`).
     """
 
     gamma: float = 0.99
@@ -145,6 +146,7 @@ class LEMTrainerConfig(EpisodeTrainerConfig):
     lambda_scale: str = "absolute"
     minibatches: int = 1
     adapt_lr: float | None = None
+    adapt_lambda: float | None = None
     credit: str = "trajectory"
     gae_lambda: float = 0.95
     value_lr: float = 1e-3

@@ -58,6 +58,7 @@ def build_lem(config: TrainConfig, actor, env: EnvBase) -> LEM:
         lambda_scale=settings.lambda_scale,
         minibatches=settings.minibatches,
         adapt_lr=settings.adapt_lr,
+        adapt_lambda=settings.adapt_lambda,
         critic=critic,
     )
 

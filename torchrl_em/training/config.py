@@ -24,6 +24,9 @@ class LEMConfig:
         adapt_lr: beyond the paper, the factor (e.g. 1.5) of a KL-adaptive learning rate
             that makes ``delta`` set the step length under Adam; ``None`` (default) keeps
             ``lr`` fixed. See :class:`torchrl_em.optimizers.LEM`.
+        adapt_lambda: beyond the paper, the factor (e.g. 3) by which the next lambda
+            search starts lower after a step below ``delta / 2``, so that ``delta`` binds;
+            ``None`` (default): every search starts at ``lambda_init`` (the paper).
         lambda_init, lambda_factor, max_tries: the lambda search (1, x10, 10 tries).
         on_failure: when no lambda fits delta: ``"backtrack"`` (default: shrink the last
             try's change until the KL meets delta, so every applied step obeys the bound
@@ -47,6 +50,7 @@ class LEMConfig:
     epochs: int = 1
     minibatches: int = 1
     adapt_lr: float | None = None
+    adapt_lambda: float | None = None
     lambda_init: float = 1.0
     lambda_factor: float = 10.0
     max_tries: int = 10
@@ -382,6 +386,10 @@ class TrainConfig:
             (
                 self.lem.adapt_lr is None or self.lem.adapt_lr > 1,
                 f"adapt_lr must be a factor > 1 (or unset), got {self.lem.adapt_lr}",
+            ),
+            (
+                self.lem.adapt_lambda is None or self.lem.adapt_lambda > 1,
+                f"adapt_lambda must be a factor > 1 (or unset), got {self.lem.adapt_lambda}",
             ),
             (
                 self.lem.optimizer in OPTIMIZERS,
