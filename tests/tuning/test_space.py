@@ -115,3 +115,27 @@ def test_pendulum_optuna_gae_preset_is_its_studys_best_trial():
     from_study = preset("lem", "pendulum", "paper", seed=0, **best["preset_overrides"])
     assert preset("lem", "pendulum", "optuna-gae", seed=0) == from_study
     assert from_study.lem.minibatches == 16  # the new option is what it tuned
+
+
+def test_lunarlander_gae_t1000_preset_is_optuna_gae_with_its_three_changes():
+    """The T = 1000 preset is what its comment says: "optuna-gae" at T = 1000 and 1M
+    steps with 16 minibatches, 4 epochs and the adaptive lambda start, nothing else."""
+    changed = preset(
+        "lem",
+        "lunarlander",
+        "optuna-gae",
+        seed=0,
+        iterations=489,
+        max_steps=1000,
+        lem=dict(
+            **{
+                k: v
+                for k, v in vars(preset("lem", "lunarlander", "optuna-gae").lem).items()
+                if k not in ("epochs", "minibatches", "adapt_lambda")
+            },
+            epochs=4,
+            minibatches=16,
+            adapt_lambda=3.0,
+        ),
+    )
+    assert preset("lem", "lunarlander", "gae-T1000", seed=0) == changed
