@@ -93,7 +93,11 @@ class LEM:
     lambda means a larger M-step target, eq. 23), and multiplied by ``lambda_factor``
     after a diverged try. The start is relative (to ``lambda_init``, and to the returns'
     spread with ``lambda_scale="returns"``), bounded by ``LAMBDA_START_BOUNDS``, and
-    checkpointed with :meth:`state_dict`.
+    checkpointed with :meth:`state_dict`. The KL cannot grow without bound as lambda
+    falls: the differences between targets with ``R > 0`` tend to ``log R_i - log R_j``
+    (eq. 23 at small lambda). Where that limit stays below ``delta`` (LunarLander's
+    tuned preset), the start sinks to its floor and the option amounts to the
+    log-compressed target.
 
     **One pass for every lambda.** At ``theta' = theta`` the LEM gradient is linear in eq.
     26's modified rewards: ``grad = -sum_i R_hat_i(lambda) grad log Pr(xi_i)``. With
