@@ -529,38 +529,6 @@ PRESETS: dict[tuple[str, str, str], dict] = {
             value_epochs=10,
         ),
     ),
-    # Beyond the paper, LunarLander at its own T = 1000: "optuna-gae" with PPO-like
-    # minibatches (16 per epoch, 4 epochs: 64 Adam steps per try at a fifth of the passes)
-    # and the adaptive lambda start (`adapt_lambda`), so the search lowers lambda until the
-    # step grows. Chosen by hand (session 6) on tuning seed 1000 from three variants of
-    # "optuna-gae" at 600k env steps (`--max-steps 1000 --iterations 293 --seed 1000`):
-    # best 100-episode mean 85 with `--minibatches 16 --epochs 4`, 144 adding
-    # `--adapt-lambda 3`, 53 (stopped at 446k) adding `--adapt-lr 1.5` as well. Fixed
-    # before any reporting seed ran.
-    ("lem", "lunarlander", "gae-T1000"): dict(
-        iterations=489,
-        max_steps=1000,
-        batch_steps=2048,
-        num_envs=16,
-        gamma=1.0,
-        hidden=(150, 150),
-        mu=64,
-        capacity=64,
-        lem=dict(
-            delta=0.003415523241485134,
-            lr=0.0008715336856386281,
-            epochs=4,
-            minibatches=16,
-            adapt_lambda=3.0,
-            credit="gae",
-            lambda_scale="returns",
-            lambda_init=0.04778381441994374,
-            return_transform="shift",
-            gae_lambda=0.9,
-            value_lr=0.007712360106768204,
-            value_epochs=10,
-        ),
-    ),
     # Beyond the paper, CartPole: LEM with per-step GAE credit. Study `torchrl-em tune
     # --algo lem --env cartpole --beyond-paper --trials 40 --budget 50000 --seeds 1000,1001
     # --out benchmarks/results/tuning/cartpole-lem-beyond` (stopped at 24 trials: 10
@@ -678,6 +646,25 @@ PRESETS.update(
         if (env, name) == ("lunarlander", "paper") and algo != "dqn"  # DQN needs discrete
     }
 )
+# Beyond the paper, LunarLander at its own T = 1000: "optuna-gae" with PPO-like
+# minibatches (16 per epoch, 4 epochs: 64 Adam steps per try at a fifth of the passes)
+# and the adaptive lambda start (`adapt_lambda`: lambda sinks to its floor here, i.e. the
+# log-compressed target of eq. 23). Chosen by hand (session 6) on tuning seed 1000 from three variants of
+# "optuna-gae" at 600k env steps (`--max-steps 1000 --iterations 293 --seed 1000`):
+# best 100-episode mean 85 with `--minibatches 16 --epochs 4`, 144 adding
+# `--adapt-lambda 3`, 53 (stopped at 446k) adding `--adapt-lr 1.5` as well. Fixed
+# before any reporting seed ran.
+PRESETS[("lem", "lunarlander", "gae-T1000")] = {
+    **PRESETS[("lem", "lunarlander", "optuna-gae")],
+    "iterations": 489,
+    "max_steps": 1000,
+    "lem": {
+        **PRESETS[("lem", "lunarlander", "optuna-gae")]["lem"],
+        "epochs": 4,
+        "minibatches": 16,
+        "adapt_lambda": 3.0,
+    },
+}
 # TRPO is on-policy (capacity = mu, see above): on Pendulum mu is one batch of episodes.
 PRESETS[("trpo", "pendulum", "paper")] = dict(mu=20, capacity=20, trpo=dict(delta=1e-3))
 for _mujoco in ("hopper", "halfcheetah"):  # b = 8000 holds 8 whole 1000-step episodes
