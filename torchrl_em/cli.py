@@ -289,7 +289,7 @@ def train_summary(config, result, out) -> str:
     lines = [
         f"{config.algo} on {config.env}: {status}; {result.env_steps} env steps in "
         f"{result.seconds:.1f} s; last 100-episode mean {last['avg100']:.1f}; wrote {out}/"
-        "{metrics.csv,curve.png,policy.pt,config.json}",
+        "{metrics.csv,curve.png,policy.pt,config.json,provenance.json}",
         f"updates: {counts}{flag}",
     ]
     return "\n".join(lines)

@@ -37,6 +37,7 @@ from torchrl_em.training.interrupts import (
 )
 from torchrl_em.training.loggers import quiet_torchrl_info
 from torchrl_em.training.metrics import MetricsWriter, SolveTracker, plot_curve, update_status
+from torchrl_em.training.provenance import append_provenance
 from torchrl_em.training.run_dir import CHECKPOINT_FILE, clear_run_files, prepare_run_directory
 
 
@@ -134,8 +135,9 @@ def train(
 
     Files in ``out_dir``: ``metrics.csv`` (one row per iteration, columns
     :data:`~torchrl_em.training.metrics.COLUMNS`), ``curve.png`` (mean and max return per
-    iteration), ``policy.pt`` (the actor's ``state_dict``), ``config.json``, and with
-    ``checkpoint_every > 0`` a ``checkpoint.pt`` every that many iterations and at the end.
+    iteration), ``policy.pt`` (the actor's ``state_dict``), ``config.json``,
+    ``provenance.json`` (versions, CPU and threads of each start and resume:
+    :mod:`~torchrl_em.training.provenance`), and with ``checkpoint_every > 0`` a ``checkpoint.pt`` every that many iterations and at the end.
 
     Args:
         workers: collector processes (each with ``config.num_envs`` env copies); policy
@@ -248,6 +250,7 @@ def train(
                     clear_run_files(out)
                 out.mkdir(parents=True, exist_ok=True)
                 (out / "config.json").write_text(json.dumps(config.to_dict(), indent=2))
+                append_provenance(out, first)
                 writer = MetricsWriter(out / "metrics.csv")
                 for row in result.rows:
                     writer.write(row)

@@ -23,6 +23,7 @@ RUN_FILES = (
     "curve.png",
     "policy.pt",
     "config.json",
+    "provenance.json",
     CHECKPOINT_FILE,
     CHECKPOINT_FILE + ".tmp",
 )
