@@ -33,8 +33,7 @@ ALGO_OPTIONS: dict[str, tuple[str, type]] = {
     ),
     "adapt_lambda": (
         "LEM, beyond the paper: carry the lambda search over updates, its start / F after "
-        "a step below delta/2 (e.g. 3), so delta binds; unset: every search starts at "
-        "--lambda-init",
+        "a step below delta/2 (e.g. 3); unset: every search starts at --lambda-init",
         float,
     ),
     "lambda_init": ("LEM: first Lagrange multiplier of the search (1)", float),

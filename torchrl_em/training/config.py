@@ -25,7 +25,8 @@ class LEMConfig:
             that makes ``delta`` set the step length under Adam; ``None`` (default) keeps
             ``lr`` fixed. See :class:`torchrl_em.optimizers.LEM`.
         adapt_lambda: beyond the paper, the factor (e.g. 3) by which the next lambda
-            search starts lower after a step below ``delta / 2``, so that ``delta`` binds;
+            search starts lower after a step below ``delta / 2`` (where the KL stays below
+            ``delta`` lambda sinks to its floor, the log-compressed target of eq. 23);
             ``None`` (default): every search starts at ``lambda_init`` (the paper).
         lambda_init, lambda_factor, max_tries: the lambda search (1, x10, 10 tries).
         on_failure: when no lambda fits delta: ``"backtrack"`` (default: shrink the last
@@ -653,7 +654,8 @@ PRESETS.update(
 # "optuna-gae" at 600k env steps (`--max-steps 1000 --iterations 293 --seed 1000`):
 # best 100-episode mean 85 with `--minibatches 16 --epochs 4`, 144 adding
 # `--adapt-lambda 3`, 53 (stopped at 446k) adding `--adapt-lr 1.5` as well. Fixed
-# before any reporting seed ran.
+# before any reporting seed ran. Reporting seeds 0-2 (benchmarks/README.md): 3/3 solved on
+# the session-6 machine, 1/3 on the session-7 one, where it solved 2/3 without adapt_lambda.
 PRESETS[("lem", "lunarlander", "gae-T1000")] = {
     **PRESETS[("lem", "lunarlander", "optuna-gae")],
     "iterations": 489,
