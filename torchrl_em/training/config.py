@@ -503,6 +503,45 @@ PRESETS: dict[tuple[str, str, str], dict] = {
         capacity=20,
         cbem=dict(delta=3e-3, fisher_damping=1.0, noise=1.0, hessian_subsample=1),
     ),
+    # Session 8: best trial (26) of 30 (7 complete, 23 pruned) of `torchrl-em tune --algo
+    # cbem --env cartpole --trials 30 --budget 50000 --seeds 1000,1001,1002,1003 --out
+    # benchmarks/results/tuning/cartpole-cbem-4seeds` (four tuning seeds because the best
+    # trial of a two-seed study solved 1 of 5 further tuning seeds); it solved 3 of 5
+    # further tuning seeds 1004-1008 before any reporting seed ran.
+    ("cbem", "cartpole", "optuna-4seeds"): dict(
+        iterations=521,
+        batch_steps=96,
+        num_envs=4,
+        gamma=1.0,
+        hidden=(32, 32),
+        mu=5,
+        capacity=5,
+        cbem=dict(
+            delta=0.0035246790509054736,
+            fisher_damping=3.19345059410383,
+            noise=7.4065655697871176,
+            hessian_subsample=1,
+        ),
+    ),
+    # Session 8: best trial (14) of 16 (7 complete, 9 pruned) of `torchrl-em tune --algo
+    # cbem --env lunarlander --trials 16 --budget 500000 --seeds 1000 --startup-trials 4
+    # --reports-per-seed 8 --out benchmarks/results/tuning/lunarlander200-cbem` (T = 200,
+    # the paper's settings only; trial 0 = the paper preset, 0.25 against 0.63).
+    ("cbem", "lunarlander", "optuna"): dict(
+        iterations=245,
+        batch_steps=2048,
+        num_envs=32,
+        gamma=0.995,
+        hidden=(150, 150),
+        mu=40,
+        capacity=80,
+        cbem=dict(
+            delta=0.0004092415931299571,
+            fisher_damping=4.894011343514495,
+            noise=2.7635622528784283,
+            hessian_subsample=1,
+        ),
+    ),
     # Beyond the paper: LEM with per-step GAE credit (LEMConfig.credit; its critic is
     # TRPO's ValueBaseline). Best trial (10) of `torchrl-em tune --algo lem --env
     # lunarlander --beyond-paper --trials 30 --budget 500000 --seeds 1000 --startup-trials 4
