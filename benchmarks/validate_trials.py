@@ -64,7 +64,7 @@ def main() -> None:
             print(f"trial {number} seed {seed}: {steps[-1] or 'unsolved'}", flush=True)
         solved = [s for s in steps if s is not None]
         print(f"trial {number}: solved {len(solved)}/{len(steps)}")
-        results[str(number)] = dict(zip(map(str, seeds), steps))
+        results[str(number)] = dict(zip(map(str, seeds), steps, strict=True))
     name = f"validation-seeds{seeds[0]}-{seeds[-1]}.json"
     (folder / name).write_text(json.dumps(results, indent=1) + "\n")
     print(f"wrote {folder / name}")
