@@ -142,21 +142,22 @@ def test_lunarlander_gae_t1000_preset_is_optuna_gae_with_its_three_changes():
 
 
 @pytest.mark.parametrize(
-    "folder, env, name, best_trial, seeds",
+    "folder, algo, env, name, best_trial, seeds",
     [
-        ("cartpole-cbem-4seeds", "cartpole", "optuna-4seeds", 26, [1000, 1001, 1002, 1003]),
-        ("lunarlander200-cbem", "lunarlander", "optuna", 14, [1000]),
+        ("cartpole-cbem-4seeds", "cbem", "cartpole", "optuna-4seeds", 26, [1000, 1001, 1002, 1003]),
+        ("lunarlander200-cbem", "cbem", "lunarlander", "optuna", 14, [1000]),
+        ("lunarlander200-trpo", "trpo", "lunarlander", "optuna", 2, [1000]),
     ],
 )
-def test_session8_cbem_presets_are_their_studys_best_trials(folder, env, name, best_trial, seeds):
-    """The CBEM presets of session 8 are exactly their committed studies' best trials,
-    tuned on seeds >= 1000 only."""
+def test_session8_presets_are_their_studys_best_trials(folder, algo, env, name, best_trial, seeds):
+    """The CBEM and TRPO presets of session 8 are exactly their committed studies' best
+    trials, tuned on seeds >= 1000 only."""
     import json
     from pathlib import Path
 
     path = Path(__file__).parents[2] / "benchmarks/results/tuning" / folder
     best = json.loads((path / "best.json").read_text())
     assert best["best_trial"] == best_trial and best["tuning_seeds"] == seeds
-    assert best["algo"] == "cbem" and best["env"] == env
-    from_best = preset("cbem", env, "paper", seed=0, **best["preset_overrides"])
-    assert preset("cbem", env, name, seed=0) == from_best
+    assert best["algo"] == algo and best["env"] == env
+    from_best = preset(algo, env, "paper", seed=0, **best["preset_overrides"])
+    assert preset(algo, env, name, seed=0) == from_best

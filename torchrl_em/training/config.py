@@ -627,6 +627,26 @@ PRESETS: dict[tuple[str, str, str], dict] = {
     # episodes of ~100-200 steps): 60 episodes is about the latest one or two batches.
     ("trpo", "cartpole", "paper"): dict(mu=20, capacity=20, trpo=dict(delta=1e-3)),
     ("trpo", "lunarlander", "paper"): dict(mu=60, capacity=60, trpo=dict(delta=1e-3)),
+    # Session 8: best trial (2) of `torchrl-em tune --algo trpo --env lunarlander --trials
+    # 12 --budget 500000 --seeds 1000 --startup-trials 4 --reports-per-seed 8 --out
+    # benchmarks/results/tuning/lunarlander200-trpo` (T = 200), stopped after 5 trials (4
+    # complete, 1 interrupted after 28 min); trial 0 = the paper preset at mu = 80: 0.49
+    # against 0.77.
+    ("trpo", "lunarlander", "optuna"): dict(
+        iterations=245,
+        batch_steps=2048,
+        num_envs=16,
+        gamma=0.999,
+        hidden=(150, 150),
+        mu=40,
+        capacity=40,
+        trpo=dict(
+            delta=0.0022773703426773417,
+            gae_lambda=0.99,
+            value_lr=0.009478675948634677,
+            value_epochs=3,
+        ),
+    ),
     # Baselines from TorchRL's losses (torchrl_em.baselines). "paper": Table I's b, hidden
     # sizes and learning rate 1e-3; the other settings are the algorithms' usual ones.
     ("reinforce", "cartpole", "paper"): dict(reinforce=dict(lr=1e-3)),
