@@ -364,6 +364,16 @@ CLI_CASES = {
     "--delta inf": ([*TRAIN, "--delta", "inf"], "--delta must be a finite number", None),
     "--lr nan": ([*TRAIN, "--lr", "nan"], "--lr must be a finite number", None),
     "--gamma 0": ([*TRAIN, "--gamma", "0"], "gamma must lie in (0, 1]", None),
+    "--hessian-subsample 0 (CBEM)": (
+        [*TRAIN, "--algo", "cbem", "--hessian-subsample", "0"],
+        "hessian_subsample must be >= 1",
+        None,
+    ),
+    "--hessian-subsample with LEM": (
+        [*TRAIN, "--hessian-subsample", "5"],
+        "--hessian-subsample does not apply to --algo lem",
+        None,
+    ),
     "--cg-iterations 0 (CBEM)": (
         [*TRAIN, "--algo", "cbem", "--cg-iterations", "0"],
         "cg_iterations must be >= 1",

@@ -72,6 +72,11 @@ ALGO_OPTIONS: dict[str, tuple[str, type]] = {
     "cg_damping": ("CBEM/TRPO: damping added to the KL Hessian in CG", float),
     "backtrack_factor": ("CBEM/TRPO: line-search shrink factor (0.8)", float),
     "max_backtracks": ("CBEM/TRPO: line-search tries (15)", int),
+    "hessian_subsample": (
+        "CBEM/TRPO: build CG's KL Hessian from every k-th trajectory (1: all, the paper; the "
+        "KL bound is still checked on the whole batch)",
+        int,
+    ),
     "gae_lambda": ("TRPO, LEM --credit gae: GAE lambda (TRPO 0.97, LEM 0.95)", float),
     "value_lr": ("TRPO, LEM --credit gae: value-network Adam learning rate", float),
     "value_epochs": ("TRPO, LEM --credit gae: value-network epochs per iteration", int),

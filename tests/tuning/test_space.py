@@ -161,3 +161,26 @@ def test_session8_presets_are_their_studys_best_trials(folder, algo, env, name, 
     assert best["algo"] == algo and best["env"] == env
     from_best = preset(algo, env, "paper", seed=0, **best["preset_overrides"])
     assert preset(algo, env, name, seed=0) == from_best
+
+
+@pytest.mark.parametrize(
+    "folder, searched_subsample", [("lunarlander200-cbem", True), ("lunarlander200-trpo", False)]
+)
+def test_session8_presets_are_expressible_as_train_flags(folder, searched_subsample):
+    """``--hessian-subsample`` (added with these studies) completes the CBEM and TRPO
+    flags: the best trial's ``torchrl-em train`` command rebuilds its preset exactly."""
+    import json
+    import shlex
+    from pathlib import Path
+
+    from torchrl_em.cli import build_parser, config_from_args
+    from torchrl_em.tuning.outputs import train_command
+
+    path = Path(__file__).parents[2] / "benchmarks/results/tuning" / folder
+    best = json.loads((path / "best.json").read_text())
+    overrides = best["preset_overrides"]
+    command, missing = train_command(best["algo"], best["env"], "paper", overrides, seed="0")
+    assert missing == []
+    assert ("--hessian-subsample 1" in command) == searched_subsample  # CBEM's space has it
+    args = build_parser().parse_args(shlex.split(command)[1:])
+    assert config_from_args(args) == preset(best["algo"], best["env"], "optuna", seed=0)
