@@ -1,7 +1,7 @@
 """Rerun chosen trials of a `torchrl-em tune` study on further tuning seeds.
 
 A study's best trial is the best on its few tuning seeds, and can be lucky there. This
-script replays trials (rebuilt through the study's search space, with its budget) on
+script replays trials (the preset overrides the tuner stored with each) on
 other seeds >= 1000, still tuning seeds, so that a preset can be checked, or chosen,
 before any reporting seed runs. It prints and writes env steps to solve per seed:
 
@@ -22,7 +22,6 @@ import torch
 
 from torchrl_em.training import preset, train
 from torchrl_em.tuning.seeds import check_tuning_seeds
-from torchrl_em.tuning.study import TuneSettings, trial_overrides
 
 
 def main() -> None:
@@ -36,29 +35,21 @@ def main() -> None:
     torch.set_num_threads(1)
     folder = Path(args.study)
     best = json.loads((folder / "best.json").read_text())
-    seeds = check_tuning_seeds([int(s) for s in args.seeds.split(",")])
-    overlap = set(seeds) & set(best["tuning_seeds"])
-    if overlap:
-        raise SystemExit(f"seeds {sorted(overlap)} already tuned this study; choose others")
     optuna.logging.set_verbosity(optuna.logging.WARNING)
     study = optuna.load_study(study_name=best["study"], storage=best["storage"])
-    settings = TuneSettings(
-        algo=best["algo"],
-        env=best["env"],
-        trials=1,
-        budget=best["budget_env_steps"],
-        max_steps=best["preset_overrides"].get("max_steps"),
-        beyond_paper="--beyond-paper" in best["tune_command"],
-        out=folder,
-        progress=False,
-    )
+    tuned = study.user_attrs  # the tuner's identity of the study: algo, env, seeds, ...
+    seeds = check_tuning_seeds([int(s) for s in args.seeds.split(",")])
+    overlap = set(seeds) & set(tuned["seeds"])
+    if overlap:
+        raise SystemExit(f"seeds {sorted(overlap)} already tuned this study; choose others")
     results = {}
     for number in (int(t) for t in args.trials.split(",")):
-        trial = study.trials[number]
-        overrides = trial_overrides(optuna.trial.FixedTrial(trial.params), settings)
+        overrides = study.trials[number].user_attrs["overrides"]
         steps = []
         for seed in seeds:
-            config = preset(settings.algo, settings.env, "paper", seed=seed, **overrides)
+            config = preset(
+                tuned["algo"], tuned["env"], tuned["base_preset"], seed=seed, **overrides
+            )
             result = train(config, stop_when_solved=True, progress=False)
             steps.append(int(result.solved_at["env_steps"]) if result.solved_at else None)
             print(f"trial {number} seed {seed}: {steps[-1] or 'unsolved'}", flush=True)
