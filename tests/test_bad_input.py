@@ -321,6 +321,16 @@ CLI_CASES = {
         "adapt_lambda must be a factor > 1",
         None,
     ),
+    "--entropy-coeff -1": (
+        [*TRAIN, "--entropy-coeff", "-1"],
+        "entropy_coeff must be finite and >= 0",
+        None,
+    ),
+    "--entropy-coeff with cbem": (
+        [*TRAIN, "--algo", "cbem", "--entropy-coeff", "0.01"],
+        "--entropy-coeff does not apply to --algo cbem",
+        None,
+    ),
     "--credit gae without a transform": (
         [*TRAIN, "--credit", "gae"],
         "set return_transform to 'shift' or 'minmax'",

@@ -55,6 +55,11 @@ ALGO_OPTIONS: dict[str, tuple[str, type]] = {
         "beyond the paper reward_to_go or gae (per-step, learned V(s))",
         str,
     ),
+    "entropy_coeff": (
+        "LEM, beyond the paper: entropy bonus per valid step, against eq. 26's modified "
+        "rewards (0: none, the paper; e.g. 0.01)",
+        float,
+    ),
     "kernel": (
         "CBEM: fisher (eq. 9-12), identity (C = I ablation) or fisher+initial_state",
         str,

@@ -147,6 +147,7 @@ def test_continuous_env_gets_a_gaussian_policy_and_lem_per_step_credit(tmp_path)
         "trainer.minibatches=4",
         "trainer.adapt_lr=1.5",
         "trainer.adapt_lambda=3.0",
+        "trainer.entropy_coeff=0.01",
         "trainer.total_frames=1600",
         "trainer.mu=4",
         "env.num_envs=4",
@@ -156,6 +157,7 @@ def test_continuous_env_gets_a_gaussian_policy_and_lem_per_step_credit(tmp_path)
     update = trainer.update
     assert update.critic is not None and update.loss_module.credit == "advantage"
     assert update.minibatches == 4 and update.adapt_lr == 1.5 and update.adapt_lambda == 3.0
+    assert update.loss_module.entropy_coeff == 0.01  # beyond the paper, on a Gaussian too
     from tensordict import TensorDict
 
     dist = trainer.policy.get_dist(TensorDict({"observation": torch.zeros(3)}, []))

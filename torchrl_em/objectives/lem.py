@@ -113,6 +113,14 @@ class LEMLoss(LossModule):
             ``tensor_keys.advantage``, e.g. GAE of :class:`~torchrl_em.optimizers.LEM`'s
             critic). Eq. 26 becomes ``sum_it R_hat_it grad log pi(a_t|s_t)``: a step is no
             longer credited with rewards that came before it.
+        entropy_coeff (float): beyond the paper (0, the paper, by default): an entropy
+            bonus ``loss_entropy = -entropy_coeff * sum_t H(pi_theta'(.|s_t))`` over the
+            valid steps of the batch, as TorchRL's ``ClipPPOLoss`` has. It is a sum, on
+            the scale of eq. 24's sum, whose gradient weights each step's score by its
+            ``R_hat`` (eq. 26): per step, ``entropy_coeff`` is measured against
+            ``R_hat``. It keeps every action in play (LunarLander's landed lander must
+            still try "do nothing" to end the episode); the KL bound covers it like the
+            rest of the step.
 
     Attributes:
         tensor_keys: the input keys, renamed with ``set_keys``:
@@ -131,7 +139,9 @@ class LEMLoss(LossModule):
               with ``credit="advantage"``. Default ``"advantage"``.
 
     Returns (``forward``): a ``TensorDict(batch_size=[])`` with ``loss_lem`` and the
-    detached diagnostics ``psi``, ``target_mean``, ``return_mean``, ``lambda``.
+    detached diagnostics ``psi``, ``target_mean``, ``return_mean``, ``lambda``; with
+    ``entropy_coeff > 0`` also ``loss_entropy`` and ``entropy`` (the mean over the
+    valid steps, detached). The loss to minimise is the sum of the ``loss_*`` entries.
 
     Examples:
         >>> import torch
@@ -183,8 +193,14 @@ class LEMLoss(LossModule):
         return_fn: ReturnFn | None = None,
         return_transform: str | Callable[[torch.Tensor], torch.Tensor] | None = None,
         credit: str = "trajectory",
+        entropy_coeff: float = 0.0,
     ) -> None:
         super().__init__()
+        if not (entropy_coeff >= 0 and math.isfinite(entropy_coeff)):
+            raise ValueError(
+                f"entropy_coeff must be a finite number >= 0 (0: no bonus), got {entropy_coeff}"
+            )
+        self.entropy_coeff = float(entropy_coeff)
         if credit not in CREDITS:
             raise ValueError(f"credit must be one of {CREDITS}, got {credit!r}")
         if return_fn is not None and credit != "trajectory":
@@ -232,7 +248,8 @@ class LEMLoss(LossModule):
 
     @property
     def out_keys(self) -> list[str]:
-        return ["loss_lem", "psi", "target_mean", "return_mean", "lambda"]
+        keys = ["loss_lem", "psi", "target_mean", "return_mean", "lambda"]
+        return keys + (["loss_entropy", "entropy"] if self.entropy_coeff > 0 else [])
 
     def trajectory_returns(self, tensordict: TensorDictBase) -> torch.Tensor:
         """The return of each sample: ``R(xi)`` per trajectory ``[mu]`` (precomputed, or
@@ -351,7 +368,8 @@ class LEMLoss(LossModule):
 
         if returns is None:
             returns = self.transformed_returns(tensordict)
-        return self._loss(log_prob_new, log_prob_ref, returns, lmbda)
+        out = self._loss(log_prob_new, log_prob_ref, returns, lmbda)
+        return self._add_entropy(out, dist, mask)
 
     def _flat_forward(self, steps: TensorDictBase, lmbda: float, returns) -> TensorDict:
         """:meth:`forward` on a flat batch of steps ``[n]`` (per-step credit)."""
@@ -372,7 +390,27 @@ class LEMLoss(LossModule):
         log_prob_new = step_log_prob(dist, action, valid)  # [n]
         reference = steps.get(keys.reference_log_prob, None)
         log_prob_ref = log_prob_new.detach() if reference is None else reference.reshape(-1)
-        return self._loss(log_prob_new, log_prob_ref, returns, lmbda)
+        out = self._loss(log_prob_new, log_prob_ref, returns, lmbda)
+        return self._add_entropy(out, dist, valid)
+
+    def _add_entropy(self, out: TensorDict, dist, mask: torch.Tensor) -> TensorDict:
+        """``entropy_coeff > 0``: add ``loss_entropy`` (minus the coefficient times the
+        summed entropy of the valid steps) and the mean ``entropy``."""
+        if self.entropy_coeff == 0:
+            return out
+        try:
+            entropy = dist.entropy()
+        except NotImplementedError as error:
+            raise ValueError(
+                f"LEMLoss(entropy_coeff={self.entropy_coeff}): the policy's distribution "
+                f"{type(dist).__name__} has no closed-form entropy; use entropy_coeff=0"
+            ) from error
+        if entropy.dim() > mask.dim():  # per-dimension entropies of a diagonal Gaussian
+            entropy = entropy.sum(-1)
+        entropy = entropy[mask]
+        out.set("loss_entropy", -self.entropy_coeff * entropy.sum())
+        out.set("entropy", entropy.mean().detach())
+        return out
 
     def _loss(self, log_prob_new, log_prob_ref, returns, lmbda: float) -> TensorDict:
         """Eq. 24-25 from the samples' log-probs and (transformed) returns."""

@@ -235,6 +235,8 @@ class LEM:
         #: where the next search starts, relative to ``lambda_init`` (1 unless adapt_lambda)
         self.lambda_start = 1.0
         self._params = [p for group in optimizer.param_groups for p in group["params"]]
+        # the loss's entropy bonus (beyond the paper) is outside eq. 26's shared first step
+        self._entropy_bonus = getattr(loss_module, "entropy_coeff", 0.0) > 0
 
     def state_dict(self) -> dict:
         """The optimizer's state, and the critic's if any (the parameters belong to the
@@ -320,7 +322,7 @@ class LEM:
         lambdas = self.lambdas(returns)
 
         first_step = None  # (log Pr [mu] with its graph, leaves): every lambda's first step
-        if self.shared_gradient and self.minibatches == 1:
+        if self.shared_gradient and self.minibatches == 1 and not self._entropy_bonus:
             log_prob, leaves, dist = self._reference_log_prob_graph(trajectories, mask)
             first_step = (log_prob, leaves)
         else:
@@ -492,7 +494,10 @@ class LEM:
         else:
             if index is not None:
                 samples, returns = samples[index], returns[index]
-            loss = self.loss_module(samples, lmbda=lmbda, returns=returns)["loss_lem"]
+            terms = self.loss_module(samples, lmbda=lmbda, returns=returns)
+            loss = terms["loss_lem"]
+            if self._entropy_bonus:
+                loss = loss + terms["loss_entropy"]
             loss.backward()
         self.optimizer.step()
         return loss.item()

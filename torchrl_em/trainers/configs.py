@@ -130,7 +130,8 @@ class LEMTrainerConfig(EpisodeTrainerConfig):
     ``minibatches`` (beyond the paper): optimizer steps per epoch, each on a random part
     of the samples; ``adapt_lr`` (beyond the paper): the factor of a KL-adaptive learning
     rate, ``null`` to keep ``lr`` fixed; ``adapt_lambda`` (beyond the paper): carry the
-    lambda search over updates (:class:`~torchrl_em.optimizers.LEM`).
+    lambda search over updates (:class:`~torchrl_em.optimizers.LEM`); ``entropy_coeff``
+    (beyond the paper): the loss's entropy bonus per valid step (0: none).
     """
 
     gamma: float = 0.99
@@ -152,6 +153,7 @@ class LEMTrainerConfig(EpisodeTrainerConfig):
     value_lr: float = 1e-3
     value_epochs: int = 5
     value_minibatches: int = 16
+    entropy_coeff: float = 0.0
     _target_: str = "torchrl_em.trainers.configs._make_lem_trainer"
 
 
@@ -233,6 +235,7 @@ def _make_lem_trainer(**kwargs) -> LEMTrainer:
     hidden = tuple(kwargs["hidden"])
     actor, collector, obs_dim = _policy_and_collector(kwargs)
     gamma, credit = kwargs.pop("gamma"), kwargs.pop("credit")
+    entropy_coeff = kwargs.pop("entropy_coeff")
     critic_settings = {
         k: kwargs.pop(k) for k in ("gae_lambda", "value_lr", "value_epochs", "value_minibatches")
     }
@@ -251,6 +254,7 @@ def _make_lem_trainer(**kwargs) -> LEMTrainer:
         gamma=gamma,
         return_transform=return_transform,
         credit="advantage" if credit == "gae" else credit,
+        entropy_coeff=entropy_coeff,
     )
     optimizer = kwargs.pop("optimizer")
     if optimizer is not None and not isinstance(optimizer, torch.optim.Optimizer):

@@ -43,6 +43,7 @@ def build_lem(config: TrainConfig, actor, env: EnvBase) -> LEM:
         gamma=config.gamma,
         return_transform=settings.return_transform,
         credit="advantage" if settings.credit == "gae" else settings.credit,
+        entropy_coeff=settings.entropy_coeff,
     )
     optimizer_class = {"adam": torch.optim.Adam, "sgd": torch.optim.SGD}[settings.optimizer]
     optimizer = optimizer_class(loss.parameters(), lr=settings.lr)
