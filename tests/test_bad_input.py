@@ -321,9 +321,9 @@ CLI_CASES = {
         "adapt_lambda must be a factor > 1",
         None,
     ),
-    "--entropy-coeff -1": (
-        [*TRAIN, "--entropy-coeff", "-1"],
-        "entropy_coeff must be finite and >= 0",
+    "--entropy-coeff inf": (
+        [*TRAIN, "--entropy-coeff", "inf"],
+        "--entropy-coeff must be a finite number",
         None,
     ),
     "--entropy-coeff with cbem": (

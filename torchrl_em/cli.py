@@ -57,7 +57,7 @@ ALGO_OPTIONS: dict[str, tuple[str, type]] = {
     ),
     "entropy_coeff": (
         "LEM, beyond the paper: entropy bonus per valid step, against eq. 26's modified "
-        "rewards (0: none, the paper; e.g. 0.01)",
+        "rewards (0: none, the paper; e.g. 0.01; negative: a penalty that sharpens it)",
         float,
     ),
     "kernel": (

@@ -56,18 +56,18 @@ def test_no_bonus_by_default_and_bad_coefficients_raise():
     actor = make_actor()
     out = LEMLoss(actor)(make_trajectories())
     assert "loss_entropy" not in out.keys()
-    for bad in (-0.1, float("nan"), float("inf")):
+    for bad in (float("nan"), float("inf"), -float("inf")):
         with pytest.raises(ValueError, match="entropy_coeff"):
             LEMLoss(actor, entropy_coeff=bad)
         with pytest.raises(ValueError, match="entropy_coeff"):
             LEMConfig(entropy_coeff=bad).validate()
 
 
-def test_lem_steps_raise_the_entropy_with_the_bonus_and_keep_the_kl_bound():
-    """With a large coefficient the update moves towards uniform actions; every applied
-    step still meets delta (the bound covers the whole loss)."""
+def test_lem_steps_move_the_entropy_with_the_coefficients_sign_and_keep_the_kl_bound():
+    """A large bonus moves the update towards uniform actions, a penalty (negative) towards
+    sharper ones; every applied step still meets delta (the bound covers the whole loss)."""
     entropies = {}
-    for coeff in (0.0, 5.0):
+    for coeff in (0.0, 5.0, -5.0):
         torch.manual_seed(0)
         actor = make_actor(hidden=16)
         td = make_trajectories(mu=10, T=12, seed=5, reward_scale=5.0)
@@ -80,3 +80,4 @@ def test_lem_steps_raise_the_entropy_with_the_bonus_and_keep_the_kl_bound():
         with torch.no_grad():
             entropies[coeff] = policy_distribution(actor, td).entropy()[mask].mean().item()
     assert entropies[5.0] > entropies[0.0] + 1e-3
+    assert entropies[-5.0] < entropies[0.0] - 1e-3

@@ -118,9 +118,11 @@ class LEMLoss(LossModule):
             valid steps of the batch, as TorchRL's ``ClipPPOLoss`` has. It is a sum, on
             the scale of eq. 24's sum, whose gradient weights each step's score by its
             ``R_hat`` (eq. 26): per step, ``entropy_coeff`` is measured against
-            ``R_hat``. It keeps every action in play (LunarLander's landed lander must
-            still try "do nothing" to end the episode); the KL bound covers it like the
-            rest of the step.
+            ``R_hat``. A positive one keeps every action in play; a negative one is a
+            penalty that sharpens the sampling policy towards its most likely action
+            (LunarLander's landed lander must "do nothing" for ~25 frames in a row to
+            come to rest and end the episode). The KL bound covers it like the rest of
+            the step.
 
     Attributes:
         tensor_keys: the input keys, renamed with ``set_keys``:
@@ -140,7 +142,7 @@ class LEMLoss(LossModule):
 
     Returns (``forward``): a ``TensorDict(batch_size=[])`` with ``loss_lem`` and the
     detached diagnostics ``psi``, ``target_mean``, ``return_mean``, ``lambda``; with
-    ``entropy_coeff > 0`` also ``loss_entropy`` and ``entropy`` (the mean over the
+    ``entropy_coeff != 0`` also ``loss_entropy`` and ``entropy`` (the mean over the
     valid steps, detached). The loss to minimise is the sum of the ``loss_*`` entries.
 
     Examples:
@@ -196,10 +198,8 @@ class LEMLoss(LossModule):
         entropy_coeff: float = 0.0,
     ) -> None:
         super().__init__()
-        if not (entropy_coeff >= 0 and math.isfinite(entropy_coeff)):
-            raise ValueError(
-                f"entropy_coeff must be a finite number >= 0 (0: no bonus), got {entropy_coeff}"
-            )
+        if not math.isfinite(entropy_coeff):
+            raise ValueError(f"entropy_coeff must be a finite number (0: none), got {entropy_coeff}")
         self.entropy_coeff = float(entropy_coeff)
         if credit not in CREDITS:
             raise ValueError(f"credit must be one of {CREDITS}, got {credit!r}")
@@ -249,7 +249,7 @@ class LEMLoss(LossModule):
     @property
     def out_keys(self) -> list[str]:
         keys = ["loss_lem", "psi", "target_mean", "return_mean", "lambda"]
-        return keys + (["loss_entropy", "entropy"] if self.entropy_coeff > 0 else [])
+        return keys + (["loss_entropy", "entropy"] if self.entropy_coeff != 0 else [])
 
     def trajectory_returns(self, tensordict: TensorDictBase) -> torch.Tensor:
         """The return of each sample: ``R(xi)`` per trajectory ``[mu]`` (precomputed, or
@@ -394,7 +394,7 @@ class LEMLoss(LossModule):
         return self._add_entropy(out, dist, valid)
 
     def _add_entropy(self, out: TensorDict, dist, mask: torch.Tensor) -> TensorDict:
-        """``entropy_coeff > 0``: add ``loss_entropy`` (minus the coefficient times the
+        """``entropy_coeff != 0``: add ``loss_entropy`` (minus the coefficient times the
         summed entropy of the valid steps) and the mean ``entropy``."""
         if self.entropy_coeff == 0:
             return out

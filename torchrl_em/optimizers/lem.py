@@ -236,7 +236,7 @@ class LEM:
         self.lambda_start = 1.0
         self._params = [p for group in optimizer.param_groups for p in group["params"]]
         # the loss's entropy bonus (beyond the paper) is outside eq. 26's shared first step
-        self._entropy_bonus = getattr(loss_module, "entropy_coeff", 0.0) > 0
+        self._entropy_bonus = getattr(loss_module, "entropy_coeff", 0.0) != 0
 
     def state_dict(self) -> dict:
         """The optimizer's state, and the critic's if any (the parameters belong to the

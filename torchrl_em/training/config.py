@@ -45,8 +45,8 @@ class LEMConfig:
         gae_lambda, value_lr, value_epochs, value_minibatches, value_hidden: the critic of
             ``credit="gae"``, as for TRPO.
         entropy_coeff: beyond the paper, an entropy bonus per valid step, measured against
-            eq. 26's modified rewards (0, the paper, by default; e.g. 0.01). See
-            :class:`LEMLoss`.
+            eq. 26's modified rewards (0, the paper, by default; e.g. 0.01; negative: a
+            penalty that sharpens the policy). See :class:`LEMLoss`.
     """
 
     delta: float = 1e-3
@@ -71,8 +71,8 @@ class LEMConfig:
     entropy_coeff: float = 0.0
 
     def validate(self) -> None:
-        if not (self.entropy_coeff >= 0 and math.isfinite(self.entropy_coeff)):
-            raise ValueError(f"entropy_coeff must be finite and >= 0, got {self.entropy_coeff}")
+        if not math.isfinite(self.entropy_coeff):
+            raise ValueError(f"entropy_coeff must be a finite number, got {self.entropy_coeff}")
         if self.credit not in LEM_CREDITS:
             raise ValueError(f"credit must be one of {LEM_CREDITS}, got {self.credit!r}")
         if self.credit == "gae":
