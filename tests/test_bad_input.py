@@ -321,6 +321,7 @@ CLI_CASES = {
         "adapt_lambda must be a factor > 1",
         None,
     ),
+    "--eval-every -1": ([*TRAIN, "--eval-every", "-1"], "eval_every must be >= 0", None),
     "--entropy-coeff inf": (
         [*TRAIN, "--entropy-coeff", "inf"],
         "--entropy-coeff must be a finite number",

@@ -119,6 +119,19 @@ def build_parser() -> argparse.ArgumentParser:
         "--stop-when-solved", action="store_true", help="stop at the first solved iteration"
     )
     train.add_argument(
+        "--eval-every",
+        type=int,
+        default=0,
+        help="every N iterations (and at the last) log the mean return of greedy episodes "
+        "as greedy_mean (0: never, the default)",
+    )
+    train.add_argument(
+        "--eval-episodes",
+        type=int,
+        default=10,
+        help="episodes per greedy evaluation (default 10)",
+    )
+    train.add_argument(
         "--workers",
         type=int,
         default=1,
@@ -347,6 +360,8 @@ def main(argv: list[str] | None = None) -> int:
                     out_dir=out,
                     progress=not args.no_progress,
                     stop_when_solved=args.stop_when_solved,
+                    eval_every=args.eval_every,
+                    eval_episodes=args.eval_episodes,
                     workers=args.workers,
                     async_collection=args.async_collection,
                     checkpoint_every=args.checkpoint_every,

@@ -199,7 +199,9 @@ class LEMLoss(LossModule):
     ) -> None:
         super().__init__()
         if not math.isfinite(entropy_coeff):
-            raise ValueError(f"entropy_coeff must be a finite number (0: none), got {entropy_coeff}")
+            raise ValueError(
+                f"entropy_coeff must be a finite number (0: none), got {entropy_coeff}"
+            )
         self.entropy_coeff = float(entropy_coeff)
         if credit not in CREDITS:
             raise ValueError(f"credit must be one of {CREDITS}, got {credit!r}")

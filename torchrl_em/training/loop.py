@@ -130,6 +130,8 @@ def train(
     resume: bool = False,
     overwrite: bool = False,
     callback: Callable[[dict], None] | None = None,
+    eval_every: int = 0,
+    eval_episodes: int = 10,
 ) -> TrainResult:
     """Train ``config.algo`` on ``config.env``; write metrics, curve and weights to ``out_dir``.
 
@@ -163,6 +165,15 @@ def train(
             ``out_dir`` is refused (:mod:`torchrl_em.training.run_dir`).
         callback: called with each iteration's metrics row after it is written (e.g.
             the tuner's pruning check); an exception it raises stops the run.
+        eval_every: every that many iterations, and at the last one, run
+            ``eval_episodes`` episodes of the greedy policy (the mode of the action
+            distribution) on the evaluation seeds of ``torchrl-em evaluate`` and log their
+            mean return as ``greedy_mean`` (0: never). The solve criterion stays the
+            training episodes' 100-episode mean; the greedy one is what a deployed policy
+            gets (on LunarLander a landed lander that samples its actions rarely comes to
+            rest). The run is otherwise unchanged: the torch RNG is restored after each
+            evaluation, and ``seconds`` leave evaluation time out.
+        eval_episodes: episodes per greedy evaluation (>= 1).
 
     Raises:
         ValueError: bad settings or ``out_dir``, or a run that would not fit in memory,
@@ -175,6 +186,10 @@ def train(
         raise ValueError(f"workers must be >= 1, got {workers}")
     if checkpoint_every < 0:
         raise ValueError(f"checkpoint_every must be >= 0, got {checkpoint_every}")
+    if eval_every < 0:
+        raise ValueError(f"eval_every must be >= 0 (0: no greedy evaluation), got {eval_every}")
+    if eval_episodes < 1:
+        raise ValueError(f"eval_episodes must be >= 1, got {eval_episodes}")
     if async_collection and config.algo in ("trpo", "reinforce"):
         raise ValueError(
             f"async_collection would feed {config.algo} batches of the previous policy while "
@@ -306,6 +321,10 @@ def train(
                     "update_seconds": t2 - t1,
                     **diagnostics,
                 }
+                if eval_every and (iteration % eval_every == 0 or iteration == config.iterations):
+                    t3 = time.perf_counter()
+                    row["greedy_mean"] = greedy_return(config, actor, eval_episodes)
+                    start += time.perf_counter() - t3  # the clock leaves evaluations out
                 result.rows.append(row)
                 if writer is not None:
                     writer.write(row)
@@ -362,6 +381,18 @@ def train(
         saved = [] if out is None else [str(out / "policy.pt"), str(out / CHECKPOINT_FILE)]
         raise TrainingInterrupted(*stopped_by, saved)
     return result
+
+
+def greedy_return(config: TrainConfig, actor, episodes: int) -> float:
+    """Mean undiscounted return of ``episodes`` greedy episodes of ``actor`` on the
+    evaluation seeds of ``torchrl-em evaluate``, the torch RNG left as it was."""
+    from torchrl.envs.utils import ExplorationType
+
+    from torchrl_em.experiments.evaluate import run_episodes  # imports training: not at the top
+
+    with torch.random.fork_rng():
+        stats = run_episodes(config, actor, episodes, ExplorationType.DETERMINISTIC, progress=False)
+    return stats.mean
 
 
 def _memory_estimate(config: TrainConfig, env) -> dict[str, int]:

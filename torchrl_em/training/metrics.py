@@ -30,6 +30,8 @@ COLUMNS = [
     "seconds",
     "collect_seconds",
     "update_seconds",
+    # mean return of greedy evaluation episodes (train(eval_every=...)); empty otherwise
+    "greedy_mean",
 ]
 
 
@@ -176,6 +178,18 @@ def plot_curve(rows: list[dict], path: Path, *, title: str = "", threshold: floa
             top.set_xlabel("iteration", fontsize=8)
             top.tick_params(labelsize=7)
     axes[0].plot(steps, carried("avg100"), color="C1", lw=1.6, label="100-episode mean")
+    greedy = np.array([r.get("greedy_mean", math.nan) for r in rows], dtype=float)
+    if np.isfinite(greedy).any():
+        shown = np.isfinite(greedy)
+        axes[0].plot(
+            steps[shown],
+            greedy[shown],
+            "s-",
+            color="C2",
+            ms=3,
+            lw=0.8,
+            label="greedy evaluation mean",
+        )
     if solved is not None:
         axes[0].plot(
             [solved["env_steps"]],
