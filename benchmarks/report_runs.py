@@ -75,6 +75,42 @@ def threshold_lines(groups: dict, thresholds: list[float]) -> list[str]:
     return lines
 
 
+def greedy_lines(groups: dict, threshold: float, window: int = 1) -> list[str]:
+    """Runs with greedy evaluations (``train --eval-every``): per seed, the env steps and
+    wall seconds of the first evaluation where the mean of the last ``window``
+    evaluations reaches ``threshold``, the share of the single evaluations from there on
+    that reach it, and the last greedy mean."""
+    level = f"greedy mean of {window} evaluations" if window > 1 else "greedy mean"
+    lines = [
+        f"| runs | seeds | {level} >= {threshold:g} at env steps (per seed) | wall s there | "
+        f"later evaluations >= {threshold:g} | last greedy mean |",
+        "|---|---|---|---|---|---|",
+    ]
+    for label, runs in groups.items():
+        cells = {"steps": [], "secs": [], "share": [], "last": []}
+        for run in runs:
+            evals = [r for r in run["rows"] if not math.isnan(r.get("greedy_mean", math.nan))]
+            if not evals:
+                continue
+            means = [
+                statistics.fmean(r["greedy_mean"] for r in evals[k + 1 - window : k + 1])
+                for k in range(window - 1, len(evals))
+            ]
+            hit = next((k + window - 1 for k, m in enumerate(means) if m >= threshold), None)
+            later = [] if hit is None else evals[hit + 1 :]
+            cells["steps"].append("-" if hit is None else f"{evals[hit]['env_steps']:,.0f}")
+            cells["secs"].append("-" if hit is None else f"{evals[hit]['seconds']:.0f}")
+            share = sum(r["greedy_mean"] >= threshold for r in later)
+            cells["share"].append("-" if hit is None else f"{share}/{len(later)}")
+            cells["last"].append(f"{evals[-1]['greedy_mean']:.0f}")
+        if cells["steps"]:
+            seeds = ",".join(str(r["config"]["seed"]) for r in runs)
+            lines.append(
+                f"| {label} | {seeds} | " + " | ".join(" / ".join(v) for v in cells.values()) + " |"
+            )
+    return lines
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--env", required=True)
@@ -84,6 +120,20 @@ def main() -> None:
         "--thresholds",
         default="",
         help="comma-separated 100-episode-mean levels: adds env steps to reach each",
+    )
+    parser.add_argument(
+        "--greedy",
+        type=float,
+        default=None,
+        help="level for runs with greedy evaluations (train --eval-every): adds when their "
+        "greedy mean first reached it",
+    )
+    parser.add_argument(
+        "--greedy-window",
+        type=int,
+        default=1,
+        help="with --greedy: the level is reached when the mean of this many consecutive "
+        "evaluations reaches it (default 1)",
     )
     args = parser.parse_args()
     groups = {}
@@ -104,6 +154,8 @@ def main() -> None:
     if args.thresholds:
         thresholds = [float(t) for t in args.thresholds.split(",")]
         lines += [""] + threshold_lines(groups, thresholds)
+    if args.greedy is not None:
+        lines += [""] + greedy_lines(groups, args.greedy, args.greedy_window)
     (out / "runs.md").write_text("\n".join(lines) + "\n")
     write_figure(args.env, groups, out / "runs.png")
     print("\n".join(lines))
