@@ -322,6 +322,11 @@ CLI_CASES = {
         None,
     ),
     "--eval-every -1": ([*TRAIN, "--eval-every", "-1"], "eval_every must be >= 0", None),
+    "--eval-episodes 0": (
+        [*TRAIN, "--eval-every", "2", "--eval-episodes", "0"],
+        "eval_episodes must be >= 1",
+        None,
+    ),
     "--entropy-coeff inf": (
         [*TRAIN, "--entropy-coeff", "inf"],
         "--entropy-coeff must be a finite number",

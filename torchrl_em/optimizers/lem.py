@@ -235,8 +235,11 @@ class LEM:
         #: where the next search starts, relative to ``lambda_init`` (1 unless adapt_lambda)
         self.lambda_start = 1.0
         self._params = [p for group in optimizer.param_groups for p in group["params"]]
-        # the loss's entropy bonus (beyond the paper) is outside eq. 26's shared first step
-        self._entropy_bonus = getattr(loss_module, "entropy_coeff", 0.0) != 0
+
+    @property
+    def _entropy_bonus(self) -> bool:
+        """The loss has an entropy term (beyond the paper), outside eq. 26's shared step."""
+        return getattr(self.loss_module, "entropy_coeff", 0.0) != 0
 
     def state_dict(self) -> dict:
         """The optimizer's state, and the critic's if any (the parameters belong to the

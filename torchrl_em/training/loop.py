@@ -165,7 +165,8 @@ def train(
             ``out_dir`` is refused (:mod:`torchrl_em.training.run_dir`).
         callback: called with each iteration's metrics row after it is written (e.g.
             the tuner's pruning check); an exception it raises stops the run.
-        eval_every: every that many iterations, and at the last one, run
+        eval_every: every that many iterations, and at ``config.iterations`` (a run
+            that ``stop_when_solved`` ends earlier has no evaluation at its stop), run
             ``eval_episodes`` episodes of the greedy policy (the mode of the action
             distribution) on the evaluation seeds of ``torchrl-em evaluate`` and log their
             mean return as ``greedy_mean`` (0: never). The solve criterion stays the
