@@ -337,6 +337,12 @@ CLI_CASES = {
         "--entropy-coeff does not apply to --algo cbem",
         None,
     ),
+    "--psi foo": ([*TRAIN, "--psi", "foo"], "must be 'mean' or 'baseline'", None),
+    "--psi baseline without gae": (
+        [*TRAIN, "--psi", "baseline"],
+        "it needs credit='gae' (--credit gae)",
+        None,
+    ),
     "--credit gae without a transform": (
         [*TRAIN, "--credit", "gae"],
         "set return_transform to 'shift' or 'minmax'",

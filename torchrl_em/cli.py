@@ -49,7 +49,11 @@ ALGO_OPTIONS: dict[str, tuple[str, type]] = {
         "spread of the batch's returns)",
         str,
     ),
-    "return_transform": ("LEM: none, shift or minmax (for negative returns)", str),
+    "return_transform": (
+        "LEM: none, shift or minmax (for negative returns), or beyond the paper rank "
+        "(each value's rank in the batch, in [0, 1])",
+        str,
+    ),
     "credit": (
         "LEM: trajectory (the paper: each step weighted by its trajectory's return), or "
         "beyond the paper reward_to_go or gae (per-step, learned V(s))",
@@ -59,6 +63,11 @@ ALGO_OPTIONS: dict[str, tuple[str, type]] = {
         "LEM, beyond the paper: entropy bonus per valid step, against eq. 26's modified "
         "rewards (0: none, the paper; e.g. 0.01; negative: a penalty that sharpens it)",
         float,
+    ),
+    "psi": (
+        "LEM: eq. 25's normaliser, mean (the paper) or, beyond it with --credit gae, "
+        "baseline (anchored at the target of a zero advantage)",
+        str,
     ),
     "kernel": (
         "CBEM: fisher (eq. 9-12), identity (C = I ablation) or fisher+initial_state",

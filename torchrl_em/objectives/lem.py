@@ -27,13 +27,40 @@ RETURN_TRANSFORMS: dict[str, Callable[[torch.Tensor], torch.Tensor]] = {
     "shift": lambda r: r - r.min(),
     # Shift, then rescale to [0, 1]: lambda then acts on a unit scale whatever the task.
     "minmax": lambda r: (r - r.min()) / (r.max() - r.min()).clamp_min(1e-8),
+    # Beyond the paper: each value's rank in the batch, scaled to [0, 1] (ties share their
+    # mean rank): the fitness shaping of evolution strategies. Magnitudes are dropped;
+    # where samples crowd (LunarLander's landed steps) small differences get large ones.
+    "rank": lambda r: scaled_ranks(r),
 }
+
+
+def scaled_ranks(values: torch.Tensor) -> torch.Tensor:
+    """The rank of each entry of a 1-d tensor among all of them, ``0`` (smallest) to ``1``
+    (largest); equal values share the mean of their ranks. A single value gets 0."""
+    n = values.numel()
+    if n < 2:
+        return torch.zeros_like(values)
+    order = torch.argsort(values)
+    sorted_values = values[order]
+    _, inverse, counts = torch.unique_consecutive(
+        sorted_values, return_inverse=True, return_counts=True
+    )
+    ends = torch.cumsum(counts, 0).to(values.dtype)  # 1-based rank of each group's last
+    mean_rank = ends - (counts.to(values.dtype) + 1) / 2  # 0-based mean rank of a group
+    ranks = torch.empty_like(values)
+    ranks[order] = mean_rank[inverse]
+    return ranks / (n - 1)
+
 
 #: What one LEM sample is, and the return it is weighted by (``LEMLoss(credit=...)``):
 #: ``"trajectory"`` (the paper: a whole trajectory and ``R(xi)``), and, beyond the paper,
 #: ``"reward_to_go"`` (a step and its discounted reward-to-go ``G_t``) or ``"advantage"``
 #: (a step and the ``advantage`` entry of the input, e.g. GAE from a learned baseline).
 CREDITS = ("trajectory", "reward_to_go", "advantage")
+#: How eq. 25's normaliser ``Psi`` is set (``LEMLoss(psi=...)``): ``"mean"`` (the paper:
+#: the mean residual over the batch) or, beyond the paper with ``credit="advantage"``,
+#: ``"baseline"`` (``Psi = -c(0)``: the target of a zero advantage).
+PSI_MODES = ("mean", "baseline")
 
 
 def lem_target(returns: torch.Tensor, lmbda: float) -> torch.Tensor:
@@ -104,7 +131,8 @@ class LEMLoss(LossModule):
             ``trajectory_return``.
         return_transform (str or callable): applied to the batch's returns before the
             target: ``None`` (returns must be ``>= -lambda/e^2``, else ``ValueError``),
-            ``"shift"`` (``R - min R``) or ``"minmax"`` (shift, then scale to [0, 1]).
+            ``"shift"`` (``R - min R``) or ``"minmax"`` (shift, then scale to [0, 1]), or
+            beyond the paper ``"rank"`` (each value's rank in the batch, in [0, 1]).
         credit (str): ``"trajectory"`` (default, the paper: ``d_i``, ``c_i`` per
             trajectory, every step weighted by the whole return). Beyond the paper, per-step
             credit: the same eq. 24-26 with one sample per valid step ``(i, t)``,
@@ -123,6 +151,17 @@ class LEMLoss(LossModule):
             (LunarLander's landed lander must "do nothing" for ~25 frames in a row to
             come to rest and end the episode). The KL bound covers it like the rest of
             the step.
+        psi (str): how eq. 25's normaliser is set. ``"mean"`` (default, the paper):
+            ``Psi = mean_i (d_i - c_i)``, one constant for the whole batch. Beyond the
+            paper, with ``credit="advantage"`` only, ``"baseline"``: ``Psi = -c(0)``,
+            minus the target of a step whose advantage is 0 (the critic's own value),
+            after the same ``return_transform``. Per step, the M-step target
+            ``pi'(a|s) = pi(a|s) exp(c(s, a)) / Z(s)`` needs a normaliser per *state*;
+            ``-c(0)`` is ``log Z(s)`` to first order, since the advantages average 0 at
+            each state. With the batch mean instead, every step whose advantage is 0
+            still gets the weight ``c(0) - mean c`` (positive: the log-compressed target
+            is concave), which pulls the policy towards the actions stored in the
+            repository, i.e. towards the older policies that took them.
 
     Attributes:
         tensor_keys: the input keys, renamed with ``set_keys``:
@@ -196,8 +235,17 @@ class LEMLoss(LossModule):
         return_transform: str | Callable[[torch.Tensor], torch.Tensor] | None = None,
         credit: str = "trajectory",
         entropy_coeff: float = 0.0,
+        psi: str = "mean",
     ) -> None:
         super().__init__()
+        if psi not in PSI_MODES:
+            raise ValueError(f"psi must be one of {PSI_MODES}, got {psi!r}")
+        if psi == "baseline" and credit != "advantage":
+            raise ValueError(
+                "psi='baseline' anchors the targets at a zero advantage; it needs "
+                f"credit='advantage' (a learned baseline), got credit={credit!r}"
+            )
+        self.psi = psi
         if not math.isfinite(entropy_coeff):
             raise ValueError(
                 f"entropy_coeff must be a finite number (0: none), got {entropy_coeff}"
@@ -316,20 +364,39 @@ class LEMLoss(LossModule):
     def transformed_returns(self, tensordict: TensorDictBase) -> torch.Tensor:
         """:meth:`trajectory_returns` after ``return_transform`` ``[mu]``; raises on
         non-finite returns (never a NaN target)."""
+        return self.transformed_returns_and_baseline(tensordict)[0]
+
+    def transformed_returns_and_baseline(
+        self, tensordict: TensorDictBase
+    ) -> tuple[torch.Tensor, torch.Tensor | None]:
+        """:meth:`transformed_returns`, and with ``psi="baseline"`` the transformed value
+        of a zero advantage (a 0-dim tensor; ``None`` otherwise). The zero joins the
+        batch for the transform (``"shift"``: ``A - min(A, 0)``), so it is a point of the
+        same map."""
         returns = self.trajectory_returns(tensordict)
         if not torch.isfinite(returns).all():
             raise ValueError("LEM: the batch holds non-finite (NaN or inf) trajectory returns")
+        if self.psi != "baseline":
+            if self.return_transform is not None:
+                returns = self.return_transform(returns)
+            return returns, None
+        with_zero = torch.cat([returns, returns.new_zeros(1)])
         if self.return_transform is not None:
-            returns = self.return_transform(returns)
-        return returns
+            with_zero = self.return_transform(with_zero)
+        return with_zero[:-1], with_zero[-1]
 
     @staticmethod
-    def modified_rewards(returns: torch.Tensor, lmbda: float) -> torch.Tensor:
+    def modified_rewards(
+        returns: torch.Tensor, lmbda: float, baseline: torch.Tensor | None = None
+    ) -> torch.Tensor:
         """Eq. 26's ``R_hat(xi_i, lambda) = c_i - mean_j c_j = W(e R_i / lambda) - mean_j
         W(e R_j / lambda)`` ``[mu]``: the weights of the trajectory scores in the LEM step
-        (``Psi`` of eq. 25 at ``theta' = theta`` is ``-mean_j c_j``)."""
+        (``Psi`` of eq. 25 at ``theta' = theta`` is ``-mean_j c_j``). With ``baseline``
+        (``psi="baseline"``: the transformed zero advantage) ``R_hat_i = c_i - c(0)``."""
         target = lem_target(returns, lmbda)
-        return target - target.mean()
+        if baseline is None:
+            return target - target.mean()
+        return target - lem_target(baseline.reshape(1), lmbda).to(target.dtype)
 
     def forward(
         self,
@@ -337,10 +404,12 @@ class LEMLoss(LossModule):
         *,
         lmbda: float | None = None,
         returns: torch.Tensor | None = None,
+        baseline: torch.Tensor | None = None,
     ) -> TensorDict:
         """Eq. 24-25 on a ``[mu, T]`` batch; ``lmbda`` overrides :attr:`lmbda` for this call,
         and ``returns`` (:meth:`transformed_returns` of this batch) saves recomputing them
-        (the update's epochs and lambda tries reuse one).
+        (the update's epochs and lambda tries reuse one); with ``psi="baseline"``, pass
+        ``baseline`` with them (:meth:`transformed_returns_and_baseline`).
 
         With per-step ``credit`` the input may also be a flat batch ``[n]`` of steps (the
         valid steps of a ``[mu, T]`` batch, or a minibatch of them, as
@@ -350,7 +419,7 @@ class LEMLoss(LossModule):
         keys = self.tensor_keys
         lmbda = self.lmbda if lmbda is None else lmbda
         if tensordict.batch_dims == 1 and self.credit != "trajectory":
-            return self._flat_forward(tensordict, lmbda, returns)
+            return self._flat_forward(tensordict, lmbda, returns, baseline)
         mask = validate_trajectories(
             tensordict, mask_key=keys.mask, reward_key=keys.reward, who="LEMLoss"
         )
@@ -369,11 +438,21 @@ class LEMLoss(LossModule):
             log_prob_ref = reference.sum(-1) if self.credit == "trajectory" else reference[mask]
 
         if returns is None:
-            returns = self.transformed_returns(tensordict)
-        out = self._loss(log_prob_new, log_prob_ref, returns, lmbda)
+            returns, baseline = self.transformed_returns_and_baseline(tensordict)
+        self._check_baseline(baseline)
+        out = self._loss(log_prob_new, log_prob_ref, returns, lmbda, baseline)
         return self._add_entropy(out, dist, mask)
 
-    def _flat_forward(self, steps: TensorDictBase, lmbda: float, returns) -> TensorDict:
+    def _check_baseline(self, baseline: torch.Tensor | None) -> None:
+        if self.psi == "baseline" and baseline is None:
+            raise ValueError(
+                "LEMLoss(psi='baseline'): returns= given without baseline= (the transformed "
+                "zero advantage of the same batch, from transformed_returns_and_baseline)"
+            )
+        if self.psi == "mean" and baseline is not None:
+            raise ValueError("LEMLoss: baseline= is read only with psi='baseline'")
+
+    def _flat_forward(self, steps: TensorDictBase, lmbda: float, returns, baseline) -> TensorDict:
         """:meth:`forward` on a flat batch of steps ``[n]`` (per-step credit)."""
         keys = self.tensor_keys
         if returns is None or returns.shape != steps.shape:
@@ -382,6 +461,7 @@ class LEMLoss(LossModule):
                 f"{tuple(steps.shape)} (the transformed credit of each step), got "
                 f"{None if returns is None else tuple(returns.shape)}"
             )
+        self._check_baseline(baseline)
         if steps.shape[0] < 2:
             raise ValueError("LEMLoss: a flat batch needs at least 2 steps (eq. 25's mean)")
         with self.actor_network_params.to_module(self.actor_network):
@@ -392,7 +472,7 @@ class LEMLoss(LossModule):
         log_prob_new = step_log_prob(dist, action, valid)  # [n]
         reference = steps.get(keys.reference_log_prob, None)
         log_prob_ref = log_prob_new.detach() if reference is None else reference.reshape(-1)
-        out = self._loss(log_prob_new, log_prob_ref, returns, lmbda)
+        out = self._loss(log_prob_new, log_prob_ref, returns, lmbda, baseline)
         return self._add_entropy(out, dist, valid)
 
     def _add_entropy(self, out: TensorDict, dist, mask: torch.Tensor) -> TensorDict:
@@ -414,12 +494,15 @@ class LEMLoss(LossModule):
         out.set("entropy", entropy.mean().detach())
         return out
 
-    def _loss(self, log_prob_new, log_prob_ref, returns, lmbda: float) -> TensorDict:
+    def _loss(self, log_prob_new, log_prob_ref, returns, lmbda: float, baseline) -> TensorDict:
         """Eq. 24-25 from the samples' log-probs and (transformed) returns."""
         target = lem_target(returns, lmbda).to(log_prob_new.dtype)  # [mu] or [N]
 
         residual = log_prob_new - log_prob_ref.detach() - target  # d_i - c_i
-        psi = residual.mean()  # eq. 25
+        if baseline is None:
+            psi = residual.mean()  # eq. 25
+        else:  # psi="baseline": -c(0), the target of a zero advantage
+            psi = -lem_target(baseline.reshape(1), lmbda).to(target.dtype)[0]
         loss = 0.5 * (residual - psi).pow(2).sum()  # eq. 24, halved (gradient = eq. 26)
         return TensorDict(
             {

@@ -316,7 +316,8 @@ class LEM:
             advantage, value_target = self.critic.advantages(trajectories, mask)
             trajectories = trajectories.copy()
             trajectories.set(keys.advantage, advantage)
-        returns = self.loss_module.transformed_returns(trajectories)  # [mu] (or [N])
+        # [mu] (or [N]), and the transformed zero advantage with psi="baseline"
+        returns, baseline = self.loss_module.transformed_returns_and_baseline(trajectories)
         spread = (returns.max() - returns.min()).abs()
         if not spread > 1e-6 * returns.abs().max().clamp_min(1.0):
             # R_hat = W_i - mean W is 0 for every lambda: no direction (eq. 26).
@@ -354,7 +355,7 @@ class LEM:
         for tries, lmbda in enumerate(lambdas, start=1):
             if tries > 1:
                 restore()
-            loss_value = self._take_steps(samples, returns, lmbda, first_step)
+            loss_value = self._take_steps(samples, returns, lmbda, first_step, baseline)
             kl = self._state_kl(reference, trajectories, mask).item()
             diverged = not (
                 math.isfinite(kl) and all(torch.isfinite(p).all() for p in self._params)
@@ -471,23 +472,23 @@ class LEM:
             return [None]
         return list(torch.randperm(n).tensor_split(k))
 
-    def _take_steps(self, samples, returns, lmbda: float, first_step) -> float:
+    def _take_steps(self, samples, returns, lmbda: float, first_step, baseline) -> float:
         """``epochs`` optimizer steps (times ``minibatches``) on the LEM loss at
         ``lmbda``; returns the first step's loss."""
         losses = [
-            self._step_once(samples, returns, lmbda, first_step, epoch, index)
+            self._step_once(samples, returns, lmbda, first_step, epoch, index, baseline)
             for epoch in range(self.epochs)
             for index in self._batches(returns.shape[0])
         ]
         return losses[0]
 
-    def _step_once(self, samples, returns, lmbda, first_step, epoch, index) -> float:
+    def _step_once(self, samples, returns, lmbda, first_step, epoch, index, baseline) -> float:
         """One optimizer step on the loss of the samples ``index`` (``None``: all)."""
         self.optimizer.zero_grad(set_to_none=True)
         if epoch == 0 and first_step is not None:
             # eq. 26 at theta' = theta: grad of the loss = -sum_i R_hat_i grad log Pr_i
             log_prob_sum, leaves = first_step
-            weights = LEMLoss.modified_rewards(returns, lmbda).to(log_prob_sum.dtype)
+            weights = LEMLoss.modified_rewards(returns, lmbda, baseline).to(log_prob_sum.dtype)
             grads = torch.autograd.grad(
                 log_prob_sum, leaves, grad_outputs=-weights, retain_graph=True
             )
@@ -497,7 +498,7 @@ class LEM:
         else:
             if index is not None:
                 samples, returns = samples[index], returns[index]
-            terms = self.loss_module(samples, lmbda=lmbda, returns=returns)
+            terms = self.loss_module(samples, lmbda=lmbda, returns=returns, baseline=baseline)
             loss = terms["loss_lem"]
             if self._entropy_bonus:
                 loss = loss + terms["loss_entropy"]

@@ -123,15 +123,16 @@ class LEMTrainerConfig(EpisodeTrainerConfig):
     may be a partial TorchRL optimizer config (``optimizer: adam``); default Adam(lr).
     ``return_transform: preset`` takes the env's paper preset (``shift`` on LunarLander and
     BipedalWalker, whose negative returns eq. 23's Lambert-W target cannot take; none on
-    CartPole); ``null``, ``shift`` or ``minmax`` choose one. ``credit``: ``trajectory``
-    (the paper), or beyond it ``reward_to_go`` or ``gae`` (a learned ``V(s)`` of the policy's
+    CartPole); ``null``, ``shift``, ``minmax`` or ``rank`` (beyond the paper) choose one.
+    ``credit``: ``trajectory`` (the paper), or beyond it ``reward_to_go`` or ``gae`` (a learned ``V(s)`` of the policy's
     widths, with ``gae_lambda`` and the ``value_*`` fields; per-step advantages are signed,
     so set ``return_transform: shift``). See :class:`~torchrl_em.objectives.LEMLoss`.
     ``minibatches`` (beyond the paper): optimizer steps per epoch, each on a random part
     of the samples; ``adapt_lr`` (beyond the paper): the factor of a KL-adaptive learning
     rate, ``null`` to keep ``lr`` fixed; ``adapt_lambda`` (beyond the paper): carry the
     lambda search over updates (:class:`~torchrl_em.optimizers.LEM`); ``entropy_coeff``
-    (beyond the paper): the loss's entropy bonus per valid step (0: none).
+    (beyond the paper): the loss's entropy bonus per valid step (0: none); ``psi``: eq. 25's
+    normaliser, ``mean`` (the paper) or ``baseline`` (beyond it, with ``credit: gae``).
     """
 
     gamma: float = 0.99
@@ -154,6 +155,7 @@ class LEMTrainerConfig(EpisodeTrainerConfig):
     value_epochs: int = 5
     value_minibatches: int = 16
     entropy_coeff: float = 0.0
+    psi: str = "mean"
     _target_: str = "torchrl_em.trainers.configs._make_lem_trainer"
 
 
@@ -235,7 +237,7 @@ def _make_lem_trainer(**kwargs) -> LEMTrainer:
     hidden = tuple(kwargs["hidden"])
     actor, collector, obs_dim = _policy_and_collector(kwargs)
     gamma, credit = kwargs.pop("gamma"), kwargs.pop("credit")
-    entropy_coeff = kwargs.pop("entropy_coeff")
+    entropy_coeff, psi = kwargs.pop("entropy_coeff"), kwargs.pop("psi")
     critic_settings = {
         k: kwargs.pop(k) for k in ("gae_lambda", "value_lr", "value_epochs", "value_minibatches")
     }
@@ -255,6 +257,7 @@ def _make_lem_trainer(**kwargs) -> LEMTrainer:
         return_transform=return_transform,
         credit="advantage" if credit == "gae" else credit,
         entropy_coeff=entropy_coeff,
+        psi=psi,
     )
     optimizer = kwargs.pop("optimizer")
     if optimizer is not None and not isinstance(optimizer, torch.optim.Optimizer):

@@ -44,6 +44,7 @@ def build_lem(config: TrainConfig, actor, env: EnvBase) -> LEM:
         return_transform=settings.return_transform,
         credit="advantage" if settings.credit == "gae" else settings.credit,
         entropy_coeff=settings.entropy_coeff,
+        psi=settings.psi,
     )
     optimizer_class = {"adam": torch.optim.Adam, "sgd": torch.optim.SGD}[settings.optimizer]
     optimizer = optimizer_class(loss.parameters(), lr=settings.lr)

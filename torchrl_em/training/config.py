@@ -37,7 +37,8 @@ class LEMConfig:
         lambda_scale: ``"absolute"`` (the paper's lambda = 1, 10, 100, ...) or
             ``"returns"`` (lambda relative to the spread of the batch's returns).
         return_transform: ``None``, ``"shift"`` or ``"minmax"`` (needed where returns
-            can be negative, e.g. LunarLander).
+            can be negative, e.g. LunarLander), or beyond the paper ``"rank"`` (ranks in
+            the batch, in [0, 1]).
         credit: ``"trajectory"`` (the paper: every step weighted by its trajectory's
             return). Beyond the paper, one sample per step: ``"reward_to_go"`` (``G_t``)
             or ``"gae"`` (GAE advantages of a learned ``V(s)``; the ``gae_lambda`` and
@@ -47,6 +48,9 @@ class LEMConfig:
         entropy_coeff: beyond the paper, an entropy bonus per valid step, measured against
             eq. 26's modified rewards (0, the paper, by default; e.g. 0.01; negative: a
             penalty that sharpens the policy). See :class:`LEMLoss`.
+        psi: eq. 25's normaliser: ``"mean"`` (the paper) or, beyond the paper with
+            ``credit="gae"``, ``"baseline"`` (anchored at the target of a zero advantage,
+            so that steps the critic predicts exactly carry no weight). See :class:`LEMLoss`.
     """
 
     delta: float = 1e-3
@@ -69,10 +73,18 @@ class LEMConfig:
     value_minibatches: int = 16
     value_hidden: tuple[int, ...] | None = None
     entropy_coeff: float = 0.0
+    psi: str = "mean"
 
     def validate(self) -> None:
         if not math.isfinite(self.entropy_coeff):
             raise ValueError(f"entropy_coeff must be a finite number, got {self.entropy_coeff}")
+        if self.psi not in ("mean", "baseline"):
+            raise ValueError(f"psi must be 'mean' or 'baseline', got {self.psi!r}")
+        if self.psi == "baseline" and self.credit != "gae":
+            raise ValueError(
+                "psi='baseline' anchors LEM's targets at a zero advantage of the learned "
+                f"baseline: it needs credit='gae' (--credit gae), got credit={self.credit!r}"
+            )
         if self.credit not in LEM_CREDITS:
             raise ValueError(f"credit must be one of {LEM_CREDITS}, got {self.credit!r}")
         if self.credit == "gae":
