@@ -745,6 +745,19 @@ PRESETS[("lem", "lunarlander", "gae-T1000")] = {
         "adapt_lambda": 3.0,
     },
 }
+# Beyond the paper, LunarLander at T = 1000: "gae-T1000" with gamma 0.999 (session 9's
+# best discount) and the rank transform of the per-step advantages (LEMLoss
+# return_transform="rank"). Chosen by hand (session 10) on tuning seeds 1000 and 1001 from
+# gamma-0.999 variants of "gae-T1000" (`torchrl-em train --algo lem --env lunarlander
+# --preset gae-T1000 --gamma 0.999 --return-transform rank --stop-when-solved --seed S`):
+# solved both at 210,944 / 215,040 env steps, where the shift transform stalls at 165-198
+# and psi="baseline" or lambda_init 1 / 10 (no adapt_lambda) learned more slowly
+# (benchmarks/results/lunarlander-beyond/T1000-rank). Fixed before any reporting seed ran.
+PRESETS[("lem", "lunarlander", "gae-T1000-rank")] = {
+    **PRESETS[("lem", "lunarlander", "gae-T1000")],
+    "gamma": 0.999,
+    "lem": {**PRESETS[("lem", "lunarlander", "gae-T1000")]["lem"], "return_transform": "rank"},
+}
 # TRPO is on-policy (capacity = mu, see above): on Pendulum mu is one batch of episodes.
 PRESETS[("trpo", "pendulum", "paper")] = dict(mu=20, capacity=20, trpo=dict(delta=1e-3))
 for _mujoco in ("hopper", "halfcheetah"):  # b = 8000 holds 8 whole 1000-step episodes
