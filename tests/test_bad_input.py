@@ -337,6 +337,12 @@ CLI_CASES = {
         "--entropy-coeff does not apply to --algo cbem",
         None,
     ),
+    "--update-threads 0": (
+        [*TRAIN, "--update-threads", "0"],
+        "update_threads must be an integer >= 1",
+        None,
+    ),
+    "--value-hidden 6x": ([*TRAIN, "--value-hidden", "6x"], "--value-hidden takes", None),
     "--psi foo": ([*TRAIN, "--psi", "foo"], "must be 'mean' or 'baseline'", None),
     "--psi baseline without gae": (
         [*TRAIN, "--psi", "baseline"],

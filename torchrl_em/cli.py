@@ -95,6 +95,10 @@ ALGO_OPTIONS: dict[str, tuple[str, type]] = {
     "value_lr": ("TRPO, LEM --credit gae: value-network Adam learning rate", float),
     "value_epochs": ("TRPO, LEM --credit gae: value-network epochs per iteration", int),
     "value_minibatches": ("TRPO, LEM --credit gae: Adam steps per value epoch", int),
+    "value_hidden": (
+        "TRPO, LEM --credit gae: value-network widths, e.g. 64,64 (default: --hidden)",
+        lambda text: _hidden(text, flag="--value-hidden"),
+    ),
 }
 
 
@@ -139,6 +143,13 @@ def build_parser() -> argparse.ArgumentParser:
         type=int,
         default=10,
         help="episodes per greedy evaluation (default 10)",
+    )
+    train.add_argument(
+        "--update-threads",
+        type=int,
+        default=1,
+        help="torch threads for the update (default 1; collection always uses one): 2 on "
+        "an otherwise idle 2-core machine speeds up large updates ~1.5x",
     )
     train.add_argument(
         "--workers",
@@ -245,12 +256,12 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
-def _hidden(text: str) -> tuple[int, ...]:
+def _hidden(text: str, flag: str = "--hidden") -> tuple[int, ...]:
     try:
         sizes = tuple(int(h) for h in text.split(","))
     except ValueError:
         raise argparse.ArgumentTypeError(
-            f"--hidden takes comma-separated integers, got {text!r}"
+            f"{flag} takes comma-separated integers, got {text!r}"
         ) from None
     return sizes
 
@@ -371,6 +382,7 @@ def main(argv: list[str] | None = None) -> int:
                     stop_when_solved=args.stop_when_solved,
                     eval_every=args.eval_every,
                     eval_episodes=args.eval_episodes,
+                    update_threads=args.update_threads,
                     workers=args.workers,
                     async_collection=args.async_collection,
                     checkpoint_every=args.checkpoint_every,

@@ -758,6 +758,18 @@ PRESETS[("lem", "lunarlander", "gae-T1000-rank")] = {
     "gamma": 0.999,
     "lem": {**PRESETS[("lem", "lunarlander", "gae-T1000")]["lem"], "return_transform": "rank"},
 }
+# The same with a repository of 32 episodes (mu = capacity = 32), for wall time: the update
+# (critic fit and policy epochs over every stored step) is ~88% of an iteration, and it
+# halves. Chosen by hand (session 10) on tuning seeds 1000-1002 (`--preset gae-T1000-rank
+# --mu 32 --capacity 32`): solved at 167,936 / 489,472 / 239,616 env steps in 72 / 250 /
+# 98 s, two jobs on the 2 cores (seeds 1000/1001 with 64 episodes: 210,944 / 215,040 in
+# 200 / 209 s). Other wall-time variants there (--value-epochs 3 or 2, --value-hidden
+# 64,64, --batch-steps 4096) did not beat it. Fixed before any reporting seed ran.
+PRESETS[("lem", "lunarlander", "gae-T1000-rank-fast")] = {
+    **PRESETS[("lem", "lunarlander", "gae-T1000-rank")],
+    "mu": 32,
+    "capacity": 32,
+}
 # TRPO is on-policy (capacity = mu, see above): on Pendulum mu is one batch of episodes.
 PRESETS[("trpo", "pendulum", "paper")] = dict(mu=20, capacity=20, trpo=dict(delta=1e-3))
 for _mujoco in ("hopper", "halfcheetah"):  # b = 8000 holds 8 whole 1000-step episodes

@@ -8,6 +8,7 @@ episodes drawn from ``D`` or on the raw batch (PPO, DQN).
 
 from __future__ import annotations
 
+import contextlib
 import copy
 import json
 import math
@@ -132,6 +133,7 @@ def train(
     callback: Callable[[dict], None] | None = None,
     eval_every: int = 0,
     eval_episodes: int = 10,
+    update_threads: int = 1,
 ) -> TrainResult:
     """Train ``config.algo`` on ``config.env``; write metrics, curve and weights to ``out_dir``.
 
@@ -175,6 +177,11 @@ def train(
             rest). The run is otherwise unchanged: the torch RNG is restored after each
             evaluation, and ``seconds`` leave evaluation time out.
         eval_episodes: episodes per greedy evaluation (>= 1).
+        update_threads: torch threads for the update (>= 1; collection always runs on
+            one, which is fastest for its small batches). 2 on a 2-core machine with
+            nothing else running makes LEM's LunarLander update ~1.5x faster. Results
+            then differ from a 1-thread run's in float rounding (matrix products split
+            differently), not in distribution; exact resume needs the same value.
 
     Raises:
         ValueError: bad settings or ``out_dir``, or a run that would not fit in memory,
@@ -191,6 +198,8 @@ def train(
         raise ValueError(f"eval_every must be >= 0 (0: no greedy evaluation), got {eval_every}")
     if eval_episodes < 1:
         raise ValueError(f"eval_episodes must be >= 1, got {eval_episodes}")
+    if not (isinstance(update_threads, int) and update_threads >= 1):
+        raise ValueError(f"update_threads must be an integer >= 1, got {update_threads!r}")
     if async_collection and config.algo in ("trpo", "reinforce"):
         raise ValueError(
             f"async_collection would feed {config.algo} batches of the previous policy while "
@@ -299,10 +308,12 @@ def train(
                 )
                 tracker.add(returns.tolist())
                 diagnostics = {}
-                if algorithm.consumes == "batch":
-                    diagnostics = algorithm.update.step(batch).to_dict()
-                elif len(repository) >= 2:
-                    diagnostics = algorithm.update.step(repository.sample(config.mu)).to_dict()
+                with torch_threads(update_threads):
+                    if algorithm.consumes == "batch":
+                        diagnostics = algorithm.update.step(batch).to_dict()
+                    elif len(repository) >= 2:
+                        sample = repository.sample(config.mu)
+                        diagnostics = algorithm.update.step(sample).to_dict()
                 if workers > 1 or async_collection:
                     _publish_weights(collector, actor)
                 t2 = time.perf_counter()
@@ -471,6 +482,20 @@ def _restore(state, algorithm: Algorithm, repository, tracker, result, env, coll
         repository.assembler.reset()  # fresh episodes in the workers: drop unfinished ones
     torch.set_rng_state(state["rng"])
     return state["iteration"] + 1, state["env_steps"], state["elapsed"]
+
+
+@contextlib.contextmanager
+def torch_threads(count: int):
+    """Run the block on ``count`` torch threads, then go back to the current number."""
+    before = torch.get_num_threads()
+    if count == before:
+        yield
+        return
+    torch.set_num_threads(count)
+    try:
+        yield
+    finally:
+        torch.set_num_threads(before)
 
 
 def _scalar(value):
