@@ -124,8 +124,8 @@ class LEMTrainerConfig(EpisodeTrainerConfig):
     ``return_transform: preset`` takes the env's paper preset (``shift`` on LunarLander and
     BipedalWalker, whose negative returns eq. 23's Lambert-W target cannot take; none on
     CartPole); ``null``, ``shift``, ``minmax`` or ``rank`` (beyond the paper) choose one.
-    ``credit``: ``trajectory`` (the paper), or beyond it ``reward_to_go`` or ``gae`` (a learned ``V(s)`` of the policy's
-    widths, with ``gae_lambda`` and the ``value_*`` fields; per-step advantages are signed,
+    ``credit``: ``trajectory`` (the paper), or beyond it ``reward_to_go`` or ``gae`` (a
+    learned ``V(s)`` of the policy's widths, with ``gae_lambda`` and the ``value_*`` fields; per-step advantages are signed,
     so set ``return_transform: shift``). See :class:`~torchrl_em.objectives.LEMLoss`.
     ``minibatches`` (beyond the paper): optimizer steps per epoch, each on a random part
     of the samples; ``adapt_lr`` (beyond the paper): the factor of a KL-adaptive learning

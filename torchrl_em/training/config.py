@@ -78,7 +78,7 @@ class LEMConfig:
     def validate(self) -> None:
         if not math.isfinite(self.entropy_coeff):
             raise ValueError(f"entropy_coeff must be a finite number, got {self.entropy_coeff}")
-        if self.psi not in ("mean", "baseline"):
+        if self.psi not in ("mean", "baseline"):  # LEMLoss.PSI_MODES (no torch import here)
             raise ValueError(f"psi must be 'mean' or 'baseline', got {self.psi!r}")
         if self.psi == "baseline" and self.credit != "gae":
             raise ValueError(

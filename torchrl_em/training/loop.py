@@ -275,7 +275,7 @@ def train(
                     clear_run_files(out)
                 out.mkdir(parents=True, exist_ok=True)
                 (out / "config.json").write_text(json.dumps(config.to_dict(), indent=2))
-                append_provenance(out, first)
+                append_provenance(out, first, update_threads)
                 writer = MetricsWriter(out / "metrics.csv")
                 for row in result.rows:
                     writer.write(row)

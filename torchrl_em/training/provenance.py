@@ -60,8 +60,9 @@ def _git_commit() -> str | None:
     return done.stdout.strip() or None
 
 
-def provenance(first_iteration: int) -> dict:
-    """One entry: the machine and versions of a run segment starting at ``first_iteration``."""
+def provenance(first_iteration: int, update_threads: int = 1) -> dict:
+    """One entry: the machine and versions of a run segment starting at ``first_iteration``
+    (``torch_threads``: collection's; ``update_threads``: the update's, ``train``'s)."""
     import torch
 
     versions = {}
@@ -78,12 +79,13 @@ def provenance(first_iteration: int) -> dict:
         "cpu": _cpu_model(),
         "cpu_capability": torch.backends.cpu.get_cpu_capability(),
         "torch_threads": torch.get_num_threads(),
+        "update_threads": update_threads,
         "git_commit": _git_commit(),
         "versions": versions,
     }
 
 
-def append_provenance(out: Path, first_iteration: int) -> list[dict]:
+def append_provenance(out: Path, first_iteration: int, update_threads: int = 1) -> list[dict]:
     """Append :func:`provenance` to ``out/provenance.json``; returns all its entries.
 
     A file that does not hold a JSON list (edited by hand, truncated) is replaced rather
@@ -98,6 +100,6 @@ def append_provenance(out: Path, first_iteration: int) -> list[dict]:
             entries = []
         if not isinstance(entries, list):
             entries = []
-    entries.append(provenance(first_iteration))
+    entries.append(provenance(first_iteration, update_threads))
     path.write_text(json.dumps(entries, indent=2))
     return entries
