@@ -354,6 +354,26 @@ CLI_CASES = {
         "set return_transform to 'shift' or 'minmax'",
         None,
     ),
+    "--return-transform shift with cbem": (
+        [*TRAIN, "--algo", "cbem", "--return-transform", "shift"],
+        "CBEM's return_transform must be none or 'rank'",
+        None,
+    ),
+    "--credit reward_to_go with cbem": (
+        [*TRAIN, "--algo", "cbem", "--credit", "reward_to_go"],
+        "credit must be one of ('trajectory', 'gae')",
+        None,
+    ),
+    "--segment-length 0": (
+        [*TRAIN, "--algo", "cbem", "--credit", "gae", "--segment-length", "0"],
+        "segment_length must be an integer >= 1",
+        None,
+    ),
+    "--segment-length with lem": (
+        [*TRAIN, "--segment-length", "10"],
+        "--segment-length does not apply to --algo lem",
+        None,
+    ),
     "--async-collection with trpo": (
         [*TRAIN, "--algo", "trpo", "--async-collection"],
         "async_collection would feed trpo",
@@ -364,9 +384,9 @@ CLI_CASES = {
         "gae_lambda must lie in [0, 1]",
         None,
     ),
-    "--credit with cbem": (
-        [*TRAIN, "--algo", "cbem", "--credit", "gae"],
-        "--credit does not apply to --algo cbem",
+    "--credit with trpo": (
+        [*TRAIN, "--algo", "trpo", "--credit", "gae"],
+        "--credit does not apply to --algo trpo",
         None,
     ),
     "--hyperparameters foo": (

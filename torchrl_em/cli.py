@@ -51,13 +51,18 @@ ALGO_OPTIONS: dict[str, tuple[str, type]] = {
     ),
     "return_transform": (
         "LEM: none, shift or minmax (for negative returns), or beyond the paper rank "
-        "(each value's rank in the batch, in [0, 1])",
+        "(each value's rank in the batch, in [0, 1]); CBEM: none or rank",
         str,
     ),
     "credit": (
         "LEM: trajectory (the paper: each step weighted by its trajectory's return), or "
-        "beyond the paper reward_to_go or gae (per-step, learned V(s))",
+        "beyond the paper reward_to_go or gae (per-step, learned V(s)); CBEM: trajectory "
+        "or, beyond the paper, gae (quadrature over segments valued by GAE advantages)",
         str,
+    ),
+    "segment_length": (
+        "CBEM --credit gae, beyond the paper: steps per segment (50)",
+        int,
     ),
     "entropy_coeff": (
         "LEM, beyond the paper: entropy bonus per valid step, against eq. 26's modified "
@@ -91,12 +96,12 @@ ALGO_OPTIONS: dict[str, tuple[str, type]] = {
         "KL bound is still checked on the whole batch)",
         int,
     ),
-    "gae_lambda": ("TRPO, LEM --credit gae: GAE lambda (TRPO 0.97, LEM 0.95)", float),
-    "value_lr": ("TRPO, LEM --credit gae: value-network Adam learning rate", float),
-    "value_epochs": ("TRPO, LEM --credit gae: value-network epochs per iteration", int),
-    "value_minibatches": ("TRPO, LEM --credit gae: Adam steps per value epoch", int),
+    "gae_lambda": ("TRPO, LEM/CBEM --credit gae: GAE lambda (TRPO 0.97, LEM/CBEM 0.95)", float),
+    "value_lr": ("TRPO, LEM/CBEM --credit gae: value-network Adam learning rate", float),
+    "value_epochs": ("TRPO, LEM/CBEM --credit gae: value-network epochs per iteration", int),
+    "value_minibatches": ("TRPO, LEM/CBEM --credit gae: Adam steps per value epoch", int),
     "value_hidden": (
-        "TRPO, LEM --credit gae: value-network widths, e.g. 64,64 (default: --hidden)",
+        "TRPO, LEM/CBEM --credit gae: value-network widths, e.g. 64,64 (default: --hidden)",
         lambda text: _hidden(text, flag="--value-hidden"),
     ),
 }

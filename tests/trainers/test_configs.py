@@ -79,6 +79,26 @@ def test_lunarlander_env_and_the_collector_run_the_trainers_policy(tmp_path):
     assert trainer.collected_frames == 800
 
 
+def test_cbem_segments_valued_by_gae_through_the_config(tmp_path):
+    """Beyond the paper: ``trainer.credit=gae`` gives CBEM a critic fitted as it trains."""
+    cfg = config(
+        "trainer=cbem",
+        "trainer.credit=gae",
+        "trainer.segment_length=20",
+        "trainer.return_transform=rank",
+        "trainer.value_hidden=[16]",
+        "trainer.total_frames=1600",
+        log_dir=tmp_path,
+    )
+    trainer = instantiate(cfg.trainer)
+    update = trainer.update
+    assert update.credit == "gae" and update.segment_length == 20
+    assert update.return_transform == "rank" and update.critic.hidden == (16,)
+    trainer.train()
+    assert update.critic.value_network is not None  # built and fitted on the first batch
+    assert set(update.state_dict()) == {"value_network", "value_optimizer"}
+
+
 def test_lem_takes_the_envs_preset_return_transform(tmp_path):
     """LunarLander's negative returns need the paper preset's ``shift`` (eq. 23's target is
     undefined below -lambda/e^2); CartPole's preset has none."""

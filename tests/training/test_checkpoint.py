@@ -130,6 +130,18 @@ class _Interrupt(Exception):
                 lem=dict(credit="gae", return_transform="shift", epochs=3),
             ),
         ),
+        # and the critic of CBEM's segments valued by GAE
+        (
+            "cbem",
+            "lunarlander",
+            dict(
+                batch_steps=400,
+                num_envs=8,
+                mu=8,
+                hidden=(16, 16),
+                cbem=dict(credit="gae", segment_length=20, return_transform="rank"),
+            ),
+        ),
         # beyond the paper: the KL-adaptive learning rate lives in the optimizer's state
         ("lem", "cartpole", dict(batch_steps=400, lem=dict(adapt_lr=2.0))),
         # and the adaptive lambda start in LEM's own state

@@ -46,6 +46,25 @@ def test_beyond_paper_space_draws_each_credit_and_builds_valid_configs():
     assert "credit" not in plain["lem"]  # the paper's space switches nothing on
 
 
+def test_cbem_beyond_paper_space_draws_segments_and_ranks():
+    study = optuna.create_study(sampler=optuna.samplers.RandomSampler(seed=2))
+    settings = TuneSettings(
+        algo="cbem", env="lunarlander", trials=1, budget=10_000, progress=False, beyond_paper=True
+    )
+    seen = set()
+    for _ in range(40):
+        config = preset("cbem", "lunarlander", "paper", **trial_overrides(study.ask(), settings))
+        seen.add((config.cbem.credit, config.cbem.return_transform))
+        if config.cbem.credit == "gae":
+            assert config.cbem.segment_length in (10, 25, 50, 100)
+            assert config.mu in SCALES["lunarlander"].mu_per_step
+    assert seen == {(c, t) for c in ("trajectory", "gae") for t in (None, "rank")}
+    plain = trial_overrides(
+        optuna.create_study().ask(), TuneSettings(algo="cbem", env="cartpole", trials=1, budget=800)
+    )
+    assert "credit" not in plain["cbem"]  # the paper's space switches nothing on
+
+
 def test_unknown_algo_or_env_is_refused():
     trial = optuna.create_study().ask()
     with pytest.raises(ValueError, match="no search space for algo"):

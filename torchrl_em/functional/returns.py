@@ -88,3 +88,21 @@ def rewards_to_go(reward: torch.Tensor, mask: torch.Tensor, gamma: float) -> tor
         running = reward[..., t] + gamma * running
         out[..., t] = running
     return out
+
+
+def scaled_ranks(values: torch.Tensor) -> torch.Tensor:
+    """The rank of each entry of a 1-d tensor among all of them, ``0`` (smallest) to ``1``
+    (largest); equal values share the mean of their ranks. A single value gets 0."""
+    n = values.numel()
+    if n < 2:
+        return torch.zeros_like(values)
+    order = torch.argsort(values)
+    sorted_values = values[order]
+    _, inverse, counts = torch.unique_consecutive(
+        sorted_values, return_inverse=True, return_counts=True
+    )
+    ends = torch.cumsum(counts, 0).to(values.dtype)  # 1-based rank of each group's last
+    mean_rank = ends - (counts.to(values.dtype) + 1) / 2  # 0-based mean rank of a group
+    ranks = torch.empty_like(values)
+    ranks[order] = mean_rank[inverse]
+    return ranks / (n - 1)

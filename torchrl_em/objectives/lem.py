@@ -19,7 +19,12 @@ from torchrl_em.functional.policy import (
     step_log_prob,
     trajectory_log_prob,
 )
-from torchrl_em.functional.returns import ReturnFn, discounted_returns, rewards_to_go
+from torchrl_em.functional.returns import (
+    ReturnFn,
+    discounted_returns,
+    rewards_to_go,
+    scaled_ranks,
+)
 
 #: Return transforms for batches with negative returns (``W`` needs ``e R / lambda >= -1/e``).
 RETURN_TRANSFORMS: dict[str, Callable[[torch.Tensor], torch.Tensor]] = {
@@ -32,24 +37,6 @@ RETURN_TRANSFORMS: dict[str, Callable[[torch.Tensor], torch.Tensor]] = {
     # where samples crowd (LunarLander's landed steps) small differences get large ones.
     "rank": lambda r: scaled_ranks(r),
 }
-
-
-def scaled_ranks(values: torch.Tensor) -> torch.Tensor:
-    """The rank of each entry of a 1-d tensor among all of them, ``0`` (smallest) to ``1``
-    (largest); equal values share the mean of their ranks. A single value gets 0."""
-    n = values.numel()
-    if n < 2:
-        return torch.zeros_like(values)
-    order = torch.argsort(values)
-    sorted_values = values[order]
-    _, inverse, counts = torch.unique_consecutive(
-        sorted_values, return_inverse=True, return_counts=True
-    )
-    ends = torch.cumsum(counts, 0).to(values.dtype)  # 1-based rank of each group's last
-    mean_rank = ends - (counts.to(values.dtype) + 1) / 2  # 0-based mean rank of a group
-    ranks = torch.empty_like(values)
-    ranks[order] = mean_rank[inverse]
-    return ranks / (n - 1)
 
 
 #: What one LEM sample is, and the return it is weighted by (``LEMLoss(credit=...)``):

@@ -4,18 +4,20 @@ from __future__ import annotations
 
 import math
 import time
+from typing import TYPE_CHECKING
 
 import torch
 from tensordict import NestedKey, TensorDict, TensorDictBase
 from torch import nn
 
 from torchrl_em.data.episodes import MASK_KEY, REWARD_KEY
+from torchrl_em.data.segments import split_into_segments
 from torchrl_em.data.validate import validate_trajectories
 from torchrl_em.functional.policy import (
     detached_distribution,
     policy_distribution,
 )
-from torchrl_em.functional.returns import ReturnFn, discounted_returns
+from torchrl_em.functional.returns import ReturnFn, discounted_returns, scaled_ranks
 from torchrl_em.optimizers.bayesian_quadrature import (
     HYPERPARAMETERS,
     KERNELS,
@@ -29,6 +31,17 @@ from torchrl_em.optimizers.trust_region import (
     skipped_diagnostics,
     trust_region_step,
 )
+
+if TYPE_CHECKING:
+    from torchrl_em.optimizers.critic import ValueBaseline
+
+#: What one Bayesian-quadrature sample is (``CBEM(credit=...)``): ``"trajectory"`` (the
+#: paper: a whole trajectory and its return) or, beyond the paper, ``"gae"`` (a segment of
+#: ``segment_length`` steps and the GAE advantage of a learned ``V(s)`` at its first step).
+CBEM_CREDITS = ("trajectory", "gae")
+#: ``CBEM(return_transform=...)``: ``None`` (the paper) or, beyond it, ``"rank"`` (each
+#: sample's value replaced by its rank in the batch, in [0, 1]).
+CBEM_RETURN_TRANSFORMS = (None, "rank")
 
 
 class CBEM:
@@ -86,6 +99,24 @@ class CBEM:
             state); the line search still measures ``D1`` on the whole batch.
         score_chunk_size (int, optional): trajectories per vmapped chunk in
             :func:`trajectory_scores` (``None``: all at once).
+        credit (str): ``"trajectory"`` (the paper) or, beyond it, ``"gae"``: the batch is
+            cut into segments of ``segment_length`` steps
+            (:func:`~torchrl_em.data.segments.split_into_segments`), each a short
+            trajectory from a visited state with score ``sum_t grad log pi(a_t|s_t)``
+            over its steps and value ``Y`` the standardised GAE advantage of ``critic``
+            at its first step (with ``gae_lambda = 1`` that is ``G_t - V(s_t)``, an
+            unbiased value for every step of the segment). Eq. 8-12 then run over the
+            segments instead of the trajectories, and ``critic`` is fitted after each
+            update, as TRPO's. ``segment_length >= T`` keeps one segment per trajectory.
+        segment_length (int): steps per segment with ``credit="gae"`` (>= 1). The Gram
+            matrix is ``n x n`` over the ``n`` segments, so short segments on long
+            batches cost ``O(n^2 P)``.
+        critic: the :class:`~torchrl_em.optimizers.critic.ValueBaseline` of
+            ``credit="gae"`` (required there, unused otherwise).
+        return_transform (str, optional): ``None`` (the paper) or, beyond it, ``"rank"``:
+            the samples' values (returns or advantages) replaced by their ranks in the
+            batch, scaled to [0, 1] (the fitness shaping that makes LEM solve LunarLander
+            at T = 1000).
         action_key, mask_key, reward_key: where the batch keeps actions, validity and
             per-step rewards.
     """
@@ -107,10 +138,28 @@ class CBEM:
         max_backtracks: int = 15,
         hessian_subsample: int = 1,
         score_chunk_size: int | None = None,
+        credit: str = "trajectory",
+        segment_length: int = 50,
+        critic: ValueBaseline | None = None,
+        return_transform: str | None = None,
         action_key: NestedKey = "action",
         mask_key: NestedKey = MASK_KEY,
         reward_key: NestedKey = REWARD_KEY,
     ) -> None:
+        if credit not in CBEM_CREDITS:
+            raise ValueError(f"credit must be one of {CBEM_CREDITS}, got {credit!r}")
+        if credit == "gae" and critic is None:
+            raise ValueError("credit='gae' needs a critic (a ValueBaseline): pass critic=")
+        if credit == "gae" and return_fn is not None:
+            raise ValueError(
+                "return_fn sets whole-trajectory returns: it needs credit='trajectory'"
+            )
+        if not (isinstance(segment_length, int) and segment_length >= 1):
+            raise ValueError(f"segment_length must be an integer >= 1, got {segment_length!r}")
+        if return_transform not in CBEM_RETURN_TRANSFORMS:
+            raise ValueError(
+                f"return_transform must be one of {CBEM_RETURN_TRANSFORMS}, got {return_transform!r}"
+            )
         if not (delta > 0 and math.isfinite(delta)):
             raise ValueError(f"delta must be positive and finite, got {delta}")
         if not 0 < gamma <= 1:
@@ -151,17 +200,25 @@ class CBEM:
             raise ValueError(f"hessian_subsample must be >= 1, got {hessian_subsample}")
         self.hessian_subsample = hessian_subsample
         self.score_chunk_size = score_chunk_size
+        self.credit = credit
+        self.segment_length = segment_length
+        self.critic = critic if credit == "gae" else None
+        self.return_transform = return_transform
         self.action_key = action_key
         self.mask_key = mask_key
         self.reward_key = reward_key
         self._params = [p for p in actor.parameters() if p.requires_grad]
 
     def state_dict(self) -> dict:
-        """CBEM keeps no state between updates beyond the actor's parameters."""
-        return {}
+        """The critic's network and optimizer with ``credit="gae"``; otherwise CBEM keeps
+        no state between updates beyond the actor's parameters."""
+        return {} if self.critic is None else self.critic.state_dict()
 
     def load_state_dict(self, state: dict) -> None:
-        pass
+        if self.critic is not None:
+            self.critic.load_state_dict(state)
+        elif state:
+            raise RuntimeError("CBEM.load_state_dict: state for a critic, but credit='trajectory'")
 
     def returns(self, trajectories: TensorDictBase, mask: torch.Tensor) -> torch.Tensor:
         """``R(xi_i)`` of each trajectory, ``[mu]`` (eq. 1 or ``return_fn``)."""
@@ -183,7 +240,9 @@ class CBEM:
         ``return_mean``, ``return_std``, ``scores_seconds`` (time spent on ``U``) and, when
         the gradient was computed, the GP's ``bq_*`` values (:class:`BQEstimate`:
         ``bq_scale``, ``bq_noise``, ``bq_relative_noise``, ``bq_fisher_damping``,
-        ``bq_state_scale``, ``bq_log_evidence``, ``bq_weight_spread``).
+        ``bq_state_scale``, ``bq_log_evidence``, ``bq_weight_spread``); with
+        ``credit="gae"`` also ``segments`` (their number) and ``value_loss`` (the
+        critic's mean squared error after its fit).
         """
         mask = validate_trajectories(
             trajectories, mask_key=self.mask_key, reward_key=self.reward_key, who="CBEM"
@@ -194,9 +253,69 @@ class CBEM:
             "return_std": returns.float().std(unbiased=False),
             "scores_seconds": torch.tensor(0.0),
         }
-        spread = (returns.max() - returns.min()).abs()
-        scale = returns.abs().max().clamp_min(1.0)
-        if not torch.isfinite(returns).all() or spread <= 1e-6 * scale:
+        samples, values, initial_observation, value_target = self.quadrature_samples(
+            trajectories, mask, returns=returns
+        )
+        if self.credit == "gae":
+            stats["segments"] = torch.tensor(float(values.shape[0]))
+        out = self._update(trajectories, mask, samples, values, initial_observation, stats)
+        if value_target is not None:
+            out.set("value_loss", self.critic.fit(trajectories, mask, value_target))
+        return out
+
+    def quadrature_samples(
+        self,
+        trajectories: TensorDictBase,
+        mask: torch.Tensor,
+        *,
+        returns: torch.Tensor | None = None,
+    ) -> tuple[TensorDictBase, torch.Tensor, torch.Tensor | None, torch.Tensor | None]:
+        """What eq. 8-12 integrate over: ``(samples, values, initial_observation,
+        value_target)``.
+
+        ``credit="trajectory"``: the ``[mu, T]`` trajectories and their returns ``R``.
+        ``credit="gae"``: ``[n, segment_length]`` segments and the standardised GAE
+        advantage at each one's first step (plus the critic's ``value_target`` for its fit
+        after the update). ``return_transform="rank"`` replaces the values by their
+        ranks. ``initial_observation`` (each sample's first observation) is set for the
+        ``"fisher+initial_state"`` kernel only. ``returns``: the trajectories' returns if
+        already computed.
+        """
+        value_target = initial_observation = None
+        if self.credit == "trajectory":
+            samples = trajectories
+            if returns is None:
+                returns = self.returns(trajectories, mask)
+            values = returns.detach()  # [mu]
+            if self.kernel == "fisher+initial_state":
+                initial_observation = trajectories.get("observation")[:, 0]  # [mu, obs]
+        else:
+            advantage, value_target = self.critic.advantages(trajectories, mask)  # [mu, T]
+            keys = [*getattr(self.actor, "in_keys", ["observation"]), self.action_key]
+            samples, trajectory, start = split_into_segments(
+                trajectories, mask, self.segment_length, keys=keys, mask_key=self.mask_key
+            )  # [n, L]
+            values = advantage[trajectory, start].detach()  # [n]
+            if self.kernel == "fisher+initial_state":
+                initial_observation = trajectories.get("observation")[trajectory, start]
+        if self.return_transform == "rank":
+            values = scaled_ranks(values)
+        return samples, values, initial_observation, value_target
+
+    def _update(
+        self,
+        trajectories: TensorDictBase,
+        mask: torch.Tensor,
+        samples: TensorDictBase,
+        values: torch.Tensor,
+        initial_observation: torch.Tensor | None,
+        stats: dict,
+    ) -> TensorDict:
+        """Eq. 8-16 with the quadrature over ``samples`` (trajectories or segments) valued
+        by ``values``; the KL bound over every valid state of ``trajectories``."""
+        spread = (values.max() - values.min()).abs()
+        scale = values.abs().max().clamp_min(1.0)
+        if not torch.isfinite(values).all() or spread <= 1e-6 * scale:
             # Y = R - mean R is 0 (up to rounding): no direction to step along.
             out = skipped_diagnostics(torch.tensor(0.0))
             out.update(stats)
@@ -207,18 +326,15 @@ class CBEM:
         t0 = time.perf_counter()
         U = trajectory_scores(
             self.actor,
-            trajectories,
+            samples,
             action_key=self.action_key,
             mask_key=self.mask_key,
             chunk_size=self.score_chunk_size,
-        )  # [mu, P]
+        )  # [mu, P] (or [n, P] segments)
         stats["scores_seconds"] = torch.tensor(time.perf_counter() - t0)
-        initial_observation = None
-        if self.kernel == "fisher+initial_state":
-            initial_observation = trajectories.get("observation")[:, 0]  # [mu, obs]
         estimate = bayesian_quadrature(
             U,
-            returns,
+            values.detach(),
             fisher_damping=self.fisher_damping,
             noise=self.noise,
             kernel=self.kernel,

@@ -42,6 +42,7 @@ from torchrl.trainers import Trainer, UpdateWeights
 from torchrl_em.data.episodes import EpisodeRepository
 from torchrl_em.objectives.lem import LEMLoss
 from torchrl_em.optimizers.cbem import CBEM
+from torchrl_em.optimizers.critic import ValueBaseline
 from torchrl_em.optimizers.lem import LEM
 from torchrl_em.optimizers.trpo import TRPO
 from torchrl_em.trainers.steppers import EpisodeUpdateStepper, register_episode_repository
@@ -253,8 +254,13 @@ class CBEMTrainer(EpisodeTrainer):
         delta (float): trust-region size on the mean state KL (Table I: 1e-4).
         gamma (float): discount of the trajectory returns (0.99).
         kernel, hyperparameters, fisher_damping, noise, cg_iterations, cg_damping,
-        backtrack_factor, max_backtracks, hessian_subsample: the fields of
+        backtrack_factor, max_backtracks, hessian_subsample, credit, segment_length,
+        return_transform: the fields of
             :class:`~torchrl_em.training.config.CBEMConfig` (CBEM's settings; same defaults).
+        gae_lambda, value_lr, value_epochs, value_minibatches, value_hidden: the critic of
+            the beyond-the-paper ``credit="gae"`` (a
+            :class:`~torchrl_em.optimizers.ValueBaseline`; ``value_hidden=None``: its
+            default widths).
         **kwargs: :class:`EpisodeTrainer`'s (``collector``, ``total_frames``, ``mu``, ...).
     """
 
@@ -262,6 +268,17 @@ class CBEMTrainer(EpisodeTrainer):
 
     def __init__(self, *, actor_network: torch.nn.Module, gamma: float = 0.99, **kwargs) -> None:
         settings = _pop_settings(kwargs, CBEMConfig)  # the fields of CBEMConfig, as CBEM's
+        critic_settings = {  # CBEMConfig's critic fields -> ValueBaseline's arguments
+            argument: settings.pop(name)
+            for name, argument in _CRITIC_ARGUMENTS.items()
+            if settings.get(name) is not None
+        }
+        if "hidden" in critic_settings:
+            critic_settings["hidden"] = tuple(critic_settings["hidden"])
+        if settings.get("credit") == "gae":
+            settings["critic"] = ValueBaseline(gamma=gamma, **critic_settings)
+        for name in _CRITIC_ARGUMENTS:
+            settings.pop(name, None)
         update = CBEM(actor_network, gamma=gamma, **settings)
         super().__init__(update=update, policy=actor_network, **kwargs)
 
@@ -300,6 +317,16 @@ class TRPOTrainer(EpisodeTrainer):
             settings["value_hidden"] = tuple(settings["value_hidden"])
         update = TRPO(actor_network, value_network=value_network, gamma=gamma, **settings)
         super().__init__(update=update, policy=actor_network, **kwargs)
+
+
+#: CBEMConfig's critic fields and the :class:`ValueBaseline` arguments they set.
+_CRITIC_ARGUMENTS = {
+    "gae_lambda": "gae_lambda",
+    "value_lr": "lr",
+    "value_epochs": "epochs",
+    "value_minibatches": "minibatches",
+    "value_hidden": "hidden",
+}
 
 
 def _pop_settings(kwargs: dict, config_class) -> dict:

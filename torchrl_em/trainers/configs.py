@@ -164,6 +164,10 @@ class CBEMTrainerConfig(EpisodeTrainerConfig):
     """Hydra config of :class:`~torchrl_em.trainers.CBEMTrainer` (Algorithm 1).
 
     Default ``delta`` 1e-2 learns CartPole in a few batches (Table I: 1e-4).
+    ``credit``: ``trajectory`` (the paper) or, beyond it, ``gae`` (the quadrature over
+    segments of ``segment_length`` steps valued by GAE advantages of a learned ``V(s)``,
+    with ``gae_lambda`` and the ``value_*`` fields); ``return_transform``: ``null`` or
+    ``rank`` (beyond the paper). See :class:`~torchrl_em.optimizers.CBEM`.
     """
 
     delta: float = 1e-2
@@ -177,6 +181,14 @@ class CBEMTrainerConfig(EpisodeTrainerConfig):
     max_backtracks: int = 15
     hessian_subsample: int = 1
     hyperparameters: str = "fixed"
+    credit: str = "trajectory"
+    segment_length: int = 50
+    return_transform: str | None = None
+    gae_lambda: float = 0.95
+    value_lr: float = 1e-3
+    value_epochs: int = 5
+    value_minibatches: int = 16
+    value_hidden: Optional[list[int]] = None  # noqa: UP045 (OmegaConf); None: (32, 32)
     _target_: str = "torchrl_em.trainers.configs._make_cbem_trainer"
 
 

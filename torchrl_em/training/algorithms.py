@@ -23,21 +23,26 @@ from torchrl_em.optimizers.trpo import TRPO, make_value_network
 from torchrl_em.training.config import TrainConfig
 
 
+def _gae_critic(config: TrainConfig, settings, env: EnvBase) -> ValueBaseline:
+    """The learned ``V(s)`` of LEM's and CBEM's beyond-the-paper ``credit="gae"``."""
+    obs_dim = env.observation_spec["observation"].shape[-1]
+    hidden = settings.value_hidden or config.hidden
+    return ValueBaseline(
+        make_value_network(obs_dim, hidden),
+        gamma=config.gamma,
+        gae_lambda=settings.gae_lambda,
+        lr=settings.value_lr,
+        epochs=settings.value_epochs,
+        minibatches=settings.value_minibatches,
+        hidden=hidden,
+    )
+
+
 def build_lem(config: TrainConfig, actor, env: EnvBase) -> LEM:
     settings = config.lem
     critic = None
     if settings.credit == "gae":  # beyond the paper: per-step GAE credit, learned V(s)
-        obs_dim = env.observation_spec["observation"].shape[-1]
-        hidden = settings.value_hidden or config.hidden
-        critic = ValueBaseline(
-            make_value_network(obs_dim, hidden),
-            gamma=config.gamma,
-            gae_lambda=settings.gae_lambda,
-            lr=settings.value_lr,
-            epochs=settings.value_epochs,
-            minibatches=settings.value_minibatches,
-            hidden=hidden,
-        )
+        critic = _gae_critic(config, settings, env)
     loss = LEMLoss(
         actor,
         gamma=config.gamma,
@@ -80,6 +85,11 @@ def build_cbem(config: TrainConfig, actor, env: EnvBase) -> CBEM:
         backtrack_factor=settings.backtrack_factor,
         max_backtracks=settings.max_backtracks,
         hessian_subsample=settings.hessian_subsample,
+        credit=settings.credit,
+        segment_length=settings.segment_length,
+        return_transform=settings.return_transform,
+        # beyond the paper: segments valued by GAE advantages of a learned V(s)
+        critic=_gae_critic(config, settings, env) if settings.credit == "gae" else None,
     )
 
 

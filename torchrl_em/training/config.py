@@ -122,6 +122,16 @@ class CBEMConfig:
         hessian_subsample: build the KL Hessian of CG from every k-th trajectory (1 =
             all, the paper; 5 cuts the update's cost ~3x, the constraint is still
             checked on the whole batch).
+        credit: ``"trajectory"`` (the paper: the quadrature over whole trajectories and
+            their returns) or, beyond the paper, ``"gae"`` (over segments of
+            ``segment_length`` steps, each valued by the GAE advantage of a learned
+            ``V(s)`` at its first step; ``gae_lambda`` and the ``value_*`` settings
+            below apply only to it). See :class:`torchrl_em.optimizers.CBEM`.
+        segment_length: steps per segment with ``credit="gae"`` (>= 1).
+        return_transform: ``None`` (the paper) or, beyond it, ``"rank"`` (the samples'
+            returns or advantages replaced by their ranks in the batch, in [0, 1]).
+        gae_lambda, value_lr, value_epochs, value_minibatches, value_hidden: the critic of
+            ``credit="gae"``, as for TRPO.
     """
 
     delta: float = 1e-4
@@ -134,9 +144,27 @@ class CBEMConfig:
     backtrack_factor: float = 0.8
     max_backtracks: int = 15
     hessian_subsample: int = 1
+    credit: str = "trajectory"
+    segment_length: int = 50
+    return_transform: str | None = None
+    gae_lambda: float = 0.95
+    value_lr: float = 1e-3
+    value_epochs: int = 5
+    value_minibatches: int = 16
+    value_hidden: tuple[int, ...] | None = None
 
     def validate(self) -> None:
         _check_trust_region(self)
+        if self.credit not in CBEM_CREDITS:  # CBEM's own tuples (no torch import here)
+            raise ValueError(f"credit must be one of {CBEM_CREDITS}, got {self.credit!r}")
+        if self.return_transform not in (None, "rank"):
+            raise ValueError(
+                f"CBEM's return_transform must be none or 'rank', got {self.return_transform!r}"
+            )
+        if not (isinstance(self.segment_length, int) and self.segment_length >= 1):
+            raise ValueError(f"segment_length must be an integer >= 1, got {self.segment_length!r}")
+        if self.credit == "gae":
+            _check_critic(self)
 
 
 @dataclass
@@ -176,6 +204,8 @@ class TRPOConfig:
 
 #: ``LEMConfig.credit`` values (``"gae"`` is ``LEMLoss(credit="advantage")`` + a critic).
 LEM_CREDITS = ("trajectory", "reward_to_go", "gae")
+#: ``CBEMConfig.credit`` values (:data:`torchrl_em.optimizers.cbem.CBEM_CREDITS`).
+CBEM_CREDITS = ("trajectory", "gae")
 
 
 def _check_critic(section) -> None:

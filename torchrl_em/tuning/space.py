@@ -4,8 +4,8 @@ A space turns an Optuna trial into overrides of :func:`torchrl_em.training.confi
 (the same dict shape as a :data:`~torchrl_em.training.config.PRESETS` entry), so the
 best trial pastes into ``config.py`` as a new preset. By default only the paper's
 settings are searched; ``beyond_paper=True`` (``torchrl-em tune --beyond-paper``) adds
-the named extensions (LEM's per-step ``credit``, its critic, ``lambda_scale``), so a
-preset that uses them says so.
+the named extensions (LEM's per-step ``credit``, its critic, ``lambda_scale``; CBEM's
+segments valued by GAE and its rank transform), so a preset that uses them says so.
 
 Shared by every algorithm: the batch ``b`` (``batch_steps``), the environment copies
 (``num_envs``, dividing ``b``), the discount ``gamma`` and the hidden widths. LEM and
@@ -134,14 +134,31 @@ def lem_space(trial, env: str, beyond_paper: bool = False) -> dict:
 
 def cbem_space(trial, env: str, beyond_paper: bool = False) -> dict:
     """CBEM (Algorithm 1): ``delta`` (eq. 15), damping ``eps`` and noise ``sigma`` of the
-    Bayesian gradient (eq. 9-12), the KL-Hessian subsample of CG (eq. 16)."""
-    settings = _shared(trial, env, repository=True)
-    settings["cbem"] = dict(
+    Bayesian gradient (eq. 9-12), the KL-Hessian subsample of CG (eq. 16). Beyond the
+    paper: ``credit="gae"`` (the quadrature over segments valued by GAE advantages, with
+    ``segment_length`` and the critic's ``gae_lambda``, ``value_lr``, ``value_epochs``)
+    and the rank ``return_transform``."""
+    settings = _shared(trial, env, repository=True, per_step=beyond_paper)
+    cbem = dict(
         delta=trial.suggest_float("delta", 1e-4, 3e-2, log=True),
         fisher_damping=trial.suggest_float("fisher_damping", 1e-3, 1e2, log=True),
         noise=trial.suggest_float("noise", 1e-2, 1e2, log=True),
         hessian_subsample=trial.suggest_categorical("hessian_subsample", (1, 2, 5)),
     )
+    if beyond_paper:
+        credit = trial.suggest_categorical("credit", ("trajectory", "gae"))
+        cbem.update(
+            credit=credit,
+            return_transform=trial.suggest_categorical("return_transform", (None, "rank")),
+        )
+        if credit == "gae":
+            cbem.update(
+                segment_length=trial.suggest_categorical("segment_length", (10, 25, 50, 100)),
+                gae_lambda=trial.suggest_categorical("gae_lambda", (0.9, 0.95, 0.98, 0.99)),
+                value_lr=trial.suggest_float("value_lr", 1e-4, 1e-2, log=True),
+                value_epochs=trial.suggest_int("value_epochs", 1, 10),
+            )
+    settings["cbem"] = cbem
     return settings
 
 
@@ -186,7 +203,7 @@ SPACES: dict[str, Callable] = {
 
 def suggest(trial, algo: str, env: str, *, beyond_paper: bool = False) -> dict:
     """Preset overrides for ``algo`` on ``env`` drawn from its space (with the named
-    extensions beyond the paper when ``beyond_paper``; CBEM, TRPO and PPO have none)."""
+    extensions beyond the paper when ``beyond_paper``; TRPO and PPO have none)."""
     if algo not in SPACES:
         raise ValueError(f"no search space for algo {algo!r}; choose one of {sorted(SPACES)}")
     if env not in SCALES:
