@@ -11,7 +11,8 @@ prints, per preset, the mean milliseconds per iteration of
   KL check per lambda try (plus tries per update); CBEM / TRPO: scores ``U``, the
   eq. 8-12 Gram/``eigh`` gradient, the Fisher-vector-product setup (KL graph), each
   Fisher-vector product (count and ms each), CG's own vector algebra, the line search;
-  TRPO: GAE and the value fit. ``other`` is the rest of the update.
+  TRPO (and CBEM / LEM with ``credit="gae"``): GAE and the value fit; CBEM's segment
+  split. ``other`` is the rest of the update.
 
 The first ``--skip`` iterations (warm-up, repository filling) are left out.
 
@@ -112,6 +113,7 @@ def patched(timers: Timers):
     patch(torch.optim.SGD, "step", "update: optimizer step")
     # CBEM / TRPO
     patch(cbem_module, "trajectory_scores", "update: scores U")
+    patch(cbem_module, "split_into_segments", "update: segments (credit=gae)")
     for attr in ("bayesian_quadrature_gradient", "bayesian_quadrature"):  # old / new name
         patch(cbem_module, attr, "update: Gram/eigh gradient (eq. 8-12)")
     for attr in ("conjugate_gradient", "_conjugate_gradient"):  # the engine calls the latter

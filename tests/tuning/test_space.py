@@ -203,3 +203,28 @@ def test_session8_presets_are_expressible_as_train_flags(folder, searched_subsam
     assert ("--hessian-subsample 1" in command) == searched_subsample  # CBEM's space has it
     args = build_parser().parse_args(shlex.split(command)[1:])
     assert config_from_args(args) == preset(best["algo"], best["env"], "optuna", seed=0)
+
+
+def test_cbem_gae_t1000_rank_preset_is_what_solved_its_tuning_seeds():
+    """Beyond the paper: CBEM's T = 1000 preset is exactly the flags of the runs that
+    chose it (their committed config.json, tuning seeds 1000-1002)."""
+    import dataclasses
+    import json
+    from pathlib import Path
+
+    folder = Path(__file__).parents[2] / "benchmarks/results/lunarlander-beyond"
+    folder = folder / "T1000-cbem-segments/runs"
+    chosen = preset("cbem", "lunarlander", "gae-T1000-rank", seed=0)
+    expected = {k: v for k, v in dataclasses.asdict(chosen).items() if k != "seed"}
+    expected["hidden"] = list(expected["hidden"])
+    checked = 0
+    for seed in (1000, 1001, 1002):
+        run = json.loads((folder / f"cbem-L25-seed{seed}-tuning/config.json").read_text())
+        assert run["seed"] == seed
+        for key in ("cbem", "iterations", "batch_steps", "mu", "capacity", "max_steps"):
+            assert run[key] == expected[key], key
+        for key in ("gamma", "hidden", "num_envs"):
+            assert run[key] == expected[key], key
+        checked += 1
+    assert checked == 3
+    assert chosen.cbem.credit == "gae" and preset("cbem", "lunarlander").cbem.credit == "trajectory"

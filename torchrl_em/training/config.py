@@ -800,6 +800,40 @@ PRESETS[("lem", "lunarlander", "gae-T1000-rank-fast")] = {
     "mu": 32,
     "capacity": 32,
 }
+# Beyond the paper, LunarLander at T = 1000: CBEM with the quadrature over 25-step
+# segments valued by ranked GAE advantages (CBEMConfig.credit="gae", return_transform
+# "rank"), on "optuna"'s Bayesian-quadrature settings and LEM "gae-T1000-rank-fast"'s data
+# settings (16 copies, gamma 0.999, a 32-episode repository, its critic's lr and epochs).
+# Chosen by hand (session 11) on tuning seeds 1000-1002 (`torchrl-em train --algo cbem
+# --env lunarlander --preset optuna --max-steps 1000 --iterations 489 --num-envs 16
+# --gamma 0.999 --mu 32 --capacity 32 --credit gae --return-transform rank --gae-lambda
+# 0.95 --value-lr 0.0077 --value-epochs 10 --hessian-subsample 4 --delta 1e-3
+# --segment-length 25 --stop-when-solved --seed S`): solved at 262,144 / 258,048 /
+# 362,496 env steps in 86 / 90 / 150 s, two jobs on the 2 cores. With 50-step segments
+# seed 1001 stalled (best mean 64 in 1M steps); delta 3e-3, --value-epochs 5 and
+# --gae-lambda 0.98 learned more slowly on seed 1000 or 1001
+# (benchmarks/results/lunarlander-beyond/T1000-cbem-segments). Fixed before any
+# reporting seed ran.
+PRESETS[("cbem", "lunarlander", "gae-T1000-rank")] = {
+    **PRESETS[("cbem", "lunarlander", "optuna")],
+    "iterations": 489,
+    "max_steps": 1000,
+    "num_envs": 16,
+    "gamma": 0.999,
+    "mu": 32,
+    "capacity": 32,
+    "cbem": {
+        **PRESETS[("cbem", "lunarlander", "optuna")]["cbem"],
+        "delta": 1e-3,
+        "hessian_subsample": 4,
+        "credit": "gae",
+        "segment_length": 25,
+        "return_transform": "rank",
+        "gae_lambda": 0.95,
+        "value_lr": 0.0077,
+        "value_epochs": 10,
+    },
+}
 # TRPO is on-policy (capacity = mu, see above): on Pendulum mu is one batch of episodes.
 PRESETS[("trpo", "pendulum", "paper")] = dict(mu=20, capacity=20, trpo=dict(delta=1e-3))
 for _mujoco in ("hopper", "halfcheetah"):  # b = 8000 holds 8 whole 1000-step episodes
