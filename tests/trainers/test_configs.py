@@ -95,6 +95,13 @@ def test_cbem_segments_valued_by_gae_through_the_config(tmp_path):
     assert update.credit == "gae" and update.segment_length == 20
     assert update.return_transform == "rank" and update.critic.hidden == (16,)
     trainer.train()
+    default = instantiate(
+        config(
+            "trainer=cbem", "trainer.credit=gae", "trainer.total_frames=800", log_dir=tmp_path
+        ).trainer
+    )
+    default.collector.shutdown()
+    assert default.update.critic.hidden == tuple(cfg.trainer.hidden)  # None: the policy's
     assert update.critic.value_network is not None  # built and fitted on the first batch
     assert set(update.state_dict()) == {"value_network", "value_optimizer"}
 

@@ -334,7 +334,7 @@ class CBEM:
         stats["scores_seconds"] = torch.tensor(time.perf_counter() - t0)
         estimate = bayesian_quadrature(
             U,
-            values.detach(),
+            values,
             fisher_damping=self.fisher_damping,
             noise=self.noise,
             kernel=self.kernel,

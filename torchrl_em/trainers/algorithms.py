@@ -268,17 +268,14 @@ class CBEMTrainer(EpisodeTrainer):
 
     def __init__(self, *, actor_network: torch.nn.Module, gamma: float = 0.99, **kwargs) -> None:
         settings = _pop_settings(kwargs, CBEMConfig)  # the fields of CBEMConfig, as CBEM's
-        critic_settings = {  # CBEMConfig's critic fields -> ValueBaseline's arguments
-            argument: settings.pop(name)
-            for name, argument in _CRITIC_ARGUMENTS.items()
-            if settings.get(name) is not None
+        critic_fields = {  # CBEMConfig's critic fields -> ValueBaseline's arguments
+            argument: settings.pop(name, None) for name, argument in _CRITIC_ARGUMENTS.items()
         }
+        critic_settings = {k: v for k, v in critic_fields.items() if v is not None}
         if "hidden" in critic_settings:
             critic_settings["hidden"] = tuple(critic_settings["hidden"])
         if settings.get("credit") == "gae":
             settings["critic"] = ValueBaseline(gamma=gamma, **critic_settings)
-        for name in _CRITIC_ARGUMENTS:
-            settings.pop(name, None)
         update = CBEM(actor_network, gamma=gamma, **settings)
         super().__init__(update=update, policy=actor_network, **kwargs)
 

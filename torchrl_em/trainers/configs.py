@@ -188,7 +188,7 @@ class CBEMTrainerConfig(EpisodeTrainerConfig):
     value_lr: float = 1e-3
     value_epochs: int = 5
     value_minibatches: int = 16
-    value_hidden: Optional[list[int]] = None  # noqa: UP045 (OmegaConf); None: (32, 32)
+    value_hidden: Optional[list[int]] = None  # noqa: UP045 (OmegaConf); None: the policy's
     _target_: str = "torchrl_em.trainers.configs._make_cbem_trainer"
 
 
@@ -280,6 +280,7 @@ def _make_lem_trainer(**kwargs) -> LEMTrainer:
 
 
 def _make_cbem_trainer(**kwargs) -> CBEMTrainer:
+    kwargs["value_hidden"] = kwargs["value_hidden"] or kwargs["hidden"]  # None: the policy's
     actor, collector, _ = _policy_and_collector(kwargs)
     return CBEMTrainer(collector=collector, actor_network=actor, **kwargs)
 
