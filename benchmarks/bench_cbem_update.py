@@ -9,7 +9,10 @@ whole trajectories of T = 200 steps (32,000 states). Prints
 (b) ``trajectory_scores`` (one batched torch.func pass) vs a Python loop of mu
     backward passes, as a ratio, and their largest difference;
 (c) the peak memory a CBEM update adds, measured in a fresh subprocess from the
-    process's high-water RSS, next to the size of a P x P float32 matrix.
+    process's high-water RSS, next to the size of a P x P float32 matrix;
+(d) one Fisher-vector product per method (``--fvp-only``); (e) hessian_subsample's
+    sample efficiency (``--sample-efficiency``); (f) eq. 8-12 on n segment scores with
+    the Gram matrix in float64 vs float32 (``--gram-only 256,512,1024``).
 
 Run: ``python benchmarks/bench_cbem_update.py`` (about a minute on one CPU thread).
 """
@@ -35,7 +38,13 @@ from torchrl_em.functional.policy import (
     policy_distribution,
     trajectory_log_prob,
 )
-from torchrl_em.optimizers import CBEM, TRPO, bayesian_quadrature_gradient, trajectory_scores
+from torchrl_em.optimizers import (
+    CBEM,
+    TRPO,
+    bayesian_quadrature,
+    bayesian_quadrature_gradient,
+    trajectory_scores,
+)
 from torchrl_em.optimizers.trust_region import FVP_METHODS, policy_kl_functions
 
 OBS_DIM, N_ACTIONS, HIDDEN = 8, 4, (150, 150)
@@ -141,6 +150,34 @@ def fvp_costs(actor, batch, repeats: int) -> None:
     )
 
 
+def gram_precision_costs(actor, sizes: list[int], repeats: int) -> None:
+    """(f): ms of eq. 8-12 (:func:`bayesian_quadrature`, fixed settings of the LunarLander
+    presets) on ``n`` real segment scores, Gram matrix in float64 vs float32, measured
+    alternately; and the relative difference of the two gradients."""
+    print("\n(f) eq. 8-12 on n segments of 25 steps: Gram matrix in float64 vs float32")
+    print("| n segments | float64 ms | float32 ms | speed-up | relative gradient difference |")
+    print("|---|---|---|---|---|")
+    for n in sizes:
+        U = trajectory_scores(actor, make_batch(n, 25, seed=n))  # [n, P] float32
+        R = torch.randn(n, generator=torch.Generator().manual_seed(n))
+        ms, grads = {}, {}
+        times = {"float64": [], "float32": []}
+        for _ in range(repeats):
+            for precision in times:
+                t0 = clock()
+                grads[precision] = bayesian_quadrature(
+                    U, R, fisher_damping=4.894, noise=2.764, gram_precision=precision
+                ).gradient
+                times[precision].append(clock() - t0)
+        ms = {k: statistics.median(v) * 1e3 for k, v in times.items()}
+        diff = (grads["float32"] - grads["float64"]).norm() / grads["float64"].norm()
+        print(
+            f"| {n} | {ms['float64']:.0f} | {ms['float32']:.0f} | "
+            f"{ms['float64'] / ms['float32']:.2f}x | {diff.item():.1e} |",
+            flush=True,
+        )
+
+
 def sample_efficiency(seeds: list[int]) -> None:
     """(e): does ``hessian_subsample`` cost sample efficiency? Env steps to solve CartPole
     (CBEM tuned, TRPO paper presets) with the Hessian of CG from every trajectory (1) or
@@ -198,6 +235,11 @@ def main() -> None:
     parser.add_argument("--update-only", action="store_true", help="only (a), the update costs")
     parser.add_argument("--clock", choices=("cpu", "wall"), default="cpu")
     parser.add_argument(
+        "--gram-only",
+        default="",
+        help="only (f): segment counts (e.g. 256,512,1024), Gram matrix float64 vs float32",
+    )
+    parser.add_argument(
         "--sample-efficiency",
         default="",
         help="only (e): seeds (e.g. 0,1,2,3,4) of CartPole runs, hessian_subsample 1 vs 5",
@@ -224,6 +266,9 @@ def main() -> None:
         return
     if args.fvp_only:
         fvp_costs(actor, batch, args.repeats)
+        return
+    if args.gram_only:
+        gram_precision_costs(actor, [int(x) for x in args.gram_only.split(",")], args.repeats)
         return
 
     # (a) one update each, same data, same process.

@@ -9,6 +9,8 @@ with 1 vs 2 worker processes.
     # since the collection then runs in another process
     python benchmarks/bench_throughput.py --clock wall \
         --runs lem:lunarlander:paper,lem:lunarlander:paper:async
+    # overrides of a preset: TrainConfig fields, or an algorithm's field with a dot
+    python benchmarks/bench_throughput.py --runs cbem:lunarlander:paper:cbem.hessian_subsample=5
 """
 
 from __future__ import annotations
@@ -53,6 +55,18 @@ def loop_fps(
     collect = sum(r["collect_seconds"] for r in rows)
     update = sum(r["update_seconds"] for r in rows) / len(rows)
     return steps / seconds, steps / collect, update
+
+
+def parse_overrides(items) -> dict:
+    """``["num_envs=100", "cbem.hessian_subsample=5"]`` -> ``preset`` overrides; a dotted
+    name sets a field of that algorithm's config section. Values are int or float."""
+    overrides: dict = {}
+    for item in items:
+        name, value = item.split("=")
+        number = float(value) if any(c in value for c in ".e") else int(value)
+        section, _, field = name.rpartition(".")
+        (overrides.setdefault(section, {}) if section else overrides)[field] = number
+    return overrides
 
 
 def solve_with_copies(seeds: list[int], copies: list[int]) -> None:
@@ -121,7 +135,7 @@ def main() -> None:
         async_collection = "async" in extra
         if async_collection and args.clock != "wall":
             parser.error("an :async run collects in another process: measure it with --clock wall")
-        overrides = {k: int(v) for k, v in (e.split("=") for e in extra if e != "async")}
+        overrides = parse_overrides(e for e in extra if e != "async")
         base = preset(algo, env, name, **overrides)
         iterations = max(3, math.ceil(MEASURED_STEPS[env] / base.batch_steps))
         config = preset(algo, env, name, iterations=iterations + args.skip, **overrides)

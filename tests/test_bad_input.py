@@ -369,6 +369,16 @@ CLI_CASES = {
         "segment_length must be an integer >= 1",
         None,
     ),
+    "--gram-precision float16": (
+        [*TRAIN, "--algo", "cbem", "--gram-precision", "float16"],
+        "gram_precision must be float64 or float32",
+        None,
+    ),
+    "--gram-precision with lem": (
+        [*TRAIN, "--gram-precision", "float32"],
+        "--gram-precision does not apply to --algo lem",
+        None,
+    ),
     "--segment-length with lem": (
         [*TRAIN, "--segment-length", "10"],
         "--segment-length does not apply to --algo lem",

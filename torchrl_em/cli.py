@@ -87,6 +87,11 @@ ALGO_OPTIONS: dict[str, tuple[str, type]] = {
         float,
     ),
     "noise": ("CBEM: sigma of eq. 12, relative to mu", float),
+    "gram_precision": (
+        "CBEM: float64 (default) or float32, the dtype of eq. 9-12's Gram matrix (faster "
+        "with many segments)",
+        str,
+    ),
     "cg_iterations": ("CBEM/TRPO: conjugate-gradient iterations (10)", int),
     "cg_damping": ("CBEM/TRPO: damping added to the KL Hessian in CG", float),
     "backtrack_factor": ("CBEM/TRPO: line-search shrink factor (0.8)", float),

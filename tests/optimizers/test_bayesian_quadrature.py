@@ -139,6 +139,34 @@ def test_bayesian_gradient_limits_and_identity_kernel():
     )
 
 
+@pytest.mark.parametrize(("fisher_damping", "noise"), [(1.0, 1.0), (4.9, 2.8), (1e-2, 0.1)])
+def test_float32_gram_gives_the_float64_gradient(fisher_damping, noise):
+    """``gram_precision="float32"`` (a speed option) changes g only at float32 rounding, on
+    scores of a real policy with more parameters than samples and on correlated ones."""
+    torch.manual_seed(0)
+    actor = make_actor(obs_dim=6, n_actions=4, hidden=64)  # P = 4,868, float32
+    td = make_trajectories(mu=120, T=9, obs_dim=6, n_actions=4, seed=4, reward_scale=3.0)
+    scores = trajectory_scores(actor, td)  # [120, P] float32
+    correlated = scores + 3 * scores[:1]  # a shared direction: M's spectrum spreads
+    checked = 0
+    for U in (scores, correlated):
+        returns = torch.randn(U.shape[0], generator=torch.Generator().manual_seed(1))
+        exact = bayesian_quadrature(U, returns, fisher_damping=fisher_damping, noise=noise)
+        fast = bayesian_quadrature(
+            U, returns, fisher_damping=fisher_damping, noise=noise, gram_precision="float32"
+        )
+        assert fast.gradient.dtype == torch.float32
+        error = (fast.gradient - exact.gradient).norm() / exact.gradient.norm()
+        # measured 2e-7 to 3e-6 at eps >= 1, 3e-4 at eps = 1e-2 (M's conditioning matters)
+        assert error.item() < (1e-5 if fisher_damping >= 1 else 1e-3)
+        assert not torch.equal(fast.gradient, exact.gradient)  # the float32 path did run
+        torch.testing.assert_close(fast.log_evidence, exact.log_evidence, rtol=1e-4, atol=0)
+        checked += 1
+    assert checked == 2
+    with pytest.raises(ValueError, match="gram_precision must be one of"):
+        bayesian_quadrature(scores, returns, gram_precision="float16")
+
+
 def test_no_pxp_matrix_is_formed():
     """P = 2,000,000: a P x P float32 matrix would need 16 TB; the Gram route needs mu x mu."""
     g = torch.Generator().manual_seed(0)

@@ -92,6 +92,21 @@ def test_step_bounds_the_kl_and_fits_the_critic():
     assert any(not torch.equal(p, q) for p, q in zip(after, critic_before, strict=True))
 
 
+def test_float32_gram_takes_the_same_step():
+    """``gram_precision="float32"`` on many segments: the same step up to float32 rounding."""
+    td = make_trajectories(mu=10, T=40, seed=2, reward_scale=2.0)
+    steps = []
+    for precision in ("float64", "float32"):
+        torch.manual_seed(0)
+        actor = make_actor(hidden=32)
+        cbem = _cbem(actor, delta=1e-3, segment_length=2, gram_precision=precision)
+        out = cbem.step(td)
+        assert out["accepted"] and out["segments"].item() > 100
+        steps.append(torch.cat([p.detach().flatten() for p in actor.parameters()]))
+    assert cbem.gram_precision == "float32"
+    torch.testing.assert_close(steps[1], steps[0], rtol=0, atol=1e-5)
+
+
 def test_state_dict_carries_the_critic():
     torch.manual_seed(0)
     td = make_trajectories(mu=6, T=8, seed=3)
@@ -120,6 +135,7 @@ def test_state_dict_carries_the_critic():
         (dict(segment_length=0), "segment_length must be an integer >= 1"),
         (dict(segment_length=2.5), "segment_length must be an integer >= 1"),
         (dict(return_transform="shift"), "return_transform must be one of"),
+        (dict(gram_precision="half"), "gram_precision must be one of"),
     ],
 )
 def test_bad_settings_are_refused(kwargs, message):

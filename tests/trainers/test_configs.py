@@ -87,6 +87,7 @@ def test_cbem_segments_valued_by_gae_through_the_config(tmp_path):
         "trainer.segment_length=20",
         "trainer.return_transform=rank",
         "trainer.value_hidden=[16]",
+        "trainer.gram_precision=float32",
         "trainer.total_frames=1600",
         log_dir=tmp_path,
     )
@@ -94,6 +95,7 @@ def test_cbem_segments_valued_by_gae_through_the_config(tmp_path):
     update = trainer.update
     assert update.credit == "gae" and update.segment_length == 20
     assert update.return_transform == "rank" and update.critic.hidden == (16,)
+    assert update.gram_precision == "float32"
     trainer.train()
     default = instantiate(
         config(

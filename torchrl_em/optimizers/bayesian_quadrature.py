@@ -102,6 +102,8 @@ Kernel = Literal["fisher", "identity", "fisher+initial_state"]
 Hyperparameters = Literal["fixed", "fitted"]
 KERNELS = ("fisher", "identity", "fisher+initial_state")
 HYPERPARAMETERS = ("fixed", "fitted")
+#: ``bayesian_quadrature(gram_precision=...)``: the dtype the Gram matrix is accumulated in.
+GRAM_PRECISIONS = ("float64", "float32")
 
 #: Search box of the marginal-likelihood fit, in the relative units of
 #: :func:`bayesian_quadrature` (``fisher_damping = eps / (trace(M) / (mu P))``,
@@ -343,6 +345,7 @@ def bayesian_quadrature(
     kernel: Kernel = "fisher",
     hyperparameters: Hyperparameters = "fixed",
     initial_observation: torch.Tensor | None = None,
+    gram_precision: str = "float64",
 ) -> BQEstimate:
     """The Bayesian-quadrature policy gradient ``g = U C Y`` of eq. 8 (paper notation), with
     its GP hyperparameters fixed or fitted to the batch.
@@ -357,7 +360,10 @@ def bayesian_quadrature(
 
     computed as ``M = V diag(m) V^T`` (float64 ``eigh``), ``K = V diag(mu m / (m + mu eps))
     V^T``, ``C Y = V diag(1 / (c k + sigma)) V^T Y``: the costs are ``O(mu^2 P)`` for ``M``
-    and ``O(mu^3)`` for ``eigh``; no ``P x P`` matrix is formed.
+    and ``O(mu^3)`` for ``eigh``; no ``P x P`` matrix is formed. ``M`` dominates when
+    ``P`` is large (CBEM over segments: ``mu`` is the number of segments);
+    ``gram_precision="float32"`` accumulates it in float32, 2-3x faster on CPU, and keeps
+    everything after it in float64.
 
     **What the hyperparameters mean.** The GP prior is ``R(xi) = b + f(xi)``, ``f ~ GP(0,
     c k)`` with the Fisher kernel ``k(xi, xi') = u(xi)^T G^-1 u(xi')``: a Bayesian linear
@@ -418,6 +424,8 @@ def bayesian_quadrature(
             ``"fitted"`` (marginal likelihood per call).
         initial_observation (Tensor, optional): ``[mu, obs]`` first observations, for the
             extension kernel.
+        gram_precision (str): dtype of the Gram matrix ``M = U U^T``: ``"float64"``
+            (default) or ``"float32"`` (faster; ``M`` is then cast to float64 for ``eigh``).
 
     Returns:
         a :class:`BQEstimate`.
@@ -445,6 +453,8 @@ def bayesian_quadrature(
         raise ValueError(
             f"hyperparameters must be one of {HYPERPARAMETERS}, got {hyperparameters!r}"
         )
+    if gram_precision not in GRAM_PRECISIONS:
+        raise ValueError(f"gram_precision must be one of {GRAM_PRECISIONS}, got {gram_precision!r}")
     if not fisher_damping > 0:
         raise ValueError(f"fisher_damping must be positive, got {fisher_damping}")
     if not noise > 0:
@@ -473,8 +483,9 @@ def bayesian_quadrature(
     )
     if kernel == "identity":
         return BQEstimate(gradient=U.T @ y.to(U.dtype), **fixed)
-    U64 = U.to(torch.float64)
-    M = U64 @ U64.T  # [mu, mu], paper's U^T U
+    U_gram = U.to(getattr(torch, gram_precision))
+    M = (U_gram @ U_gram.T).to(torch.float64)  # [mu, mu], paper's U^T U
+    del U_gram
     unit = torch.trace(M) / (mu * P)
     spread = (R.max() - R.min()).abs()
     if not (unit > 0 and spread > 1e-12 * R.abs().max().clamp_min(1.0)):
@@ -524,6 +535,7 @@ def bayesian_quadrature_gradient(
     kernel: Kernel = "fisher",
     hyperparameters: Hyperparameters = "fixed",
     initial_observation: torch.Tensor | None = None,
+    gram_precision: str = "float64",
 ) -> torch.Tensor:
     """``g [P]`` of :func:`bayesian_quadrature` (eq. 8-12), without the hyperparameters."""
     return bayesian_quadrature(
@@ -534,4 +546,5 @@ def bayesian_quadrature_gradient(
         kernel=kernel,
         hyperparameters=hyperparameters,
         initial_observation=initial_observation,
+        gram_precision=gram_precision,
     ).gradient

@@ -19,6 +19,7 @@ from torchrl_em.functional.policy import (
 )
 from torchrl_em.functional.returns import ReturnFn, discounted_returns, scaled_ranks
 from torchrl_em.optimizers.bayesian_quadrature import (
+    GRAM_PRECISIONS,
     HYPERPARAMETERS,
     KERNELS,
     Hyperparameters,
@@ -99,6 +100,9 @@ class CBEM:
             state); the line search still measures ``D1`` on the whole batch.
         score_chunk_size (int, optional): trajectories per vmapped chunk in
             :func:`trajectory_scores` (``None``: all at once).
+        gram_precision (str): ``"float64"`` (default) or ``"float32"``: the dtype of the
+            Gram matrix of eq. 9-12 (see :func:`bayesian_quadrature`). Beyond the paper, a
+            speed option: with many segments the float64 Gram is a quarter of the update.
         credit (str): ``"trajectory"`` (the paper) or, beyond it, ``"gae"``: the batch is
             cut into segments of ``segment_length`` steps
             (:func:`~torchrl_em.data.segments.split_into_segments`), each a short
@@ -138,6 +142,7 @@ class CBEM:
         max_backtracks: int = 15,
         hessian_subsample: int = 1,
         score_chunk_size: int | None = None,
+        gram_precision: str = "float64",
         credit: str = "trajectory",
         segment_length: int = 50,
         critic: ValueBaseline | None = None,
@@ -184,6 +189,11 @@ class CBEM:
             raise ValueError(f"backtrack_factor must lie in (0, 1), got {backtrack_factor}")
         if max_backtracks < 1:
             raise ValueError(f"max_backtracks must be >= 1, got {max_backtracks}")
+        if gram_precision not in GRAM_PRECISIONS:
+            raise ValueError(
+                f"gram_precision must be one of {GRAM_PRECISIONS}, got {gram_precision!r}"
+            )
+        self.gram_precision = gram_precision
         self.actor = actor
         self.delta = delta
         self.gamma = gamma
@@ -340,6 +350,7 @@ class CBEM:
             kernel=self.kernel,
             hyperparameters=self.hyperparameters,
             initial_observation=initial_observation,
+            gram_precision=self.gram_precision,
         )
         g = estimate.gradient  # [P]
         del U

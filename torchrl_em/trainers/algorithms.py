@@ -255,7 +255,7 @@ class CBEMTrainer(EpisodeTrainer):
         gamma (float): discount of the trajectory returns (0.99).
         kernel, hyperparameters, fisher_damping, noise, cg_iterations, cg_damping,
         backtrack_factor, max_backtracks, hessian_subsample, credit, segment_length,
-        return_transform: the fields of
+        return_transform, gram_precision: the fields of
             :class:`~torchrl_em.training.config.CBEMConfig` (CBEM's settings; same defaults).
         gae_lambda, value_lr, value_epochs, value_minibatches, value_hidden: the critic of
             the beyond-the-paper ``credit="gae"`` (a

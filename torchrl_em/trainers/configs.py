@@ -189,6 +189,7 @@ class CBEMTrainerConfig(EpisodeTrainerConfig):
     value_epochs: int = 5
     value_minibatches: int = 16
     value_hidden: Optional[list[int]] = None  # noqa: UP045 (OmegaConf); None: the policy's
+    gram_precision: str = "float64"
     _target_: str = "torchrl_em.trainers.configs._make_cbem_trainer"
 
 

@@ -85,6 +85,7 @@ def build_cbem(config: TrainConfig, actor, env: EnvBase) -> CBEM:
         backtrack_factor=settings.backtrack_factor,
         max_backtracks=settings.max_backtracks,
         hessian_subsample=settings.hessian_subsample,
+        gram_precision=settings.gram_precision,
         credit=settings.credit,
         segment_length=settings.segment_length,
         return_transform=settings.return_transform,

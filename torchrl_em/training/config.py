@@ -132,6 +132,8 @@ class CBEMConfig:
             returns or advantages replaced by their ranks in the batch, in [0, 1]).
         gae_lambda, value_lr, value_epochs, value_minibatches, value_hidden: the critic of
             ``credit="gae"``, as for TRPO.
+        gram_precision: ``"float64"`` (default) or ``"float32"``, the dtype of eq. 9-12's
+            Gram matrix (a speed option; see :func:`torchrl_em.optimizers.bayesian_quadrature`).
     """
 
     delta: float = 1e-4
@@ -152,9 +154,14 @@ class CBEMConfig:
     value_epochs: int = 5
     value_minibatches: int = 16
     value_hidden: tuple[int, ...] | None = None
+    gram_precision: str = "float64"
 
     def validate(self) -> None:
         _check_trust_region(self)
+        if self.gram_precision not in ("float64", "float32"):
+            raise ValueError(
+                f"gram_precision must be float64 or float32, got {self.gram_precision!r}"
+            )
         if self.credit not in CBEM_CREDITS:  # CBEM's own tuples (no torch import here)
             raise ValueError(f"credit must be one of {CBEM_CREDITS}, got {self.credit!r}")
         if self.return_transform not in (None, "rank"):
