@@ -18,6 +18,7 @@ The first ``--skip`` iterations (warm-up, repository filling) are left out.
 
     python benchmarks/bench_profile.py --runs lem:cartpole:paper,cbem:lunarlander:paper
     python benchmarks/bench_profile.py --fvp gauss_newton   # engine option, if supported
+    python benchmarks/bench_profile.py --runs cbem:lunarlander:gae-T1000-rank:cbem.gram_precision=float32
 """
 
 from __future__ import annotations
@@ -25,15 +26,20 @@ from __future__ import annotations
 import argparse
 import contextlib
 import functools
+import sys
 import time
 import types
 from collections import defaultdict
+from pathlib import Path
 
 import gymnasium as gym
 import torch
 from torchrl.collectors import Collector
 from torchrl.modules import ProbabilisticActor
 from torchrl.objectives.value import GAE
+
+sys.path.insert(0, str(Path(__file__).parent))
+from common import parse_overrides  # noqa: E402
 
 import torchrl_em.optimizers.cbem as cbem_module
 import torchrl_em.optimizers.trust_region as trust_region
@@ -174,7 +180,7 @@ def profile(
 ) -> dict:
     """Mean ms per measured iteration of each part, plus loop totals from the loop's rows."""
     if engine and algo in ("cbem", "trpo"):
-        overrides[algo] = engine
+        overrides[algo] = {**overrides.get(algo, {}), **engine}
     config = preset(algo, env, name, iterations=iterations + skip, **overrides)
     timers = Timers()
     with patched(timers):
@@ -256,13 +262,15 @@ def main() -> None:
     print(f"clock: {args.clock}")
     engine = {"fvp": args.fvp} if args.fvp else {}
     for run in args.runs.split(","):
-        algo, env, name = run.split(":")
+        algo, env, name, *extra = run.split(":")  # e.g. cbem:lunarlander:paper:cbem.delta=1e-3
         small = env == "cartpole"
         iterations = args.iterations or (20 if small else 4)
         skip = args.skip or (3 if small else 2)
-        extra = {} if args.max_steps is None else {"max_steps": args.max_steps}
-        prof = profile(algo, env, name, iterations, skip, engine, **extra)
-        print_profile(f"{algo} {env} {name}", prof)
+        overrides = parse_overrides(extra)
+        if args.max_steps is not None:
+            overrides["max_steps"] = args.max_steps
+        prof = profile(algo, env, name, iterations, skip, engine, **overrides)
+        print_profile(f"{algo} {env} {name}{''.join(' ' + e for e in extra)}", prof)
 
 
 if __name__ == "__main__":

@@ -26,7 +26,7 @@ import torch
 
 sys.path.insert(0, str(Path(__file__).parent))
 import common as common_module  # noqa: E402
-from common import raw_vector_env_fps  # noqa: E402
+from common import parse_overrides, raw_vector_env_fps  # noqa: E402
 
 import torchrl_em.training.loop as loop_module  # noqa: E402
 from torchrl_em.training import preset, train  # noqa: E402
@@ -55,18 +55,6 @@ def loop_fps(
     collect = sum(r["collect_seconds"] for r in rows)
     update = sum(r["update_seconds"] for r in rows) / len(rows)
     return steps / seconds, steps / collect, update
-
-
-def parse_overrides(items) -> dict:
-    """``["num_envs=100", "cbem.hessian_subsample=5"]`` -> ``preset`` overrides; a dotted
-    name sets a field of that algorithm's config section. Values are int or float."""
-    overrides: dict = {}
-    for item in items:
-        name, value = item.split("=")
-        number = float(value) if any(c in value for c in ".e") else int(value)
-        section, _, field = name.rpartition(".")
-        (overrides.setdefault(section, {}) if section else overrides)[field] = number
-    return overrides
 
 
 def solve_with_copies(seeds: list[int], copies: list[int]) -> None:

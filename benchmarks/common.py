@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import json
 import statistics
 import time
@@ -11,6 +12,24 @@ import gymnasium as gym
 import numpy as np
 
 from torchrl_em.envs.make import _make_gym_env, env_spec
+
+
+def _value(text: str):
+    for kind in (int, float):
+        with contextlib.suppress(ValueError):
+            return kind(text)
+    return text
+
+
+def parse_overrides(items) -> dict:
+    """``["num_envs=100", "cbem.hessian_subsample=5"]`` -> ``preset`` overrides; a dotted
+    name sets a field of that algorithm's config section. Values are int, float or str."""
+    overrides: dict = {}
+    for item in items:
+        name, value = item.split("=")
+        section, _, field = name.rpartition(".")
+        (overrides.setdefault(section, {}) if section else overrides)[field] = _value(value)
+    return overrides
 
 
 def raw_vector_env_fps(
