@@ -379,6 +379,11 @@ CLI_CASES = {
         "--gram-precision does not apply to --algo lem",
         None,
     ),
+    "--return-transform shift with trpo": (
+        [*TRAIN, "--algo", "trpo", "--return-transform", "shift"],
+        "TRPO's return_transform must be none or 'rank'",
+        None,
+    ),
     "--segment-length with lem": (
         [*TRAIN, "--segment-length", "10"],
         "--segment-length does not apply to --algo lem",

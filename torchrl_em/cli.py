@@ -51,7 +51,8 @@ ALGO_OPTIONS: dict[str, tuple[str, type]] = {
     ),
     "return_transform": (
         "LEM: none, shift or minmax (for negative returns), or beyond the paper rank "
-        "(each value's rank in the batch, in [0, 1]); CBEM: none or rank",
+        "(each value's rank in the batch, in [0, 1]); CBEM: none or rank; TRPO: none or, "
+        "beyond standard TRPO, rank (centred ranks of the advantages)",
         str,
     ),
     "credit": (

@@ -127,6 +127,38 @@ def test_padding_does_not_change_the_update():
         torch.testing.assert_close(pa, pb, rtol=1e-5, atol=1e-6)
 
 
+def test_rank_transform_steps_along_the_centred_ranks_of_the_advantages():
+    """Beyond standard TRPO: ``return_transform="rank"`` gives the step of a TRPO whose
+    advantages are the centred ranks (mean 0, in [-1/2, 1/2]) of the raw GAE advantages,
+    padding 0; property over several random batches, most steps accepted."""
+    from torchrl_em.functional.returns import scaled_ranks
+
+    accepted = 0
+    for seed in range(4):
+        torch.manual_seed(seed)
+        actor_a, value_a = make_actor(hidden=8), make_value_network(4, (8,))
+        actor_b, value_b = make_actor(hidden=8), make_value_network(4, (8,))
+        actor_b.load_state_dict(actor_a.state_dict())
+        value_b.load_state_dict(value_a.state_dict())
+        td = make_trajectories(mu=6, T=10, seed=seed, reward_scale=3.0)
+        mask = td[MASK]
+        ranked = TRPO(actor_a, value_a, delta=1e-2, value_epochs=0, return_transform="rank")
+        plain = TRPO(actor_b, value_b, delta=1e-2, value_epochs=0, normalize_advantage=False)
+        raw, target = plain.critic.advantages(td, mask, normalize=False)
+        expected = torch.zeros_like(raw)
+        expected[mask] = scaled_ranks(raw[mask]) - 0.5
+        assert expected[mask].mean().abs() < 1e-6 and expected.abs().max() <= 0.5
+        plain.critic.advantages = lambda *args, **kwargs: (expected, target)
+        out_a, out_b = ranked.step(td), plain.step(td)
+        assert bool(out_a["accepted"]) == bool(out_b["accepted"])
+        accepted += int(out_a["accepted"])
+        for pa, pb in zip(actor_a.parameters(), actor_b.parameters(), strict=True):
+            torch.testing.assert_close(pa, pb, rtol=1e-5, atol=1e-7)
+    assert accepted >= 3, accepted
+    with pytest.raises(ValueError, match="return_transform must be one of"):
+        TRPO(make_actor(), return_transform="shift")
+
+
 def test_trpo_and_cbem_share_the_engine():
     import torchrl_em.optimizers.cbem as cbem_module
     import torchrl_em.optimizers.trpo as trpo_module

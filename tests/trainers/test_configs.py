@@ -70,6 +70,11 @@ def test_each_config_instantiates_to_a_trainer_that_trains(name, cls, tmp_path):
     assert {"episode_return", "kl"} <= logged  # through TorchRL's CSVLogger config
 
 
+def test_trpo_rank_transform_through_the_config(tmp_path):
+    cfg = config("trainer=trpo", "trainer.return_transform=rank", log_dir=tmp_path)
+    assert instantiate(cfg.trainer).update.return_transform == "rank"
+
+
 def test_lunarlander_env_and_the_collector_run_the_trainers_policy(tmp_path):
     cfg = config("trainer=cbem", "env=lunarlander", "trainer.total_frames=800", log_dir=tmp_path)
     assert cfg.env.name == "lunarlander" and cfg.trainer.max_steps == 200

@@ -12,6 +12,7 @@ from torch import nn
 
 from torchrl_em.data.episodes import MASK_KEY
 from torchrl_em.data.validate import validate_trajectories
+from torchrl_em.functional.returns import scaled_ranks
 from torchrl_em.functional.policy import (
     detached_distribution,
     policy_distribution,
@@ -23,6 +24,10 @@ from torchrl_em.optimizers.trust_region import (
     policy_kl_functions,
     trust_region_step,
 )
+
+
+#: ``TRPO(return_transform=...)``: ``None`` or, beyond standard TRPO, ``"rank"``.
+TRPO_RETURN_TRANSFORMS = (None, "rank")
 
 
 class TRPO:
@@ -54,6 +59,11 @@ class TRPO:
         gamma (float): discount (0.99).
         gae_lambda (float): GAE's lambda in [0, 1] (0.97, rllab's; 0.9-1 usual).
         normalize_advantage (bool): standardise advantages over the batch's valid steps.
+        return_transform (str, optional): ``None`` (standard TRPO) or, beyond it,
+            ``"rank"``: each valid step's advantage replaced by its centred rank in the
+            batch, in [-1/2, 1/2] (mean 0; the fitness shaping that LEM and CBEM use at
+            LunarLander's T = 1000, here centred because the surrogate has no baseline of
+            its own). Replaces the standardisation.
         value_lr (float): Adam learning rate of the value network (1e-4 to 1e-2).
         value_epochs (int): passes over the batch's states per update (1 to ~20).
         value_minibatches (int): Adam steps per pass (each on a random 1/n of the states).
@@ -78,6 +88,7 @@ class TRPO:
         gamma: float = 0.99,
         gae_lambda: float = 0.97,
         normalize_advantage: bool = True,
+        return_transform: str | None = None,
         value_lr: float = 1e-3,
         value_epochs: int = 5,
         value_minibatches: int = 16,
@@ -94,6 +105,11 @@ class TRPO:
     ) -> None:
         if not (delta > 0 and math.isfinite(delta)):
             raise ValueError(f"delta must be positive and finite, got {delta}")
+        if return_transform not in TRPO_RETURN_TRANSFORMS:
+            raise ValueError(
+                f"return_transform must be one of {TRPO_RETURN_TRANSFORMS}, got {return_transform!r}"
+            )
+        self.return_transform = return_transform
         # gamma, gae_lambda and the value settings are checked by ValueBaseline below
         self.actor = actor
         self.delta = delta
@@ -148,9 +164,12 @@ class TRPO:
         """
         mask = validate_trajectories(trajectories, mask_key=self.mask_key, who="TRPO")  # [mu, T]
         n_valid = mask.sum()
+        ranked = self.return_transform == "rank"
         advantage, value_target = self.critic.advantages(
-            trajectories, mask, normalize=self.normalize_advantage
+            trajectories, mask, normalize=self.normalize_advantage and not ranked
         )
+        if ranked:  # centred ranks over the valid steps (padding stays 0)
+            advantage = advantage.masked_scatter(mask, scaled_ranks(advantage[mask]) - 0.5)
 
         action = trajectories.get(self.action_key)
         with torch.no_grad():

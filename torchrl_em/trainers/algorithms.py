@@ -291,8 +291,8 @@ class TRPOTrainer(EpisodeTrainer):
         delta (float): trust-region size on the mean state KL (Table I: 1e-3).
         gamma (float): discount of the returns (0.99).
         gae_lambda, value_lr, value_epochs, value_minibatches, value_hidden, cg_iterations,
-        cg_damping, backtrack_factor, max_backtracks, hessian_subsample: the fields of
-            :class:`~torchrl_em.training.config.TRPOConfig` (TRPO's settings; same defaults,
+        cg_damping, backtrack_factor, max_backtracks, hessian_subsample, return_transform:
+            the fields of :class:`~torchrl_em.training.config.TRPOConfig` (TRPO's settings; same defaults,
             ``value_hidden=None``: TRPO's default widths).
         **kwargs: :class:`EpisodeTrainer`'s (``collector``, ``total_frames``, ``mu``, ...).
     """

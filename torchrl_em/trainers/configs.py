@@ -212,6 +212,7 @@ class TRPOTrainerConfig(EpisodeTrainerConfig):
     backtrack_factor: float = 0.8
     max_backtracks: int = 15
     hessian_subsample: int = 1
+    return_transform: str | None = None
     _target_: str = "torchrl_em.trainers.configs._make_trpo_trainer"
 
 

@@ -113,6 +113,7 @@ def build_trpo(config: TrainConfig, actor, env: EnvBase) -> TRPO:
         backtrack_factor=settings.backtrack_factor,
         max_backtracks=settings.max_backtracks,
         hessian_subsample=settings.hessian_subsample,
+        return_transform=settings.return_transform,
     )
 
 

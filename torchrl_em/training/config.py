@@ -190,6 +190,8 @@ class TRPOConfig:
         value_hidden: value network widths; ``None`` means the policy's ``hidden``.
         cg_iterations, cg_damping, backtrack_factor, max_backtracks, hessian_subsample:
             as for CBEM.
+        return_transform: ``None`` (standardised advantages) or, beyond standard TRPO,
+            ``"rank"`` (each step's advantage replaced by its centred rank in the batch).
     """
 
     delta: float = 1e-3
@@ -203,10 +205,15 @@ class TRPOConfig:
     backtrack_factor: float = 0.8
     max_backtracks: int = 15
     hessian_subsample: int = 1
+    return_transform: str | None = None
 
     def validate(self) -> None:
         _check_trust_region(self)
         _check_critic(self)
+        if self.return_transform not in (None, "rank"):
+            raise ValueError(
+                f"TRPO's return_transform must be none or 'rank', got {self.return_transform!r}"
+            )
 
 
 #: ``LEMConfig.credit`` values (``"gae"`` is ``LEMLoss(credit="advantage")`` + a critic).
