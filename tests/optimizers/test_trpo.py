@@ -148,7 +148,7 @@ def test_rank_transform_steps_along_the_centred_ranks_of_the_advantages():
         expected = torch.zeros_like(raw)
         expected[mask] = scaled_ranks(raw[mask]) - 0.5
         assert expected[mask].mean().abs() < 1e-6 and expected.abs().max() <= 0.5
-        plain.critic.advantages = lambda *args, **kwargs: (expected, target)
+        plain.critic.advantages = lambda *args, _out=(expected, target), **kwargs: _out
         out_a, out_b = ranked.step(td), plain.step(td)
         assert bool(out_a["accepted"]) == bool(out_b["accepted"])
         accepted += int(out_a["accepted"])

@@ -12,11 +12,11 @@ from torch import nn
 
 from torchrl_em.data.episodes import MASK_KEY
 from torchrl_em.data.validate import validate_trajectories
-from torchrl_em.functional.returns import scaled_ranks
 from torchrl_em.functional.policy import (
     detached_distribution,
     policy_distribution,
 )
+from torchrl_em.functional.returns import scaled_ranks
 from torchrl_em.optimizers.critic import ValueBaseline, make_value_network  # noqa: F401 (re-export)
 from torchrl_em.optimizers.trust_region import (
     FVP_METHODS,
@@ -24,7 +24,6 @@ from torchrl_em.optimizers.trust_region import (
     policy_kl_functions,
     trust_region_step,
 )
-
 
 #: ``TRPO(return_transform=...)``: ``None`` or, beyond standard TRPO, ``"rank"``.
 TRPO_RETURN_TRANSFORMS = (None, "rank")
