@@ -65,6 +65,20 @@ def test_cbem_beyond_paper_space_draws_segments_and_ranks():
     assert "credit" not in plain["cbem"]  # the paper's space switches nothing on
 
 
+def test_trpo_beyond_paper_space_draws_the_rank_transform():
+    study = optuna.create_study(sampler=optuna.samplers.RandomSampler(seed=3))
+    beyond = TuneSettings(
+        algo="trpo", env="lunarlander", trials=1, budget=10_000, progress=False, beyond_paper=True
+    )
+    seen = [
+        preset("trpo", "lunarlander", **trial_overrides(study.ask(), beyond)).trpo.return_transform
+        for _ in range(20)
+    ]
+    assert set(seen) == {None, "rank"}
+    plain = TuneSettings(algo="trpo", env="lunarlander", trials=1, budget=10_000)
+    assert "return_transform" not in trial_overrides(study.ask(), plain)["trpo"]
+
+
 def test_unknown_algo_or_env_is_refused():
     trial = optuna.create_study().ask()
     with pytest.raises(ValueError, match="no search space for algo"):
@@ -221,10 +235,14 @@ def test_cbem_gae_t1000_rank_preset_is_what_solved_its_tuning_seeds():
     for seed in (1000, 1001, 1002):
         run = json.loads((folder / f"cbem-L25-seed{seed}-tuning/config.json").read_text())
         assert run["seed"] == seed
-        for key in ("cbem", "iterations", "batch_steps", "mu", "capacity", "max_steps"):
+        for key in ("iterations", "batch_steps", "mu", "capacity", "max_steps"):
             assert run[key] == expected[key], key
         for key in ("gamma", "hidden", "num_envs"):
             assert run[key] == expected[key], key
+        # fields added since those runs (speed options) must sit at their defaults
+        newer = {k: v for k, v in expected["cbem"].items() if k not in run["cbem"]}
+        assert newer == {"gram_precision": "float64"}
+        assert run["cbem"] == {k: v for k, v in expected["cbem"].items() if k in run["cbem"]}
         checked += 1
     assert checked == 3
     assert chosen.cbem.credit == "gae" and preset("cbem", "lunarlander").cbem.credit == "trajectory"

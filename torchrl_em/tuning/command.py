@@ -72,7 +72,7 @@ def add_parser(commands) -> argparse.ArgumentParser:
         action="store_true",
         help="also search the named extensions beyond the paper (LEM: per-step --credit "
         "reward_to_go/gae, its critic, --lambda-scale; CBEM: --credit gae segments, "
-        "--segment-length, its critic, --return-transform rank)",
+        "--segment-length, its critic, --return-transform rank; TRPO: --return-transform rank)",
     )
     tune.add_argument(
         "--sampler-seed", type=int, default=0, help="seed of the TPE sampler (default 0)"

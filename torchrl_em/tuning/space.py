@@ -5,7 +5,8 @@ A space turns an Optuna trial into overrides of :func:`torchrl_em.training.confi
 best trial pastes into ``config.py`` as a new preset. By default only the paper's
 settings are searched; ``beyond_paper=True`` (``torchrl-em tune --beyond-paper``) adds
 the named extensions (LEM's per-step ``credit``, its critic, ``lambda_scale``; CBEM's
-segments valued by GAE and its rank transform), so a preset that uses them says so.
+segments valued by GAE and its rank transform; TRPO's rank transform), so a preset that
+uses them says so.
 
 Shared by every algorithm: the batch ``b`` (``batch_steps``), the environment copies
 (``num_envs``, dividing ``b``), the discount ``gamma`` and the hidden widths. LEM and
@@ -164,7 +165,9 @@ def cbem_space(trial, env: str, beyond_paper: bool = False) -> dict:
 
 def trpo_space(trial, env: str, beyond_paper: bool = False) -> dict:
     """TRPO+GAE: ``delta``, GAE's lambda and the value network's fit. On-policy, so the
-    repository holds exactly the ``mu`` episodes of an update (capacity = mu)."""
+    repository holds exactly the ``mu`` episodes of an update (capacity = mu).
+    ``beyond_paper`` adds ``return_transform`` (``None`` or ``"rank"``, centred ranks of
+    the advantages)."""
     settings = _shared(trial, env, repository=False)
     mu = trial.suggest_categorical("mu", SCALES[env].mu)
     settings.update(mu=mu, capacity=mu)
@@ -174,6 +177,10 @@ def trpo_space(trial, env: str, beyond_paper: bool = False) -> dict:
         value_lr=trial.suggest_float("value_lr", 1e-4, 1e-2, log=True),
         value_epochs=trial.suggest_int("value_epochs", 1, 20),
     )
+    if beyond_paper:
+        settings["trpo"]["return_transform"] = trial.suggest_categorical(
+            "return_transform", (None, "rank")
+        )
     return settings
 
 
@@ -203,7 +210,7 @@ SPACES: dict[str, Callable] = {
 
 def suggest(trial, algo: str, env: str, *, beyond_paper: bool = False) -> dict:
     """Preset overrides for ``algo`` on ``env`` drawn from its space (with the named
-    extensions beyond the paper when ``beyond_paper``; TRPO and PPO have none)."""
+    extensions beyond the paper when ``beyond_paper``; PPO has none)."""
     if algo not in SPACES:
         raise ValueError(f"no search space for algo {algo!r}; choose one of {sorted(SPACES)}")
     if env not in SCALES:
