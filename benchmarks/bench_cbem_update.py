@@ -1,7 +1,7 @@
 """Cost of one CBEM update against one TRPO+GAE update at the paper's LunarLander size.
 
 Issue 3, benchmarks (a)-(c), on synthetic data of the paper's LunarLander shape: a
-policy with 8 inputs, 150x150 tanh hidden units and 4 actions (P = 24,004), mu = 160
+policy with 8 inputs, 150x150 tanh hidden units and 4 actions (P = 24,604), mu = 160
 whole trajectories of T = 200 steps (32,000 states). Prints
 
 (a) milliseconds per update for CBEM and TRPO (median of ``--repeats``, same process,

@@ -848,6 +848,26 @@ PRESETS[("cbem", "lunarlander", "gae-T1000-rank")] = {
         "value_epochs": 10,
     },
 }
+# Beyond the paper's settings, LunarLander at T = 1000: TRPO "optuna" (tuned at T = 200)
+# with a batch of 8192 steps and mu = capacity = 16 episodes, about one batch of episodes
+# of this length (optuna's 40 episodes per 2048-step batch made it train on episodes up to
+# ~20 updates old at T = 1000, where it stayed unsolved: best means 79 / 66 / 17 on
+# seeds 0-2), and delta 1e-2 (the usual TRPO value). Chosen by hand (session 12) on tuning
+# seeds 1000-1002 (`torchrl-em train --algo trpo --env lunarlander --preset optuna
+# --max-steps 1000 --iterations 123 --batch-steps 8192 --mu 16 --capacity 16 --delta 0.01
+# --stop-when-solved --seed S`): solved seed 1000 at 401,408 env steps, 100-episode means
+# of 122 / 188 at 1M on 1001 / 1002. The centred-rank advantages (`--return-transform
+# rank`) did worse (663,552 on 1000, 49 best on 1001; with delta 0.0023: 197 / 135 at 1M)
+# (benchmarks/results/lunarlander-beyond/T1000-trpo). Fixed before any reporting seed ran.
+PRESETS[("trpo", "lunarlander", "T1000")] = {
+    **PRESETS[("trpo", "lunarlander", "optuna")],
+    "iterations": 123,
+    "max_steps": 1000,
+    "batch_steps": 8192,
+    "mu": 16,
+    "capacity": 16,
+    "trpo": {**PRESETS[("trpo", "lunarlander", "optuna")]["trpo"], "delta": 0.01},
+}
 # TRPO is on-policy (capacity = mu, see above): on Pendulum mu is one batch of episodes.
 PRESETS[("trpo", "pendulum", "paper")] = dict(mu=20, capacity=20, trpo=dict(delta=1e-3))
 for _mujoco in ("hopper", "halfcheetah"):  # b = 8000 holds 8 whole 1000-step episodes
