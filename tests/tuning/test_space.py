@@ -246,3 +246,26 @@ def test_cbem_gae_t1000_rank_preset_is_what_solved_its_tuning_seeds():
         checked += 1
     assert checked == 3
     assert chosen.cbem.credit == "gae" and preset("cbem", "lunarlander").cbem.credit == "trajectory"
+
+
+def test_trpo_t1000_preset_is_what_ran_on_its_tuning_seeds():
+    """TRPO's T = 1000 preset is exactly the flags of its tuning runs (committed
+    config.json, tuning seeds 1000-1002), and differs from them only in the seed."""
+    import dataclasses
+    import json
+    from pathlib import Path
+
+    folder = Path(__file__).parents[2] / "benchmarks/results/lunarlander-beyond/T1000-trpo/runs"
+    expected = dataclasses.asdict(preset("trpo", "lunarlander", "T1000", seed=0))
+    expected["hidden"] = list(expected["hidden"])
+    checked = 0
+    for seed in (1000, 1001, 1002):
+        run = json.loads(
+            (folder / f"trpo-b8192-mu16-norank-d1e-2-seed{seed}-tuning/config.json").read_text()
+        )
+        assert run["seed"] == seed
+        differing = {k for k in expected if k != "seed" and run.get(k) != expected[k]}
+        assert differing == set(), differing
+        checked += 1
+    assert checked == 3
+    assert preset("trpo", "lunarlander", "T1000").trpo.return_transform is None
