@@ -90,6 +90,13 @@ def main() -> None:
     )
     parser.add_argument("--runs", default=DEFAULT_RUNS, help="algo:env:preset,...")
     parser.add_argument("--skip", type=int, default=2, help="warm-up iterations left out")
+    parser.add_argument(
+        "--measured-steps",
+        type=int,
+        default=None,
+        help="env steps measured per run after --skip (default 16k CartPole, 24k otherwise); "
+        "at T = 1000 early episodes are short, so a longer window reads more of a run",
+    )
     parser.add_argument("--workers", action="store_true", help="also 1 vs 2 collector workers")
     parser.add_argument(
         "--clock",
@@ -125,7 +132,8 @@ def main() -> None:
             parser.error("an :async run collects in another process: measure it with --clock wall")
         overrides = parse_overrides(e for e in extra if e != "async")
         base = preset(algo, env, name, **overrides)
-        iterations = max(3, math.ceil(MEASURED_STEPS[env] / base.batch_steps))
+        measured = args.measured_steps or MEASURED_STEPS[env]
+        iterations = max(3, math.ceil(measured / base.batch_steps))
         config = preset(algo, env, name, iterations=iterations + args.skip, **overrides)
         key = (env, config.num_envs)
         if key not in raw:

@@ -115,7 +115,12 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--env", required=True)
     parser.add_argument("--out", required=True, help="folder for runs.md and runs.png")
-    parser.add_argument("--runs", nargs="+", required=True, help="LABEL=GLOB of run folders")
+    parser.add_argument(
+        "--runs",
+        nargs="+",
+        required=True,
+        help="LABEL=GLOB of run folders (a repeated LABEL adds to its group)",
+    )
     parser.add_argument(
         "--thresholds",
         default="",
@@ -142,7 +147,7 @@ def main() -> None:
         dirs = sorted(Path(p) for p in glob.glob(pattern) if (Path(p) / "metrics.csv").exists())
         if not dirs:
             raise SystemExit(f"no run folders match {pattern!r}")
-        groups[label] = [load_run(d) for d in dirs]
+        groups.setdefault(label, []).extend(load_run(d) for d in dirs)  # a label may repeat
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     lines = [
