@@ -160,7 +160,7 @@ def gram_precision_costs(actor, sizes: list[int], repeats: int) -> None:
     for n in sizes:
         U = trajectory_scores(actor, make_batch(n, 25, seed=n))  # [n, P] float32
         R = torch.randn(n, generator=torch.Generator().manual_seed(n))
-        ms, grads = {}, {}
+        grads = {}
         times = {"float64": [], "float32": []}
         for _ in range(repeats):
             for precision in times:

@@ -102,7 +102,8 @@ class CBEM:
             :func:`trajectory_scores` (``None``: all at once).
         gram_precision (str): ``"float64"`` (default) or ``"float32"``: the dtype of the
             Gram matrix of eq. 9-12 (see :func:`bayesian_quadrature`). Beyond the paper, a
-            speed option: with many segments the float64 Gram is a quarter of the update.
+            speed option: with many segments the float64 Gram is up to a quarter of the update
+            (measured 8-28% at the LunarLander T = 1000 preset).
         credit (str): ``"trajectory"`` (the paper) or, beyond it, ``"gae"``: the batch is
             cut into segments of ``segment_length`` steps
             (:func:`~torchrl_em.data.segments.split_into_segments`), each a short
