@@ -848,6 +848,23 @@ PRESETS[("cbem", "lunarlander", "gae-T1000-rank")] = {
         "value_epochs": 10,
     },
 }
+# The same with a 64x64 critic (instead of the policy's 150x150) and the Gram matrix of
+# eq. 9-12 in float32, for wall time: the critic's fit was 38-41% of an iteration. Chosen
+# by hand (session 13, AMD EPYC machine) on tuning seeds 1000-1005 (`--preset
+# gae-T1000-rank --value-hidden 64,64 --gram-precision float32 --stop-when-solved --seed
+# S`, two jobs on the 2 cores): solved all six at 198,656 / 380,928 / 219,136 / 288,768 /
+# 714,752 / 317,440 env steps in 153 / 300 / 98 / 120 / 530 / 175 s; "gae-T1000-rank"
+# solved 5 of them (on session 11's machine; seed 1000 unsolved on this one) with a 1.75x
+# dearer update (benchmarks/results/lunarlander-beyond/T1000-cbem-segments). Fixed before
+# any reporting seed ran, while tuning seed 1006 was still running.
+PRESETS[("cbem", "lunarlander", "gae-T1000-rank-fast")] = {
+    **PRESETS[("cbem", "lunarlander", "gae-T1000-rank")],
+    "cbem": {
+        **PRESETS[("cbem", "lunarlander", "gae-T1000-rank")]["cbem"],
+        "value_hidden": (64, 64),
+        "gram_precision": "float32",
+    },
+}
 # Beyond the paper's settings, LunarLander at T = 1000: TRPO "optuna" (tuned at T = 200)
 # with a batch of 8192 steps and mu = capacity = 16 episodes, about one batch of episodes
 # of this length (optuna's 40 episodes per 2048-step batch made it train on episodes up to
