@@ -269,3 +269,30 @@ def test_trpo_t1000_preset_is_what_ran_on_its_tuning_seeds():
         checked += 1
     assert checked == 3
     assert preset("trpo", "lunarlander", "T1000").trpo.return_transform is None
+
+
+def test_cbem_t1000_fast_preset_is_what_ran_on_its_tuning_seeds():
+    """CBEM's cheaper T = 1000 preset is exactly the flags of its tuning runs (committed
+    config.json, tuning seeds 1000-1005): "gae-T1000-rank" with a 64x64 critic and the
+    float32 Gram matrix."""
+    import dataclasses
+    import json
+    from pathlib import Path
+
+    folder = Path(__file__).parents[2] / "benchmarks/results/lunarlander-beyond"
+    folder = folder / "T1000-cbem-segments/runs"
+    expected = dataclasses.asdict(preset("cbem", "lunarlander", "gae-T1000-rank-fast", seed=0))
+    expected["hidden"] = list(expected["hidden"])
+    expected["cbem"]["value_hidden"] = list(expected["cbem"]["value_hidden"])
+    checked = 0
+    for seed in range(1000, 1006):
+        tail = "-tuning-s12" if seed == 1000 else "-tuning"
+        name = f"cbem-gae-T1000-rank-vh64-f32-seed{seed}{tail}/config.json"
+        run = json.loads((folder / name).read_text())
+        assert run["seed"] == seed
+        differing = {k for k in expected if k != "seed" and run.get(k) != expected[k]}
+        assert differing == set(), differing
+        checked += 1
+    assert checked == 6
+    base = preset("cbem", "lunarlander", "gae-T1000-rank").cbem
+    assert (base.value_hidden, base.gram_precision) == (None, "float64")
