@@ -137,7 +137,40 @@ def test_a_trial_left_running_by_a_killed_process_is_failed_on_resume(tmp_path, 
     first = study.trials[0]
     assert first.state == optuna.trial.TrialState.FAIL
     assert first.user_attrs["error"].startswith("interrupted")
-    assert study.trials[1].state == optuna.trial.TrialState.COMPLETE and len(study.trials) == 2
+    # the interrupted trial does not count toward trials=2
+    states = [t.state for t in study.trials[1:]]
+    assert states == [optuna.trial.TrialState.COMPLETE] * 2, states
+
+
+def test_ctrl_c_in_tune_stops_cleanly_and_the_interrupted_point_runs_again(
+    tmp_path, monkeypatch, capsys
+):
+    from torchrl_em.training.interrupts import TrainingInterrupted
+
+    calls = []
+
+    def interrupted_once(config, **kw):
+        calls.append(config.lem.lr)
+        if len(calls) == 1:  # what train() raises after SIGINT
+            raise TrainingInterrupted(2, 3, [])
+        return fake_train(lambda c: [50.0] * c.iterations)(config, **kw)
+
+    monkeypatch.setattr(study_module, "train", interrupted_once)
+    out = tmp_path / "study"
+    point = '{"batch_steps": 96, "num_envs": 8, "gamma": 1.0, "hidden": "32x32", "mu": 5, '
+    point += '"capacity_factor": 1, "delta": 0.01, "lr": 0.0123, "epochs": 2}'
+    args = tune_args(out, "--seeds", "1000", "--enqueue", point, trials=2)
+    assert main(args) == 130  # no traceback: a message, the outputs written
+    err = capsys.readouterr().err
+    assert "interrupted" in err and "rerun" in err and "Traceback" not in err
+    (row,) = read_trials(out)
+    assert row["state"] == "FAIL" and row["error"].startswith("interrupted")
+
+    assert main(args) == 0  # the rerun: the enqueued point first, then one more trial
+    rows = read_trials(out)
+    assert [r["state"] for r in rows] == ["FAIL", "COMPLETE", "COMPLETE"]
+    assert calls[:2] == [0.0123, 0.0123] and len(calls) == 3
+    assert main(args) == 0 and len(read_trials(out)) == 3  # requeued once, not per rerun
 
 
 def test_tuning_seeds_never_overlap_the_reporting_seeds(capsys):

@@ -40,8 +40,8 @@ def add_parser(commands) -> argparse.ArgumentParser:
         "--trials",
         type=int,
         required=True,
-        help="finished trials (complete, pruned or failed) the study should hold; a rerun "
-        "continues up to this number",
+        help="finished trials (complete, pruned or failed; interrupted ones do not count "
+        "and are run again) the study should hold; a rerun continues up to this number",
     )
     tune.add_argument(
         "--budget", type=int, required=True, help="environment steps per seed and trial"
@@ -160,6 +160,14 @@ def run(args: argparse.Namespace, parser: argparse.ArgumentParser, argv=None) ->
         study = tune(settings)
     except ValueError as error:  # e.g. a stored study started with other settings
         parser.error(str(error))
+    except KeyboardInterrupt:  # Ctrl-C, SIGTERM (TrainingInterrupted): outputs are written
+        print(
+            "torchrl-em tune: interrupted; the running trial is recorded as FAIL "
+            f"(interrupted), does not count toward --trials and runs again when the same "
+            f"command is rerun. Outputs so far: {settings.out}/",
+            file=sys.stderr,
+        )
+        return 130
     states = {}
     for trial in study.trials:
         states[trial.state.name.lower()] = states.get(trial.state.name.lower(), 0) + 1

@@ -10,8 +10,10 @@ end as FAILED trials with the error in the trial's ``error`` attribute; nothing 
 dropped.
 
 The study lives in an sqlite file (default ``OUT/study.db``): rerunning the same command
-continues it up to ``trials`` finished trials. Trials left RUNNING by a killed process
-are marked FAILED ("interrupted") on the next start, so run one process per study.
+continues it up to ``trials`` finished trials. A trial stopped by Ctrl-C (SIGINT/SIGTERM),
+or left RUNNING by a killed process, is marked FAILED ("interrupted") on the next start,
+does not count toward ``trials``, and its parameters are enqueued again, so the point it
+was evaluating (sampled or ``--enqueue``'d) still gets run. Run one process per study.
 """
 
 from __future__ import annotations
@@ -284,8 +286,15 @@ def _objective(settings: TuneSettings):
     return objective
 
 
+def interrupted(trial) -> bool:
+    """Whether a FAILED trial was stopped from outside (Ctrl-C, a killed process) rather
+    than by its own error."""
+    return str(trial.user_attrs.get("error", "")).startswith("interrupted")
+
+
 def open_study(settings: TuneSettings):
-    """Create or resume the study; fail trials a killed process left RUNNING."""
+    """Create or resume the study; fail trials a killed process left RUNNING and enqueue
+    every interrupted trial's parameters once more."""
     import optuna
     from optuna.trial import TrialState
 
@@ -345,6 +354,10 @@ def open_study(settings: TuneSettings):
             trial._trial_id, "error", "interrupted: the process running it ended"
         )
         storage.set_trial_state_values(trial._trial_id, state=TrialState.FAIL)
+    retried = {t.user_attrs.get("retry_of") for t in study.get_trials(deepcopy=False)}
+    for trial in study.get_trials(deepcopy=False, states=(TrialState.FAIL,)):
+        if interrupted(trial) and trial.params and trial.number not in retried:
+            study.enqueue_trial(trial.params, user_attrs={"retry_of": trial.number})
     return study
 
 
@@ -359,7 +372,9 @@ def tune(settings: TuneSettings):
     optuna.logging.set_verbosity(optuna.logging.WARNING)
     quiet_torchrl_info()  # TorchRL's INFO lines would break the bar
     study = open_study(settings)
-    finished = sum(t.state.is_finished() for t in study.get_trials(deepcopy=False))
+    finished = sum(
+        t.state.is_finished() and not interrupted(t) for t in study.get_trials(deepcopy=False)
+    )
     remaining = max(0, settings.trials - finished)
     bar = tqdm(
         total=settings.trials,
