@@ -89,6 +89,7 @@ def test_sigint_and_sigterm_save_policy_and_checkpoint_then_resume(
     _, stderr = proc.communicate(timeout=120)
     assert proc.returncode == exit_code, stderr
     assert "Traceback" not in stderr
+    assert "stopping after this iteration and saving" in stderr
     last_line = stderr.strip().splitlines()[-1]
     name = signal.Signals(signal_number).name
     assert last_line.startswith(f"interrupted by {name} after iteration "), stderr
@@ -106,6 +107,22 @@ def test_sigint_and_sigterm_save_policy_and_checkpoint_then_resume(
     final = torch.load(run / "policy.pt", weights_only=True)
     expected = torch.load(full_run / "policy.pt", weights_only=True)
     assert all(torch.equal(final[k], v) for k, v in expected.items())
+
+
+def test_the_signal_message_promises_saving_only_where_a_run_saves(capsys):
+    """A run without an output directory (e.g. a tuning trial) says it stops, not that it
+    saves; the flag is set either way."""
+    import os
+
+    from torchrl_em.training.interrupts import deferred_interrupts
+
+    for saving in (True, False):
+        with deferred_interrupts(saving=saving) as flag:
+            os.kill(os.getpid(), signal.SIGINT)
+            assert flag.signal_number == signal.SIGINT
+        err = capsys.readouterr().err
+        assert "SIGINT received: stopping after this iteration" in err
+        assert ("and saving" in err) == saving, err
 
 
 class _Interrupt(Exception):

@@ -69,9 +69,10 @@ def signals_blocked_in_children(enabled: bool = True) -> Iterator[None]:
 
 
 @contextlib.contextmanager
-def deferred_interrupts(enabled: bool = True) -> Iterator[InterruptFlag]:
+def deferred_interrupts(enabled: bool = True, saving: bool = True) -> Iterator[InterruptFlag]:
     """Catch SIGINT/SIGTERM into the yielded flag (main thread only; elsewhere, or with
-    ``enabled=False``, signals behave as usual and the flag stays unset)."""
+    ``enabled=False``, signals behave as usual and the flag stays unset). ``saving``: the
+    run has a directory to save to (only the message depends on it)."""
     flag = InterruptFlag()
     if not enabled or threading.current_thread() is not threading.main_thread():
         yield flag
@@ -82,8 +83,9 @@ def deferred_interrupts(enabled: bool = True) -> Iterator[InterruptFlag]:
             raise KeyboardInterrupt
         flag.signal_number = signal_number
         name = signal.Signals(signal_number).name
+        then = "stopping after this iteration" + (" and saving" if saving else "")
         print(
-            f"\n{name} received: stopping after this iteration and saving (again to stop now)",
+            f"\n{name} received: {then} (again to stop now)",
             file=sys.stderr,
             flush=True,
         )

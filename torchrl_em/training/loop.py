@@ -251,7 +251,7 @@ def train(
     finished = checkpoint is not None and checkpoint["iteration"] >= config.iterations
     env = collector = writer = bar = None
     stopped_by = None
-    with deferred_interrupts() as interrupted:
+    with deferred_interrupts(saving=out is not None) as interrupted:
         try:
             if not finished:
                 with signals_blocked_in_children(workers > 1 or async_collection):
