@@ -853,10 +853,11 @@ PRESETS[("cbem", "lunarlander", "gae-T1000-rank")] = {
 # by hand (session 13, AMD EPYC machine) on tuning seeds 1000-1005 (`--preset
 # gae-T1000-rank --value-hidden 64,64 --gram-precision float32 --stop-when-solved --seed
 # S`, two jobs on the 2 cores): solved all six at 198,656 / 380,928 / 219,136 / 288,768 /
-# 714,752 / 317,440 env steps in 153 / 300 / 98 / 120 / 530 / 175 s; "gae-T1000-rank"
-# solved 5 of them (on session 11's machine; seed 1000 unsolved on this one) with a 1.75x
-# dearer update (benchmarks/results/lunarlander-beyond/T1000-cbem-segments). Fixed before
-# any reporting seed ran, while tuning seed 1006 was still running.
+# 714,752 / 317,440 env steps in 153 / 300 / 98 / 120 / 530 / 175 s. "gae-T1000-rank"
+# solved all six on session 11's machine, in fewer env steps on four, but its rerun of
+# seed 1000 here did not solve, and its update is 1.75x dearer
+# (benchmarks/results/lunarlander-beyond/T1000-cbem-segments). Fixed before any reporting
+# seed ran, while tuning seed 1006 was still running (unsolved by both, best 193 / 132).
 PRESETS[("cbem", "lunarlander", "gae-T1000-rank-fast")] = {
     **PRESETS[("cbem", "lunarlander", "gae-T1000-rank")],
     "cbem": {
