@@ -112,6 +112,8 @@ def main() -> None:
     )
     parser.add_argument("--seeds", default="0,1,2", help="seeds of --solve-copies")
     args = parser.parse_args()
+    if args.measured_steps is not None and args.measured_steps < 1:
+        parser.error(f"--measured-steps must be >= 1, got {args.measured_steps}")
     torch.set_num_threads(1)
     if args.clock == "cpu":  # the loop's timestamps and the raw env's timer read CPU time
         loop_module.time = types.SimpleNamespace(perf_counter=time.process_time)

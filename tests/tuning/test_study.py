@@ -2,6 +2,7 @@
 
 import csv
 import json
+import logging
 import math
 import sqlite3
 
@@ -85,7 +86,16 @@ def test_crashing_and_non_finite_runs_are_failed_trials_with_their_error(tmp_pat
         raise RuntimeError("collector exploded")
 
     monkeypatch.setattr(study_module, "train", crash)
-    study = tune(settings(tmp_path / "crash", trials=2))
+    records = []  # a real failure is still logged by Optuna, with its traceback
+    handler = logging.Handler()
+    handler.emit = records.append
+    logging.getLogger("optuna").addHandler(handler)
+    try:
+        study = tune(settings(tmp_path / "crash", trials=2))
+    finally:
+        logging.getLogger("optuna").removeHandler(handler)
+    failed = [r for r in records if "collector exploded" in r.getMessage()]
+    assert len(failed) == 2 and all(r.exc_info for r in failed), records
     assert [t.state for t in study.trials] == [optuna.trial.TrialState.FAIL] * 2
     rows = read_trials(tmp_path / "crash")
     assert [r["error"] for r in rows] == ["RuntimeError: collector exploded"] * 2
@@ -156,6 +166,11 @@ def test_ctrl_c_in_tune_stops_cleanly_and_the_interrupted_point_runs_again(
         return fake_train(lambda c: [50.0] * c.iterations)(config, **kw)
 
     monkeypatch.setattr(study_module, "train", interrupted_once)
+    records = []  # Optuna's own log (its handler is not captured by capsys)
+    handler = logging.Handler()
+    handler.emit = records.append
+    optuna_log = logging.getLogger("optuna")
+    optuna_log.addHandler(handler)
     out = tmp_path / "study"
     point = '{"batch_steps": 96, "num_envs": 8, "gamma": 1.0, "hidden": "32x32", "mu": 5, '
     point += '"capacity_factor": 1, "delta": 0.01, "lr": 0.0123, "epochs": 2}'
@@ -163,6 +178,7 @@ def test_ctrl_c_in_tune_stops_cleanly_and_the_interrupted_point_runs_again(
     assert main(args) == 130  # no traceback: a message, the outputs written
     err = capsys.readouterr().err
     assert "interrupted" in err and "rerun" in err and "Traceback" not in err
+    assert not [r for r in records if "failed" in r.getMessage()], records
     (row,) = read_trials(out)
     assert row["state"] == "FAIL" and row["error"].startswith("interrupted")
 
@@ -171,6 +187,7 @@ def test_ctrl_c_in_tune_stops_cleanly_and_the_interrupted_point_runs_again(
     assert [r["state"] for r in rows] == ["FAIL", "COMPLETE", "COMPLETE"]
     assert calls[:2] == [0.0123, 0.0123] and len(calls) == 3
     assert main(args) == 0 and len(read_trials(out)) == 3  # requeued once, not per rerun
+    optuna_log.removeHandler(handler)
 
 
 def test_tuning_seeds_never_overlap_the_reporting_seeds(capsys):

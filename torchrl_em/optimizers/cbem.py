@@ -102,8 +102,9 @@ class CBEM:
             :func:`trajectory_scores` (``None``: all at once).
         gram_precision (str): ``"float64"`` (default) or ``"float32"``: the dtype of the
             Gram matrix of eq. 9-12 (see :func:`bayesian_quadrature`). Beyond the paper, a
-            speed option: with many segments the float64 Gram is up to a quarter of the update
-            (measured 8-28% at the LunarLander T = 1000 preset).
+            speed option: the Gram matrix costs ``O(n^2 P)`` over ``n`` segments, 8-28% of
+            the update in early iterations of the LunarLander T = 1000 preset, and most of
+            it once ~1,300 segments (1000-step episodes) are stored (benchmarks/README.md).
         credit (str): ``"trajectory"`` (the paper) or, beyond it, ``"gae"``: the batch is
             cut into segments of ``segment_length`` steps
             (:func:`~torchrl_em.data.segments.split_into_segments`), each a short

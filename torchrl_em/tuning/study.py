@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import copy
 import json
+import logging
 import math
 import subprocess
 import warnings
@@ -268,7 +269,17 @@ def run_trial(trial, settings: TuneSettings) -> float:
     return sum(scores) / len(scores)
 
 
-def _objective(settings: TuneSettings):
+class _QuietAfterInterrupt(logging.Filter):
+    """Drops Optuna's "trial failed" records (with the traceback) once a trial has been
+    interrupted: ``torchrl-em tune`` reports an interruption in one line of its own."""
+
+    interrupted = False
+
+    def filter(self, record: logging.LogRecord) -> bool:
+        return not self.interrupted
+
+
+def _objective(settings: TuneSettings, quiet: _QuietAfterInterrupt):
     import optuna
 
     def objective(trial) -> float:
@@ -278,6 +289,7 @@ def _objective(settings: TuneSettings):
             raise
         except KeyboardInterrupt:  # Optuna fails the trial and stops the study
             trial.set_user_attr("error", "interrupted: KeyboardInterrupt")
+            quiet.interrupted = True
             raise
         except Exception as error:  # recorded as a FAILED trial (study.optimize catches it)
             trial.set_user_attr("error", f"{type(error).__name__}: {error}"[:2000])
@@ -392,16 +404,20 @@ def tune(settings: TuneSettings):
             bar.set_postfix(last=trial.state.name.lower())
         write_outputs(study, settings, plot=False)  # a killed study keeps its table
 
+    quiet = _QuietAfterInterrupt()
+    optuna_trials_log = logging.getLogger("optuna.study._optimize")  # logs failed trials
+    optuna_trials_log.addFilter(quiet)
     try:
         if remaining:
             study.optimize(
-                _objective(settings),
+                _objective(settings, quiet),
                 n_trials=remaining,
                 catch=(Exception,),
                 callbacks=[advance],
                 gc_after_trial=True,
             )
     finally:
+        optuna_trials_log.removeFilter(quiet)
         bar.close()
         write_outputs(study, settings)
     return study
