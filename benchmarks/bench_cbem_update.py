@@ -11,8 +11,9 @@ whole trajectories of T = 200 steps (32,000 states). Prints
 (c) the peak memory a CBEM update adds, measured in a fresh subprocess from the
     process's high-water RSS, next to the size of a P x P float32 matrix;
 (d) one Fisher-vector product per method (``--fvp-only``); (e) hessian_subsample's
-    sample efficiency (``--sample-efficiency``); (f) eq. 8-12 on n segment scores with
-    the Gram matrix in float64 vs float32 (``--gram-only 256,512,1024``).
+    sample efficiency (``--sample-efficiency``); (f) eq. 8-12 on n segment scores, the
+    plain path (``U @ U.T``, ``eigh``) against the library's (upper-block Gram, Cholesky),
+    Gram matrix in float64 and float32 (``--gram-only 256,512,1024``).
 
 Run: ``python benchmarks/bench_cbem_update.py`` (about a minute on one CPU thread).
 """
@@ -45,6 +46,7 @@ from torchrl_em.optimizers import (
     bayesian_quadrature_gradient,
     trajectory_scores,
 )
+from torchrl_em.optimizers.bayesian_quadrature import fisher_kernel_eigenvalues
 from torchrl_em.optimizers.trust_region import FVP_METHODS, policy_kl_functions
 
 OBS_DIM, N_ACTIONS, HIDDEN = 8, 4, (150, 150)
@@ -150,30 +152,57 @@ def fvp_costs(actor, batch, repeats: int) -> None:
     )
 
 
+def _plain_fixed_bq(U, R, fisher_damping, noise, precision):
+    """Eq. 8-12 at fixed settings as :func:`bayesian_quadrature` computed it before
+    session 14: the full product ``U @ U.T`` and ``eigh(M)`` (the reference of (f))."""
+    mu, P = U.shape
+    U_gram = U.to(getattr(torch, precision))
+    M = (U_gram @ U_gram.T).double()
+    R = R.double()
+    m, V = torch.linalg.eigh(M)
+    k = fisher_kernel_eigenvalues(m.clamp_min(0), fisher_damping * torch.trace(M) / (mu * P))
+    a = k + noise * mu
+    return U.T @ (V @ ((V.T @ (R - R.mean())) / a)).to(U.dtype)
+
+
 def gram_precision_costs(actor, sizes: list[int], repeats: int) -> None:
-    """(f): ms of eq. 8-12 (:func:`bayesian_quadrature`, fixed settings of the LunarLander
-    presets) on ``n`` real segment scores, Gram matrix in float64 vs float32, measured
-    alternately; and the relative difference of the two gradients."""
-    print("\n(f) eq. 8-12 on n segments of 25 steps: Gram matrix in float64 vs float32")
-    print("| n segments | float64 ms | float32 ms | speed-up | relative gradient difference |")
-    print("|---|---|---|---|---|")
+    """(f): ms of eq. 8-12 at the fixed settings of the LunarLander presets on ``n`` real
+    segment scores: the plain path (``U @ U.T`` then ``eigh``) against
+    :func:`bayesian_quadrature` (upper-block Gram, Cholesky solve), each with the Gram
+    matrix in float64 and float32, measured alternately; relative gradient differences."""
+    print("\n(f) eq. 8-12 on n segments of 25 steps: plain path (U U^T, eigh) vs library")
+    print(
+        "| n segments | plain f64 ms | library f64 ms | plain f32 ms | library f32 ms "
+        "| f32 speed-up | library vs plain | f32 vs f64 |"
+    )
+    print("|---|---|---|---|---|---|---|---|")
+    kw = dict(fisher_damping=4.894, noise=2.764)
+    paths = [(impl, p) for p in ("float64", "float32") for impl in ("plain", "library")]
+
+    def gradient(impl, precision, U, R):
+        if impl == "plain":
+            return _plain_fixed_bq(U, R, precision=precision, **kw)
+        return bayesian_quadrature(U, R, gram_precision=precision, **kw).gradient
+
+    def diff(grads, a, b):
+        return ((grads[a] - grads[b]).norm() / grads[b].norm()).item()
+
     for n in sizes:
         U = trajectory_scores(actor, make_batch(n, 25, seed=n))  # [n, P] float32
         R = torch.randn(n, generator=torch.Generator().manual_seed(n))
-        grads = {}
-        times = {"float64": [], "float32": []}
+        grads, times = {}, {path: [] for path in paths}
         for _ in range(repeats):
-            for precision in times:
+            for path in paths:
                 t0 = clock()
-                grads[precision] = bayesian_quadrature(
-                    U, R, fisher_damping=4.894, noise=2.764, gram_precision=precision
-                ).gradient
-                times[precision].append(clock() - t0)
-        ms = {k: statistics.median(v) * 1e3 for k, v in times.items()}
-        diff = (grads["float32"] - grads["float64"]).norm() / grads["float64"].norm()
+                grads[path] = gradient(*path, U, R)
+                times[path].append(clock() - t0)
+        ms = {path: statistics.median(v) * 1e3 for path, v in times.items()}
         print(
-            f"| {n} | {ms['float64']:.0f} | {ms['float32']:.0f} | "
-            f"{ms['float64'] / ms['float32']:.2f}x | {diff.item():.1e} |",
+            f"| {n} | {ms['plain', 'float64']:.0f} | {ms['library', 'float64']:.0f} | "
+            f"{ms['plain', 'float32']:.0f} | {ms['library', 'float32']:.0f} | "
+            f"{ms['plain', 'float32'] / ms['library', 'float32']:.2f}x | "
+            f"{diff(grads, ('library', 'float64'), ('plain', 'float64')):.1e} | "
+            f"{diff(grads, ('library', 'float32'), ('library', 'float64')):.1e} |",
             flush=True,
         )
 

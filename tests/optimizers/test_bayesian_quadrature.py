@@ -9,9 +9,11 @@ from tests.conftest import make_actor, make_trajectories
 from torchrl_em.functional import policy_distribution, trajectory_log_prob
 from torchrl_em.optimizers import bayesian_quadrature_gradient, trajectory_scores
 from torchrl_em.optimizers.bayesian_quadrature import (
+    GRAM_BLOCK,
     bayesian_quadrature,
     fisher_kernel_eigenvalues,
     fit_bq_hyperparameters,
+    gram_matrix,
     restricted_log_evidence,
 )
 
@@ -165,6 +167,95 @@ def test_float32_gram_gives_the_float64_gradient(fisher_damping, noise):
     assert checked == 2
     with pytest.raises(ValueError, match="gram_precision must be one of"):
         bayesian_quadrature(scores, returns, gram_precision="float16")
+
+
+def _eigh_fixed_estimate(U, R, fisher_damping, noise):
+    """The fixed-hyperparameter eq. 8-12 through ``eigh(M)`` (the path before the Cholesky
+    solve): ``(g, log_evidence, weight_spread)``."""
+    mu, P = U.shape
+    Ud = U.double()
+    M = Ud @ Ud.T
+    m, V = torch.linalg.eigh(M)
+    m = m.clamp_min(0)
+    k = fisher_kernel_eigenvalues(m, fisher_damping * torch.trace(M) / (mu * P))
+    a = k + noise * mu
+    y = R.double() - R.double().mean()
+    g = Ud.T @ (V @ ((V.T @ y) / a))
+    evidence = restricted_log_evidence(
+        k, torch.tensor(noise, dtype=torch.float64), V.T @ R.double(), V.T @ torch.ones_like(y)
+    )[0]
+    return g, evidence, a.max() / a.min()
+
+
+@pytest.mark.parametrize(("fisher_damping", "noise"), [(1.0, 1.0), (4.894, 2.764), (1e-3, 1e-2)])
+def test_fixed_cholesky_solve_equals_the_eigh_path(fisher_damping, noise):
+    """The fixed settings solve ``C Y`` by Cholesky (a speed-up): the same gradient, log
+    evidence and weight spread as ``eigh(M)``, with more samples than parameters (``M``
+    singular), fewer, correlated scores, and more samples than one Gram block."""
+    g = torch.Generator().manual_seed(5)
+    cases = {
+        "mu < P": torch.randn(40, 300, generator=g, dtype=torch.float64),
+        "mu > P (M singular)": torch.randn(60, 25, generator=g, dtype=torch.float64),
+        "correlated": torch.randn(30, 200, generator=g, dtype=torch.float64)
+        + 4 * torch.randn(1, 200, generator=g, dtype=torch.float64),
+        "mu > GRAM_BLOCK": torch.randn(GRAM_BLOCK + 44, 400, generator=g, dtype=torch.float64),
+    }
+    checked = 0
+    for name, U in cases.items():
+        R = 3 * torch.randn(U.shape[0], generator=g, dtype=torch.float64) + 7
+        est = bayesian_quadrature(U, R, fisher_damping=fisher_damping, noise=noise)
+        g_ref, evidence_ref, spread_ref = _eigh_fixed_estimate(U, R, fisher_damping, noise)
+        error = (est.gradient - g_ref).norm() / g_ref.norm()
+        assert error.item() < 1e-9, (name, error)
+        torch.testing.assert_close(est.log_evidence, evidence_ref, rtol=1e-9, atol=0)
+        torch.testing.assert_close(est.weight_spread, spread_ref, rtol=1e-9, atol=0)
+        checked += 1
+    assert checked == 4
+
+
+def test_fixed_solve_falls_back_to_eigh_when_cholesky_fails(monkeypatch):
+    g = torch.Generator().manual_seed(6)
+    U = torch.randn(20, 100, generator=g, dtype=torch.float64)
+    R = torch.randn(20, generator=g, dtype=torch.float64)
+    calls = []
+    real = torch.linalg.cholesky_ex
+
+    def failing(A, **kw):
+        calls.append(A.shape)
+        L, info = real(A, **kw)
+        return L, torch.ones_like(info)  # "not positive definite"
+
+    monkeypatch.setattr(torch.linalg, "cholesky_ex", failing)
+    est = bayesian_quadrature(U, R, fisher_damping=2.0, noise=0.5)
+    assert calls == [(20, 20)]
+    g_ref, evidence_ref, spread_ref = _eigh_fixed_estimate(U, R, 2.0, 0.5)
+    torch.testing.assert_close(est.gradient, g_ref, rtol=1e-10, atol=0)
+    torch.testing.assert_close(est.log_evidence, evidence_ref, rtol=1e-10, atol=0)
+    torch.testing.assert_close(est.weight_spread, spread_ref, rtol=1e-10, atol=0)
+
+
+@pytest.mark.parametrize("dtype", [torch.float32, torch.float64])
+def test_gram_matrix_from_its_upper_blocks_equals_u_ut(dtype):
+    g = torch.Generator().manual_seed(7)
+    U = torch.randn(23, 57, generator=g, dtype=torch.float64).to(dtype)
+    reference = U.double() @ U.double().T
+    checked = 0
+    for block in (4, 5, 10, 22):  # 6, 5, 3 and 2 row blocks, the last ones short
+        M = gram_matrix(U, dtype, block=block)
+        assert M.dtype == torch.float64 and M.shape == (23, 23)
+        below = torch.ones(23, 23).tril(-block).bool()  # strictly below the diagonal blocks
+        assert torch.equal(M[below], M.T[below])  # mirrored from above
+        torch.testing.assert_close(
+            M,
+            reference,
+            rtol=1e-5 if dtype == torch.float32 else 1e-12,
+            atol=1e-4 if dtype == torch.float32 else 1e-12,
+        )
+        checked += 1
+    assert checked == 4
+    # One block: exactly the plain product, bit for bit.
+    assert torch.equal(gram_matrix(U, dtype, block=23), (U @ U.T).double())
+    assert torch.equal(gram_matrix(U, torch.float64), U.double() @ U.double().T)
 
 
 def test_no_pxp_matrix_is_formed():

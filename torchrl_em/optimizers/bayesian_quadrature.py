@@ -200,17 +200,19 @@ def restricted_log_evidence(
     """
     mu = z.shape[-1]
     a = kernel_eigenvalues + (relative_noise * mu).unsqueeze(-1)  # [..., mu]
-    s_zz = (z * z / a).sum(-1)
-    s_wz = (w * z / a).sum(-1)
-    s_ww = (w * w / a).sum(-1)
+    return _profiled_log_evidence(
+        (z * z / a).sum(-1), (w * z / a).sum(-1), (w * w / a).sum(-1), torch.log(a).sum(-1), mu
+    )
+
+
+def _profiled_log_evidence(s_zz, s_wz, s_ww, log_det, mu: int):
+    """:func:`restricted_log_evidence` from its four ingredients ``R^T A^-1 R``,
+    ``1^T A^-1 R``, ``1^T A^-1 1`` and ``log|A|``: ``(log_evidence / (mu - 1), c*)``."""
     dof = mu - 1
-    quadratic = (s_zz - s_wz * s_wz / s_ww).clamp_min(torch.finfo(z.dtype).tiny)
+    quadratic = (s_zz - s_wz * s_wz / s_ww).clamp_min(torch.finfo(s_zz.dtype).tiny)
     scale = quadratic / dof
     log_evidence = -0.5 * (
-        dof * (torch.log(2 * math.pi * scale) + 1)
-        + torch.log(a).sum(-1)
-        + torch.log(s_ww)
-        - math.log(mu)
+        dof * (torch.log(2 * math.pi * scale) + 1) + log_det + torch.log(s_ww) - math.log(mu)
     )
     return log_evidence / dof, scale
 
@@ -336,6 +338,65 @@ def _fit_initial_state_kernel(
     return best
 
 
+#: Rows per block of :func:`gram_matrix`: the fastest of 128 / 256 / 325 / 512 for
+#: ``n = 1300`` segment scores of the 150x150 LunarLander policy on the 2-core CPU.
+GRAM_BLOCK = 256
+
+
+def gram_matrix(U: torch.Tensor, dtype: torch.dtype = torch.float64, block: int = GRAM_BLOCK):
+    """The Gram matrix ``M = U U^T`` ``[n, n]`` of eq. 9-12, accumulated in ``dtype``,
+    returned in float64.
+
+    Only the blocks on and above the diagonal are multiplied (``block`` rows at a time)
+    and the rest mirrored: ``(b + 1) / 2b`` of the ``n^2 P`` multiply-adds for ``b``
+    blocks, and cache-sized products. Measured 1.9x faster than ``U @ U.T`` at
+    ``n = 1300``, ``P = 24,604`` on one thread (benchmarks/bench_cbem_update.py
+    ``--gram-only``). With ``n <= block`` it is exactly ``U @ U.T``, bit for bit.
+    torch has no symmetric rank-k product (BLAS ``syrk``) to call instead.
+    """
+    U = U.to(dtype)
+    n = U.shape[0]
+    if n <= block:
+        return (U @ U.T).to(torch.float64)
+    M = torch.empty(n, n, dtype=torch.float64, device=U.device)
+    for i in range(0, n, block):
+        rows = U[i : i + block]
+        for j in range(i, n, block):
+            product = (rows @ U[j : j + block].T).to(torch.float64)
+            M[i : i + block, j : j + block] = product
+            if j != i:
+                M[j : j + block, i : i + block] = product.T
+    return M
+
+
+def _fixed_fisher_solve(M, y, R, eps, r_mu):
+    """``C Y / c`` and the restricted log evidence at fixed hyperparameters, by Cholesky.
+
+    ``A = K + r_mu I`` with ``K = mu M D^-1``, ``D = M + mu eps I`` (eq. 9-12), so
+    ``A^-1 = D B^-1`` with ``B = (mu + r_mu) M + r_mu mu eps I``, symmetric positive
+    definite (its smallest eigenvalue is at least ``r_mu mu eps``; ``D`` and ``B`` commute).
+    One Cholesky of ``B`` replaces ``eigh(M)`` (12x cheaper at ``n = 1300``); the
+    eigenvalues alone (``eigvalsh``, 2.3x cheaper than ``eigh``) give ``log|A|`` and the
+    weight spread. Returns ``None`` where ``B`` is not numerically positive definite
+    (the caller then uses ``eigh``).
+    """
+    mu = M.shape[0]
+    B = M * (mu + r_mu)
+    B.diagonal().add_(r_mu * mu * eps)
+    L, info = torch.linalg.cholesky_ex(B)
+    if info.item() != 0:
+        return None
+    ones = torch.ones_like(R)
+    X = torch.cholesky_solve(torch.stack([y, R, ones], dim=1), L)  # B^-1 [y, R, 1]
+    AX = M @ X + mu * eps * X  # A^-1 [y, R, 1] = D B^-1 [y, R, 1]
+    m = torch.linalg.eigvalsh(M).clamp_min(0)
+    a = fisher_kernel_eigenvalues(m, eps) + r_mu  # eigenvalues of A
+    log_evidence, _ = _profiled_log_evidence(
+        R @ AX[:, 1], ones @ AX[:, 1], ones @ AX[:, 2], torch.log(a).sum(), mu
+    )
+    return AX[:, 0], log_evidence, a.max() / a.min()
+
+
 def bayesian_quadrature(
     U: torch.Tensor,
     returns: torch.Tensor,
@@ -358,10 +419,13 @@ def bayesian_quadrature(
         C = (c K + sigma I)^-1                     # eq. 12, with a kernel scale c
         g = c U^T C Y                              # eq. 8
 
-    computed as ``M = V diag(m) V^T`` (float64 ``eigh``), ``K = V diag(mu m / (m + mu eps))
-    V^T``, ``C Y = V diag(1 / (c k + sigma)) V^T Y``: the costs are ``O(mu^2 P)`` for ``M``
-    and ``O(mu^3)`` for ``eigh``; no ``P x P`` matrix is formed. ``M`` dominates when
-    ``P`` is large (CBEM over segments: ``mu`` is the number of segments);
+    computed from the Gram matrix ``M`` (:func:`gram_matrix`, ``O(mu^2 P)``, its upper
+    block triangle only); no ``P x P`` matrix is formed. With fixed hyperparameters,
+    ``C Y = (M + mu eps I) B^-1 Y`` with ``B = (mu + sigma) M + sigma mu eps I`` (``c = 1``)
+    by one float64 Cholesky, and the eigenvalues of ``M`` alone for the diagnostics;
+    fitted ones need ``M = V diag(m) V^T`` (float64 ``eigh``, ``O(mu^3)``), ``K = V diag(mu
+    m / (m + mu eps)) V^T``, ``C Y = V diag(1 / (c k + sigma)) V^T Y``. ``M`` dominates
+    when ``P`` is large (CBEM over segments: ``mu`` is the number of segments);
     ``gram_precision="float32"`` accumulates it in float32, 2-3x faster on CPU, and keeps
     everything after it in float64.
 
@@ -483,14 +547,18 @@ def bayesian_quadrature(
     )
     if kernel == "identity":
         return BQEstimate(gradient=U.T @ y.to(U.dtype), **fixed)
-    U_gram = U.to(getattr(torch, gram_precision))
-    M = (U_gram @ U_gram.T).to(torch.float64)  # [mu, mu], paper's U^T U
-    del U_gram
+    M = gram_matrix(U, getattr(torch, gram_precision))  # [mu, mu], paper's U^T U
     unit = torch.trace(M) / (mu * P)
     spread = (R.max() - R.min()).abs()
     if not (unit > 0 and spread > 1e-12 * R.abs().max().clamp_min(1.0)):
         # All-zero scores or equal returns: no direction at all.
         return BQEstimate(gradient=torch.zeros(P, dtype=U.dtype, device=U.device), **fixed)
+    if hyperparameters == "fixed" and kernel == "fisher":
+        solved = _fixed_fisher_solve(M, y, R, fisher_damping * unit, noise * mu)
+        if solved is not None:
+            cy, log_evidence, weight_spread = solved
+            params = dict(fixed, log_evidence=log_evidence, weight_spread=weight_spread)
+            return BQEstimate(gradient=U.T @ cy.to(U.dtype), **params)
     m, V = torch.linalg.eigh(M)  # M = V diag(m) V^T
     m = m.clamp_min(0)  # M is PSD; eigh can return tiny negatives
     if hyperparameters == "fixed":
