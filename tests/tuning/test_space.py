@@ -296,3 +296,32 @@ def test_cbem_t1000_fast_preset_is_what_ran_on_its_tuning_seeds():
     assert checked == 6
     base = preset("cbem", "lunarlander", "gae-T1000-rank").cbem
     assert (base.value_hidden, base.gram_precision) == (None, "float64")
+
+
+@pytest.mark.parametrize(
+    ("algo", "run_name"),
+    [
+        ("lem", "probe-session10/runs/lem-gae-rank-seed1000-tuning"),
+        ("cbem", "probe-session12/runs/cbem-seg-d3e-3-seed1000-tuning"),
+    ],
+)
+def test_bipedalwalker_recipe_presets_are_what_ran_on_the_tuning_seed(algo, run_name):
+    """The BipedalWalker "gae-rank" presets are exactly the flags of the in-sample probes
+    they came from (committed config.json, tuning seed 1000), but for the seed (other
+    algorithms' sections, which those runs never read, are not compared)."""
+    import dataclasses
+    import json
+    from pathlib import Path
+
+    folder = Path(__file__).parents[2] / "benchmarks/results/bipedalwalker-2M"
+    run = json.loads((folder / run_name / "config.json").read_text())
+    expected = dataclasses.asdict(preset(algo, "bipedalwalker", "gae-rank", seed=0))
+    expected["hidden"] = list(expected["hidden"])
+    assert run["seed"] == 1000
+    shared = {k for k, v in expected.items() if k != "seed" and not isinstance(v, dict)}
+    assert {k for k in shared if run.get(k) != expected[k]} == set()
+    # fields added since those runs (speed options) must sit at their defaults
+    newer = {k: v for k, v in expected[algo].items() if k not in run[algo]}
+    assert newer in ({}, {"gram_precision": "float64"})
+    assert run[algo] == {k: v for k, v in expected[algo].items() if k in run[algo]}
+    assert getattr(preset(algo, "bipedalwalker"), algo).credit == "trajectory"  # paper

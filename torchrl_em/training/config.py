@@ -886,6 +886,51 @@ PRESETS[("trpo", "lunarlander", "T1000")] = {
     "capacity": 16,
     "trpo": {**PRESETS[("trpo", "lunarlander", "optuna")]["trpo"], "delta": 0.01},
 }
+# Beyond the paper, BipedalWalker (81 joint actions, the paper's T = 200): LEM's and CBEM's
+# LunarLander recipes (per-step GAE credit with centred ranks, a 32-episode repository,
+# b = 2048 on 16 copies, gamma 0.99, 977 iterations = 2M env steps). Chosen by hand on
+# tuning seed 1000 only, an in-sample probe, not a study:
+# benchmarks/results/bipedalwalker-2M/probe-session10 (LEM, `torchrl-em train --algo lem
+# --env bipedalwalker --preset paper --iterations 977 --batch-steps 2048 --num-envs 16
+# --mu 32 --capacity 32 --gamma 0.99 --lr 8.7e-4 --delta 0.0034 --epochs 4 --minibatches
+# 16 --adapt-lambda 3 --lambda-scale returns --lambda-init 0.048 --credit gae --gae-lambda
+# 0.9 --value-lr 7.7e-3 --value-epochs 10 --return-transform rank --seed 1000`: 52.6 at
+# 2M) and probe-session12 (CBEM over 25-step segments on "optuna"'s quadrature settings,
+# `--delta 3e-3` of 1e-3 / 3e-3 / 1e-2: 40.8 at 2M). Fixed before any reporting seed ran.
+_BIPEDAL_RECIPE = dict(
+    iterations=977, batch_steps=2048, num_envs=16, mu=32, capacity=32, gamma=0.99
+)
+PRESETS[("lem", "bipedalwalker", "gae-rank")] = {
+    **_BIPEDAL_RECIPE,
+    "lem": dict(
+        delta=0.0034,
+        lr=8.7e-4,
+        epochs=4,
+        minibatches=16,
+        adapt_lambda=3.0,
+        lambda_scale="returns",
+        lambda_init=0.048,
+        return_transform="rank",
+        credit="gae",
+        gae_lambda=0.9,
+        value_lr=0.0077,
+        value_epochs=10,
+    ),
+}
+PRESETS[("cbem", "bipedalwalker", "gae-rank")] = {
+    **_BIPEDAL_RECIPE,
+    "cbem": {
+        **PRESETS[("cbem", "lunarlander", "optuna")]["cbem"],
+        "delta": 3e-3,
+        "hessian_subsample": 4,
+        "credit": "gae",
+        "segment_length": 25,
+        "return_transform": "rank",
+        "gae_lambda": 0.9,
+        "value_lr": 0.0077,
+        "value_epochs": 10,
+    },
+}
 # TRPO is on-policy (capacity = mu, see above): on Pendulum mu is one batch of episodes.
 PRESETS[("trpo", "pendulum", "paper")] = dict(mu=20, capacity=20, trpo=dict(delta=1e-3))
 for _mujoco in ("hopper", "halfcheetah"):  # b = 8000 holds 8 whole 1000-step episodes
