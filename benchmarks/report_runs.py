@@ -6,7 +6,9 @@
 Each run directory holds ``metrics.csv`` and ``config.json``. Per label the table gives
 the seeds, the solve count, the median env steps and wall seconds to solve (over the seeds
 that solved; the ``seconds`` column of the solving iteration), the best 100-episode mean
-and the final one; the figure is :func:`torchrl_em.experiments.report.write_figure`'s
+and the final one; ``--paired A:B`` adds, over the seeds both labels ran, which solved
+first per seed (an unsolved seed is slower than every solve), a two-sided sign test, and
+the medians over every paired seed with unsolved seeds counted as slowest; the figure is :func:`torchrl_em.experiments.report.write_figure`'s
 (mean over seeds, min-max band) over env steps. Nothing is trained here.
 """
 
@@ -57,6 +59,57 @@ def steps_to(rows: list[dict], threshold: float) -> float:
     """Env steps at the first iteration whose 100-episode mean reaches ``threshold``."""
     hit = next((r for r in rows if r["avg100"] >= threshold), None)  # NaN compares False
     return math.nan if hit is None else hit["env_steps"]
+
+
+def solve_steps(run: dict) -> float:
+    """Env steps to solve, ``inf`` when the run never solved (slower than every solve)."""
+    return math.inf if run["solved_row"] is None else run["solved_row"]["env_steps"]
+
+
+def sign_test_p(wins: int, losses: int) -> float:
+    """Two-sided exact sign test of ``wins`` against ``losses`` (ties left out)."""
+    n, k = wins + losses, min(wins, losses)
+    if n == 0:
+        return 1.0
+    return min(1.0, 2 * sum(math.comb(n, i) for i in range(k + 1)) / 2**n)
+
+
+def paired_lines(groups: dict, pairs: list[str]) -> list[str]:
+    """Per ``A:B``, over the seeds both ran: solves, who solved first, the sign test, and
+    the medians with unsolved seeds counted as slowest (``inf``), and their ratio."""
+    lines = [
+        "| A vs B | paired seeds | A solved | B solved | A first | B first | tied | "
+        "sign test p | median env steps A | median B | A / B |",
+        "|---|---|---|---|---|---|---|---|---|---|---|",
+    ]
+    for pair in pairs:
+        a, b = pair.split(":")
+        if a not in groups or b not in groups:
+            raise SystemExit(f"--paired {pair!r}: labels are {sorted(groups)}")
+        by_seed = {r["config"]["seed"]: solve_steps(r) for r in groups[b]}
+        steps = [
+            (solve_steps(r), by_seed[r["config"]["seed"]])
+            for r in groups[a]
+            if r["config"]["seed"] in by_seed
+        ]
+        if not steps:
+            raise SystemExit(f"--paired {pair!r}: no seed ran under both labels")
+        first_a = sum(x < y for x, y in steps)
+        first_b = sum(y < x for x, y in steps)
+        med_a = statistics.median(x for x, _ in steps)
+        med_b = statistics.median(y for _, y in steps)
+
+        def f(x):
+            return "unsolved" if math.isinf(x) else f"{x:,.0f}"
+
+        ratio = med_a / med_b if math.isfinite(med_a) and math.isfinite(med_b) else math.nan
+        lines.append(
+            f"| {a} vs {b} | {len(steps)} | {sum(math.isfinite(x) for x, _ in steps)} | "
+            f"{sum(math.isfinite(y) for _, y in steps)} | {first_a} | {first_b} | "
+            f"{len(steps) - first_a - first_b} | {sign_test_p(first_a, first_b):.3g} | "
+            f"{f(med_a)} | {f(med_b)} | {'-' if math.isnan(ratio) else f'{ratio:.2f}x'} |"
+        )
+    return lines
 
 
 def threshold_lines(groups: dict, thresholds: list[float]) -> list[str]:
@@ -140,6 +193,13 @@ def main() -> None:
         help="with --greedy: the level is reached when the mean of this many consecutive "
         "evaluations reaches it (default 1)",
     )
+    parser.add_argument(
+        "--paired",
+        nargs="+",
+        default=[],
+        metavar="A:B",
+        help="label pairs compared seed by seed: who solved first, sign test, medians",
+    )
     args = parser.parse_args()
     groups = {}
     for spec in args.runs:
@@ -159,6 +219,8 @@ def main() -> None:
     if args.thresholds:
         thresholds = [float(t) for t in args.thresholds.split(",")]
         lines += [""] + threshold_lines(groups, thresholds)
+    if args.paired:
+        lines += [""] + paired_lines(groups, args.paired)
     if args.greedy is not None:
         lines += [""] + greedy_lines(groups, args.greedy, args.greedy_window)
     (out / "runs.md").write_text("\n".join(lines) + "\n")
