@@ -22,14 +22,19 @@ EXAMPLES = Path(__file__).resolve().parents[1] / "examples"
 SUMMARY = re.compile(r"first mean return ([\d.]+)  final mean return ([\d.]+)")
 
 
-def run_example(name: str, *args: str, timeout: float = 120) -> str:
-    proc = subprocess.run(
-        [sys.executable, str(EXAMPLES / name), *args],
-        capture_output=True,
-        text=True,
-        timeout=timeout,
-        cwd=EXAMPLES.parent,
-    )
+def run_example(name: str, *args: str, timeout: float = 120, retry_on: str | None = None) -> str:
+    """Run an example, assert it exits 0, return its stdout. ``retry_on``: a text of stderr
+    on which one failed run is retried (a dependency's own timeout, never our error)."""
+    for _ in range(2 if retry_on else 1):
+        proc = subprocess.run(
+            [sys.executable, str(EXAMPLES / name), *args],
+            capture_output=True,
+            text=True,
+            timeout=timeout,
+            cwd=EXAMPLES.parent,
+        )
+        if proc.returncode == 0 or retry_on is None or retry_on not in proc.stderr:
+            break
     assert proc.returncode == 0, proc.stderr[-3000:]
     return proc.stdout
 
@@ -91,7 +96,18 @@ def test_ray_collection_example_runs_on_a_local_ray_instance():
         reason='ray is not installed: pip install "torchrl-em[ray]" (the test extra has it; '
         "a local Ray instance started in ~10 s here and the run took ~70 s on 2 shared cores)",
     )
-    out = run_example("ray_collection.py", "--iterations", "10", "--actors", "2", timeout=300)
+    # TorchRL's Ray weight sync waits a fixed 60 s (torchrl/weight_update/_ray.py,
+    # _DIST_TIMEOUT) for the actors to join its Gloo group; on 2 cores loaded by other jobs
+    # they can start later than that (seen in session 15), so that one timeout is retried.
+    out = run_example(
+        "ray_collection.py",
+        "--iterations",
+        "10",
+        "--actors",
+        "2",
+        timeout=300,
+        retry_on="DistStoreError: wait timeout",
+    )
     assert "frames 8000  batches 10  actors 2" in out
     first, final = summary(out)
     assert final > first + 20, out  # improving means the actors received the new weights
