@@ -1,5 +1,9 @@
 """Every draw of every search space is a valid configuration."""
 
+import dataclasses
+import json
+from pathlib import Path
+
 import optuna
 import pytest
 
@@ -222,10 +226,6 @@ def test_session8_presets_are_expressible_as_train_flags(folder, searched_subsam
 def test_cbem_gae_t1000_rank_preset_is_what_solved_its_tuning_seeds():
     """Beyond the paper: CBEM's T = 1000 preset is exactly the flags of the runs that
     chose it (their committed config.json, tuning seeds 1000-1002)."""
-    import dataclasses
-    import json
-    from pathlib import Path
-
     folder = Path(__file__).parents[2] / "benchmarks/results/lunarlander-beyond"
     folder = folder / "T1000-cbem-segments/runs"
     chosen = preset("cbem", "lunarlander", "gae-T1000-rank", seed=0)
@@ -251,10 +251,6 @@ def test_cbem_gae_t1000_rank_preset_is_what_solved_its_tuning_seeds():
 def test_trpo_t1000_preset_is_what_ran_on_its_tuning_seeds():
     """TRPO's T = 1000 preset is exactly the flags of its tuning runs (committed
     config.json, tuning seeds 1000-1002), and differs from them only in the seed."""
-    import dataclasses
-    import json
-    from pathlib import Path
-
     folder = Path(__file__).parents[2] / "benchmarks/results/lunarlander-beyond/T1000-trpo/runs"
     expected = dataclasses.asdict(preset("trpo", "lunarlander", "T1000", seed=0))
     expected["hidden"] = list(expected["hidden"])
@@ -275,10 +271,6 @@ def test_cbem_t1000_fast_preset_is_what_ran_on_its_tuning_seeds():
     """CBEM's cheaper T = 1000 preset is exactly the flags of its tuning runs (committed
     config.json, tuning seeds 1000-1005): "gae-T1000-rank" with a 64x64 critic and the
     float32 Gram matrix."""
-    import dataclasses
-    import json
-    from pathlib import Path
-
     folder = Path(__file__).parents[2] / "benchmarks/results/lunarlander-beyond"
     folder = folder / "T1000-cbem-segments/runs"
     expected = dataclasses.asdict(preset("cbem", "lunarlander", "gae-T1000-rank-fast", seed=0))
@@ -309,10 +301,6 @@ def test_bipedalwalker_recipe_presets_are_what_ran_on_the_tuning_seed(algo, run_
     """The BipedalWalker "gae-rank" presets are exactly the flags of the in-sample probes
     they came from (committed config.json, tuning seed 1000), but for the seed (other
     algorithms' sections, which those runs never read, are not compared)."""
-    import dataclasses
-    import json
-    from pathlib import Path
-
     folder = Path(__file__).parents[2] / "benchmarks/results/bipedalwalker-2M"
     run = json.loads((folder / run_name / "config.json").read_text())
     expected = dataclasses.asdict(preset(algo, "bipedalwalker", "gae-rank", seed=0))
