@@ -313,3 +313,23 @@ def test_bipedalwalker_recipe_presets_are_what_ran_on_the_tuning_seed(algo, run_
     assert newer in ({}, {"gram_precision": "float64"})
     assert run[algo] == {k: v for k, v in expected[algo].items() if k in run[algo]}
     assert getattr(preset(algo, "bipedalwalker"), algo).credit == "trajectory"  # paper
+
+
+def test_cbem_cartpole_mu10_preset_is_what_ran_on_its_tuning_seeds():
+    """CBEM's CartPole "optuna-4seeds-mu10" is exactly the flags of its tuning runs
+    (committed config.json, tuning seeds 1000-1011): "optuna-4seeds" with mu = capacity
+    = 10, and nothing else changed."""
+    folder = Path(__file__).parents[2] / "benchmarks/results/cartpole-cbem-mu10/tuning/runs"
+    expected = dataclasses.asdict(preset("cbem", "cartpole", "optuna-4seeds-mu10", seed=0))
+    expected["hidden"] = list(expected["hidden"])
+    checked = 0
+    for seed in range(1000, 1012):
+        run = json.loads((folder / f"mu10-s{seed}/config.json").read_text())
+        assert run["seed"] == seed
+        differing = {k for k in expected if k != "seed" and run.get(k) != expected[k]}
+        assert differing == set(), differing
+        checked += 1
+    assert checked == 12
+    base = dataclasses.asdict(preset("cbem", "cartpole", "optuna-4seeds", seed=0))
+    base["hidden"] = list(base["hidden"])
+    assert {k for k in base if base[k] != expected[k]} == {"mu", "capacity"}
