@@ -595,7 +595,9 @@ PRESETS: dict[tuple[str, str, str], dict] = {
     # --return-transform rank 9/12 (median 28,128), mu 10 with rank 9/12, --hyperparameters fitted 4/12,
     # --delta 0.007 8/12, mu 20 5/12, mu 10 with delta 0.007 4/12
     # (benchmarks/results/cartpole-cbem-mu10/tuning; most seeds solved first, then the
-    # median). Fixed before any reporting seed ran.
+    # median). The same point was trial 0 of session 13's study
+    # (benchmarks/results/tuning/cartpole-cbem-beyond: 3 of seeds 1000-1003, identical
+    # runs). Fixed before any reporting seed ran.
     ("cbem", "cartpole", "optuna-4seeds-mu10"): dict(
         iterations=521,
         batch_steps=96,
