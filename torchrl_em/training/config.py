@@ -586,33 +586,6 @@ PRESETS: dict[tuple[str, str, str], dict] = {
             hessian_subsample=1,
         ),
     ),
-    # Session 16: "optuna-4seeds" with 10 trajectories per update instead of 5 (its
-    # stalled runs take full-KL steps without gaining return: a noisy direction). Chosen
-    # by hand on tuning seeds 1000-1011 from six one-change variants of "optuna-4seeds"
-    # (`torchrl-em train --algo cbem --env cartpole --preset optuna-4seeds
-    # --stop-when-solved --seed S` plus the change): solved 10/12, median 30,384 env steps
-    # of all 12 (an unsolved seed the slowest), where the preset solved 8/12 (36,912);
-    # --return-transform rank 9/12 (median 28,128), mu 10 with rank 9/12, --hyperparameters fitted 4/12,
-    # --delta 0.007 8/12, mu 20 5/12, mu 10 with delta 0.007 4/12
-    # (benchmarks/results/cartpole-cbem-mu10/tuning; most seeds solved first, then the
-    # median). The same point was trial 0 of session 13's study
-    # (benchmarks/results/tuning/cartpole-cbem-beyond: 3 of seeds 1000-1003, identical
-    # runs). Fixed before any reporting seed ran.
-    ("cbem", "cartpole", "optuna-4seeds-mu10"): dict(
-        iterations=521,
-        batch_steps=96,
-        num_envs=4,
-        gamma=1.0,
-        hidden=(32, 32),
-        mu=10,
-        capacity=10,
-        cbem=dict(
-            delta=0.0035246790509054736,
-            fisher_damping=3.19345059410383,
-            noise=7.4065655697871176,
-            hessian_subsample=1,
-        ),
-    ),
     # Session 8: best trial (14) of 16 (7 complete, 9 pruned) of `torchrl-em tune --algo
     # cbem --env lunarlander --trials 16 --budget 500000 --seeds 1000 --startup-trials 4
     # --reports-per-seed 8 --out benchmarks/results/tuning/lunarlander200-cbem` (T = 200,
@@ -772,6 +745,24 @@ PRESETS: dict[tuple[str, str, str], dict] = {
 
 
 # Table I gives BipedalWalker (81 joint actions) the settings of LunarLander.
+# Session 16: "optuna-4seeds" with 10 trajectories per update instead of 5 (its
+# stalled runs take steps at the KL bound without gaining return: a noisy direction).
+# Chosen by hand on tuning seeds 1000-1011 from seven variants of "optuna-4seeds"
+# (`torchrl-em train --algo cbem --env cartpole --preset optuna-4seeds
+# --stop-when-solved --seed S` plus one or two changes): solved 10/12, median 30,384 env
+# steps of all 12 (an unsolved seed the slowest), where the preset solved 8/12 (36,912);
+# --return-transform rank 9/12 (median 28,128), mu 10 with rank 9/12, --delta 0.007
+# 8/12, mu 20 5/12, mu 10 with delta 0.007 4/12, --hyperparameters fitted 4/12
+# (benchmarks/results/cartpole-cbem-mu10/tuning; most seeds solved first, then the
+# median). The same point was trial 0 of session 13's study
+# (benchmarks/results/tuning/cartpole-cbem-beyond: 3 of seeds 1000-1003, identical
+# runs). Fixed before any reporting seed ran. Out of sample (seeds 330-359) it is no
+# better than "optuna-4seeds": 28/30 against 27/30, first on 16 seeds against 14.
+PRESETS[("cbem", "cartpole", "optuna-4seeds-mu10")] = {
+    **PRESETS[("cbem", "cartpole", "optuna-4seeds")],
+    "mu": 10,
+    "capacity": 10,
+}
 PRESETS.update(
     {
         (algo, "bipedalwalker", name): settings
