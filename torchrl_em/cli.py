@@ -132,7 +132,10 @@ def build_parser() -> argparse.ArgumentParser:
         "--env", default="cartpole", choices=sorted(ENVS), help="environment (default cartpole)"
     )
     train.add_argument(
-        "--preset", default="paper", help="named settings: paper (Table I, default) or tuned"
+        "--preset",
+        default="paper",
+        help="named settings: paper (Table I, default), tuned, ...; `torchrl-em presets` "
+        "lists them all with what each changes",
     )
     train.add_argument(
         "--seed", type=int, default=0, help="random seed of torch and the environments (default 0)"
@@ -197,6 +200,15 @@ def build_parser() -> argparse.ArgumentParser:
         help="also log every row through torchrl.record.loggers, under --out/LOGGER "
         "(metrics.csv is written either way)",
     )
+    presets = commands.add_parser(
+        "presets",
+        help="list the named presets as a table",
+        description="A markdown table of every named preset and the settings it changes "
+        "from that algorithm's paper preset (Table I). The study behind each preset is "
+        "named in its comment in torchrl_em/training/config.py.",
+    )
+    presets.add_argument("--algo", choices=_algos(), help="only this algorithm's presets")
+    presets.add_argument("--env", choices=sorted(ENVS), help="only this environment's presets")
     reproduce = commands.add_parser(
         "reproduce",
         help="rerun the paper's experiments on one environment",
@@ -449,6 +461,10 @@ def main(argv: list[str] | None = None) -> int:
             return 1
         print(table.read_text())
         print(f"wrote {table} and {table.with_suffix('.png')}")
+    elif args.command == "presets":
+        from torchrl_em.training.config import presets_table
+
+        print(presets_table(args.algo, args.env))
     elif args.command == "tune":
         from torchrl_em.tuning.command import run as run_tune
 

@@ -57,3 +57,25 @@ def test_bad_algo_settings_raise():
         preset("lem", "cartpole", lem=dict(delta=0.0))
     with pytest.raises(ValueError, match="optimizer"):
         preset("lem", "cartpole", lem=dict(optimizer="rmsprop"))
+
+
+def test_presets_table_lists_every_preset_with_its_changes(capsys):
+    """`torchrl-em presets` prints one row per named preset, and a row's changes are
+    exactly the settings where it differs from that algorithm's paper preset."""
+    from torchrl_em.cli import main
+    from torchrl_em.training.config import PRESETS, preset_changes
+
+    assert main(["presets"]) == 0
+    rows = [line for line in capsys.readouterr().out.splitlines() if line.startswith("| ")]
+    listed = {tuple(cell.strip() for cell in row.split("|")[1:4]) for row in rows[1:]}
+    assert listed == set(PRESETS) and len(PRESETS) > 40
+    changes = preset_changes("cbem", "cartpole", "optuna-4seeds-mu10")
+    assert changes["mu"] == 10 and changes["capacity"] == 10 and changes["gamma"] == 1.0
+    assert "seed" not in changes and not any(k.startswith("lem.") for k in changes)
+    mu5 = preset_changes("cbem", "cartpole", "optuna-4seeds")
+    assert {k for k in changes if changes[k] != mu5.get(k)} == {"mu", "capacity"}
+    assert preset_changes("lem", "cartpole", "paper") == {}
+    assert main(["presets", "--algo", "lem", "--env", "cartpole"]) == 0
+    out = capsys.readouterr().out
+    assert "| lem | cartpole | tuned | iterations=500, batch_steps=104, gamma=1," in out
+    assert "cbem" not in out and "lunarlander" not in out

@@ -1036,3 +1036,51 @@ ALGO_CONFIGS = {
     "dqn": DQNConfig,
     "ppo": PPOConfig,
 }
+
+
+def _setting_text(value) -> str:
+    if isinstance(value, float):
+        return f"{value:.4g}"
+    if isinstance(value, tuple | list):
+        return ",".join(str(v) for v in value)
+    return str(value)
+
+
+def preset_changes(algo: str, env: str, name: str) -> dict[str, object]:
+    """The settings of preset ``(algo, env, name)`` that differ from ``(algo, env,
+    "paper")`` (from the algorithm's defaults where there is no paper preset); an
+    algorithm setting is named ``algo.field``. Other algorithms' sections and the seed are
+    left out."""
+    chosen = dataclasses.asdict(preset(algo, env, name))
+    if (algo, env, "paper") in PRESETS:
+        base = dataclasses.asdict(preset(algo, env, "paper"))
+    else:
+        base = dataclasses.asdict(TrainConfig(env=env, algo=algo, **PAPER_SETTINGS[env]))
+    changes: dict[str, object] = {}
+    for key, value in chosen.items():
+        if key in ALGO_CONFIGS:
+            if key == algo:
+                changes.update(
+                    (f"{algo}.{field}", v) for field, v in value.items() if base[algo][field] != v
+                )
+        elif key not in ("seed", "env", "algo") and base[key] != value:
+            changes[key] = value
+    return changes
+
+
+def presets_table(algo: str | None = None, env: str | None = None) -> str:
+    """A markdown table of the named presets (optionally of one algorithm and/or env),
+    each with the settings it changes from that algorithm's "paper" preset (Table I).
+    The study or runs behind each preset are named in its comment in this module."""
+    lines = [
+        "| algo | env | preset | settings changed from `paper` |",
+        "|---|---|---|---|",
+    ]
+    keys = sorted(
+        k for k in PRESETS if (algo is None or k[0] == algo) and (env is None or k[1] == env)
+    )
+    for key in keys:
+        changes = preset_changes(*key)
+        text = ", ".join(f"{k}={_setting_text(v)}" for k, v in changes.items())
+        lines.append(f"| {key[0]} | {key[1]} | {key[2]} | {text or '(Table I)'} |")
+    return "\n".join(lines)
