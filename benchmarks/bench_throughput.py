@@ -11,6 +11,8 @@ with 1 vs 2 worker processes.
         --runs lem:lunarlander:paper,lem:lunarlander:paper:async
     # overrides of a preset: TrainConfig fields, or an algorithm's field with a dot
     python benchmarks/bench_throughput.py --runs cbem:lunarlander:paper:cbem.hessian_subsample=5
+    # the update on 2 torch threads (train(update_threads=2); collection stays on one)
+    python benchmarks/bench_throughput.py --clock wall --runs lem:lunarlander:paper:update_threads=2
 """
 
 from __future__ import annotations
@@ -42,13 +44,19 @@ MEASURED_STEPS = {"cartpole": 16_000, "lunarlander": 24_000, "bipedalwalker": 24
 
 
 def loop_fps(
-    config, skip: int, workers: int = 1, async_collection: bool = False
+    config, skip: int, workers: int = 1, async_collection: bool = False, update_threads: int = 1
 ) -> tuple[float, float, float]:
     """Env steps per second of the loop, of its collection alone, and the update's seconds
     per iteration, over the iterations after the first ``skip`` (warm-up, worker start,
     repository filling). With ``async_collection`` "collection" is the wait for the next
     batch (the part of collection the update did not hide)."""
-    result = train(config, progress=False, workers=workers, async_collection=async_collection)
+    result = train(
+        config,
+        progress=False,
+        workers=workers,
+        async_collection=async_collection,
+        update_threads=update_threads,
+    )
     rows = result.rows[skip:]
     steps = rows[-1]["env_steps"] - result.rows[skip - 1]["env_steps"]
     seconds = rows[-1]["seconds"] - result.rows[skip - 1]["seconds"]
@@ -132,7 +140,11 @@ def main() -> None:
         async_collection = "async" in extra
         if async_collection and args.clock != "wall":
             parser.error("an :async run collects in another process: measure it with --clock wall")
-        overrides = parse_overrides(e for e in extra if e != "async")
+        threads = [e for e in extra if e.startswith("update_threads=")]
+        update_threads = int(threads[-1].split("=", 1)[1]) if threads else 1
+        if update_threads > 1 and args.clock != "wall":
+            parser.error("update_threads > 1 runs on several threads: measure it with --clock wall")
+        overrides = parse_overrides(e for e in extra if e != "async" and e not in threads)
         base = preset(algo, env, name, **overrides)
         measured = args.measured_steps or MEASURED_STEPS[env]
         iterations = max(3, math.ceil(measured / base.batch_steps))
@@ -140,7 +152,9 @@ def main() -> None:
         key = (env, config.num_envs)
         if key not in raw:
             raw[key] = raw_vector_env_fps(env, config.num_envs, config.max_steps, steps=64_000)
-        fps, collect_fps, update = loop_fps(config, args.skip, async_collection=async_collection)
+        fps, collect_fps, update = loop_fps(
+            config, args.skip, async_collection=async_collection, update_threads=update_threads
+        )
         print(
             f"| {algo} | {env} | {name}{''.join(' ' + e for e in extra)} | {config.num_envs} | {config.batch_steps} | {fps:,.0f} "
             f"| {collect_fps:,.0f} | {update:.3f} | {raw[key]:,.0f} | {fps / raw[key]:.2f} "
