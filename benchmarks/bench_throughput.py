@@ -141,7 +141,10 @@ def main() -> None:
         if async_collection and args.clock != "wall":
             parser.error("an :async run collects in another process: measure it with --clock wall")
         threads = [e for e in extra if e.startswith("update_threads=")]
-        update_threads = int(threads[-1].split("=", 1)[1]) if threads else 1
+        text = threads[-1].split("=", 1)[1] if threads else "1"
+        if not (text.isdigit() and int(text) >= 1):
+            parser.error(f"update_threads must be an integer >= 1, got {text!r}")
+        update_threads = int(text)
         if update_threads > 1 and args.clock != "wall":
             parser.error("update_threads > 1 runs on several threads: measure it with --clock wall")
         overrides = parse_overrides(e for e in extra if e != "async" and e not in threads)

@@ -464,7 +464,10 @@ def main(argv: list[str] | None = None) -> int:
     elif args.command == "presets":
         from torchrl_em.training.config import presets_table
 
-        print(presets_table(args.algo, args.env))
+        try:
+            print(presets_table(args.algo, args.env))
+        except ValueError as error:
+            parser.error(str(error))
     elif args.command == "tune":
         from torchrl_em.tuning.command import run as run_tune
 

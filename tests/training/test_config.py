@@ -1,6 +1,8 @@
 import pytest
 
+from torchrl_em.cli import main
 from torchrl_em.training import TrainConfig, preset
+from torchrl_em.training.config import PRESETS, preset_changes
 
 
 def test_paper_presets_match_table_1():
@@ -62,9 +64,6 @@ def test_bad_algo_settings_raise():
 def test_presets_table_lists_every_preset_with_its_changes(capsys):
     """`torchrl-em presets` prints one row per named preset, and a row's changes are
     exactly the settings where it differs from that algorithm's paper preset."""
-    from torchrl_em.cli import main
-    from torchrl_em.training.config import PRESETS, preset_changes
-
     assert main(["presets"]) == 0
     rows = [line for line in capsys.readouterr().out.splitlines() if line.startswith("| ")]
     listed = {tuple(cell.strip() for cell in row.split("|")[1:4]) for row in rows[1:]}
@@ -79,3 +78,10 @@ def test_presets_table_lists_every_preset_with_its_changes(capsys):
     out = capsys.readouterr().out
     assert "| lem | cartpole | tuned | iterations=500, batch_steps=104, gamma=1," in out
     assert "cbem" not in out and "lunarlander" not in out
+
+
+def test_presets_of_an_empty_selection_is_an_error(capsys):
+    with pytest.raises(SystemExit) as stop:
+        main(["presets", "--algo", "dqn", "--env", "pendulum"])
+    assert stop.value.code == 2
+    assert "no presets for algo 'dqn' on env 'pendulum'" in capsys.readouterr().err

@@ -744,7 +744,6 @@ PRESETS: dict[tuple[str, str, str], dict] = {
 }
 
 
-# Table I gives BipedalWalker (81 joint actions) the settings of LunarLander.
 # Session 16: "optuna-4seeds" with 10 trajectories per update instead of 5 (its
 # stalled runs take steps at the KL bound without gaining return: a noisy direction).
 # Chosen by hand on tuning seeds 1000-1011 from seven variants of "optuna-4seeds"
@@ -763,6 +762,7 @@ PRESETS[("cbem", "cartpole", "optuna-4seeds-mu10")] = {
     "mu": 10,
     "capacity": 10,
 }
+# Table I gives BipedalWalker (81 joint actions) the settings of LunarLander.
 PRESETS.update(
     {
         (algo, "bipedalwalker", name): settings
@@ -1048,14 +1048,10 @@ def _setting_text(value) -> str:
 
 def preset_changes(algo: str, env: str, name: str) -> dict[str, object]:
     """The settings of preset ``(algo, env, name)`` that differ from ``(algo, env,
-    "paper")`` (from the algorithm's defaults where there is no paper preset); an
-    algorithm setting is named ``algo.field``. Other algorithms' sections and the seed are
-    left out."""
+    "paper")``; an algorithm setting is named ``algo.field``. Other algorithms' sections
+    and the seed are left out."""
     chosen = dataclasses.asdict(preset(algo, env, name))
-    if (algo, env, "paper") in PRESETS:
-        base = dataclasses.asdict(preset(algo, env, "paper"))
-    else:
-        base = dataclasses.asdict(TrainConfig(env=env, algo=algo, **PAPER_SETTINGS[env]))
+    base = dataclasses.asdict(preset(algo, env, "paper"))
     changes: dict[str, object] = {}
     for key, value in chosen.items():
         if key in ALGO_CONFIGS:
@@ -1079,6 +1075,8 @@ def presets_table(algo: str | None = None, env: str | None = None) -> str:
     keys = sorted(
         k for k in PRESETS if (algo is None or k[0] == algo) and (env is None or k[1] == env)
     )
+    if not keys:
+        raise ValueError(f"no presets for algo {algo!r} on env {env!r}")
     for key in keys:
         changes = preset_changes(*key)
         text = ", ".join(f"{k}={_setting_text(v)}" for k, v in changes.items())
