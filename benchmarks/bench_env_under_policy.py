@@ -5,7 +5,7 @@ stepping **random** actions. On LunarLander random actions crash within ~100 ste
 policy that lands keeps its legs on the ground for hundreds of steps, and every step with
 a contact runs Box2D's solver for its 180 velocity / 60 position iterations. This script
 steps the same bare gymnasium ``SyncVectorEnv`` (the construction of
-:func:`benchmarks.common.raw_vector_env_fps`, no torch in the timed part) with the
+:func:`common.bare_vector_env`, no torch in the timed part) with the
 actions of a trained run's policy (``policy.pt`` of a ``torchrl-em train --out`` folder,
 sampled as in training) and with random ones, and times only ``venv.step``::
 
@@ -22,29 +22,28 @@ import sys
 import time
 from pathlib import Path
 
-import gymnasium as gym
 import numpy as np
 import torch
 from tensordict import TensorDict
 from torchrl.envs.utils import ExplorationType, set_exploration_type
 
+from torchrl_em.experiments.evaluate import load_run
+
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from torchrl_em.envs.make import _make_gym_env, env_spec  # noqa: E402
-from torchrl_em.experiments.evaluate import load_run  # noqa: E402
+from common import bare_vector_env  # noqa: E402
 
 
 def timed_steps(venv, act, steps: int) -> tuple[float, float]:
     """``(frames/s of venv.step alone, share of frames with a leg contact)``."""
     obs, _ = venv.reset(seed=0)
-    n = steps // venv.num_envs
+    n = max(1, steps // venv.num_envs)
     stepping, contact = 0.0, 0
     for _ in range(n):
         action = act(obs)
         start = time.perf_counter()
         obs, _, _, _, _ = venv.step(action)
         stepping += time.perf_counter() - start
-        if obs.shape[-1] == 8:  # LunarLander: legs' ground contact flags
-            contact += int((obs[:, 6:8] > 0.5).any(axis=1).sum())
+        contact += int((obs[:, 6:8] > 0.5).any(axis=1).sum())  # legs' contact flags
     return n * venv.num_envs / stepping, contact / (n * venv.num_envs)
 
 
@@ -56,9 +55,12 @@ def main(argv=None) -> None:
     args = parser.parse_args(argv)
     torch.set_num_threads(1)
     config, policy = load_run(args.run)
+    if config.env != "lunarlander":  # the leg-contact count reads LunarLander's observation
+        parser.error(f"--run must be a LunarLander run (discrete actions), not {config.env!r}")
+    if args.steps < 1 or (args.num_envs is not None and args.num_envs < 1):
+        parser.error("--steps and --num-envs must be >= 1")
     num_envs = args.num_envs or config.num_envs
-    gym_id = env_spec(config.env).gym_id
-    venv = gym.vector.SyncVectorEnv([lambda: _make_gym_env(gym_id, config.max_steps)] * num_envs)
+    venv = bare_vector_env(config.env, num_envs, config.max_steps)
     venv.action_space.seed(0)
 
     def random_action(obs):

@@ -32,16 +32,22 @@ def parse_overrides(items) -> dict:
     return overrides
 
 
+def bare_vector_env(env: str, num_envs: int, max_steps: int) -> gym.vector.SyncVectorEnv:
+    """The gymnasium vector env under :func:`torchrl_em.envs.make_env`, without TorchRL:
+    the same construction (SyncVectorEnv, copies capped at ``max_steps``), with
+    gymnasium's own autoreset since nothing else resets it here."""
+    gym_id = env_spec(env).gym_id
+    return gym.vector.SyncVectorEnv([lambda: _make_gym_env(gym_id, max_steps)] * num_envs)
+
+
 def raw_vector_env_fps(
     env: str, num_envs: int, max_steps: int, steps: int = 20_000, seed: int = 0
 ) -> float:
     """Frames/s of the bare gymnasium vector env (no torch) stepping random actions.
 
-    Same construction as :func:`torchrl_em.envs.make_env` (SyncVectorEnv, copies capped at
-    ``max_steps``), with gymnasium's own autoreset since nothing else resets it here.
+    The env of :func:`bare_vector_env`.
     """
-    gym_id = env_spec(env).gym_id
-    venv = gym.vector.SyncVectorEnv([lambda: _make_gym_env(gym_id, max_steps)] * num_envs)
+    venv = bare_vector_env(env, num_envs, max_steps)
     venv.reset(seed=seed)
     venv.action_space.seed(seed)
     actions = [venv.action_space.sample() for _ in range(64)]
