@@ -15,7 +15,8 @@ import logging
 import math
 import numbers
 import os
-from collections.abc import Callable
+import shutil
+from collections.abc import Callable, Iterable
 from pathlib import Path
 
 from torchrl.record.loggers import Logger, get_logger
@@ -73,7 +74,9 @@ class RowLogger:
         ['mean_return.csv']
     """
 
-    def __init__(self, logger: Logger | Callable[[], Logger]) -> None:
+    def __init__(self, logger: Logger | Callable[[], Logger], kind: str | None = None) -> None:
+        #: the backend's name in :data:`LOGGERS` (``None``: not said)
+        self.kind = kind
         self._logger = logger if isinstance(logger, Logger) else None
         self._factory = None if isinstance(logger, Logger) else logger
 
@@ -83,7 +86,7 @@ class RowLogger:
             self._logger = self._factory()
         return self._logger
 
-    def log(self, row: dict) -> None:
+    def log(self, row: dict, *, flush: bool = True) -> None:
         step = int(row["env_steps"])
         for key, value in row.items():
             if key in _NOT_LOGGED or not isinstance(value, numbers.Real):
@@ -91,6 +94,10 @@ class RowLogger:
             value = float(value)
             if math.isfinite(value):
                 self.logger.log_scalar(key, value, step=step)
+        if flush:
+            self.flush()
+
+    def flush(self) -> None:
         flush = getattr(getattr(self.logger, "experiment", None), "flush", None)
         if callable(flush):
             flush()
@@ -108,7 +115,49 @@ def row_logger(kind: str | None, out_dir: str | Path) -> RowLogger | None:
     package = _PACKAGES.get(kind)
     if package is not None and importlib.util.find_spec(package) is None:
         raise ValueError(f"--logger {kind} needs the {package} package: pip install {package}")
-    return RowLogger(lambda: make_logger(kind, out_dir, exp_name=kind))
+    return RowLogger(lambda: make_logger(kind, out_dir, exp_name=kind), kind)
+
+
+#: Backends whose files only grow (CSV lines, TensorBoard events): rewritten on resume.
+_FILE_LOGGERS = ("csv", "tensorboard")
+
+
+def rewind_logger_outputs(
+    out_dir: str | Path, rows: Iterable[dict], logger: RowLogger | None = None
+) -> list[str]:
+    """Make ``out_dir``'s CSV and TensorBoard logger outputs hold ``rows`` and nothing
+    else (on resume); then log ``rows`` through ``logger`` if it is another backend.
+
+    A run killed after its last checkpoint has logged iterations that the resumed run
+    logs again, and TorchRL's file loggers only append. So ``out_dir/csv`` and
+    ``out_dir/tensorboard`` are removed and written again with ``rows`` (the
+    checkpoint's): through ``logger`` for its own backend, and through a fresh logger for
+    a backend the earlier run used and this one does not (truncated to the checkpoint).
+    The files then hold each iteration once, with the values of an uninterrupted run
+    (TensorBoard's event wall times are those of the rewrite, in one new event file).
+    W&B and MLflow keep their stores: TorchRL opens a new run in them on every start, and
+    the resumed run logs ``rows`` there first, so it holds the whole history. Returns the
+    folders rewritten.
+    """
+    rows = list(rows)
+    current = getattr(logger, "kind", None)
+    targets = [] if logger is None else [logger]
+    rewritten = []
+    for kind in _FILE_LOGGERS:
+        folder = Path(out_dir, kind)
+        if folder.is_dir() and not folder.is_symlink():
+            shutil.rmtree(folder)
+            rewritten.append(kind)
+            if kind != current and (kind == "csv" or importlib.util.find_spec(kind)):
+                targets.append(
+                    RowLogger(lambda kind=kind: make_logger(kind, out_dir, exp_name=kind), kind)
+                )
+    for target in targets:
+        for row in rows:
+            target.log(row, flush=False)
+        if rows:
+            target.flush()
+    return rewritten
 
 
 def quiet_torchrl_info() -> None:

@@ -36,10 +36,21 @@ from torchrl_em.training.interrupts import (
     deferred_interrupts,
     signals_blocked_in_children,
 )
-from torchrl_em.training.loggers import quiet_torchrl_info
+from torchrl_em.training.loggers import (
+    RowLogger,
+    quiet_torchrl_info,
+    rewind_logger_outputs,
+    row_logger,
+)
 from torchrl_em.training.metrics import MetricsWriter, SolveTracker, plot_curve, update_status
 from torchrl_em.training.provenance import append_provenance
-from torchrl_em.training.run_dir import CHECKPOINT_FILE, clear_run_files, prepare_run_directory
+from torchrl_em.training.run_dir import (
+    CHECKPOINT_FILE,
+    check_writable_directory,
+    clear_run_files,
+    prepare_run_directory,
+    run_directory_lock,
+)
 
 
 @dataclass
@@ -134,6 +145,7 @@ def train(
     eval_every: int = 0,
     eval_episodes: int = 10,
     update_threads: int = 1,
+    logger: str | RowLogger | None = None,
 ) -> TrainResult:
     """Train ``config.algo`` on ``config.env``; write metrics, curve and weights to ``out_dir``.
 
@@ -182,6 +194,16 @@ def train(
             nothing else running makes LEM's LunarLander update ~1.5x faster. Results
             then differ from a 1-thread run's in float rounding (matrix products split
             differently), not in distribution; exact resume needs the same value.
+        logger: also log every row through a ``torchrl.record.loggers`` backend
+            (``"csv"``, ``"tensorboard"``, ``"wandb"``, ``"mlflow"``) under
+            ``out_dir/LOGGER`` (:func:`~torchrl_em.training.loggers.row_logger`), or
+            through a given :class:`~torchrl_em.training.loggers.RowLogger`. Its
+            outputs are run files: ``overwrite`` removes them, and ``resume`` rewrites
+            them from the checkpoint's rows, so they hold each iteration once.
+
+    The output directory is locked for the whole run
+    (:func:`~torchrl_em.training.run_dir.run_directory_lock`): a second process on the
+    same ``out_dir`` is refused with ``RunDirectoryLocked`` (a ``ValueError``).
 
     Raises:
         ValueError: bad settings or ``out_dir``, or a run that would not fit in memory,
@@ -221,6 +243,50 @@ def train(
         raise ValueError("checkpoints need an output directory (out_dir / --out)")
     if overwrite and out is None:
         raise ValueError("overwrite needs an output directory (out_dir / --out)")
+    if logger is not None and out is None:
+        raise ValueError("logger needs an output directory (out_dir / --out)")
+    loggers = row_logger(logger, out) if isinstance(logger, str) else logger  # package checked
+    options = dict(
+        progress=progress,
+        stop_when_solved=stop_when_solved,
+        workers=workers,
+        async_collection=async_collection,
+        checkpoint_every=checkpoint_every,
+        resume=resume,
+        overwrite=overwrite,
+        callback=callback,
+        eval_every=eval_every,
+        eval_episodes=eval_episodes,
+        update_threads=update_threads,
+        loggers=loggers,
+    )
+    if out is None:
+        return _train(config, None, **options)
+    if resume and overwrite:
+        raise ValueError("--resume continues a run and --overwrite starts it again: give one")
+    check_writable_directory(out)  # before the lock creates anything
+    with run_directory_lock(out):  # one process per run directory
+        return _train(config, out, **options)
+
+
+def _train(
+    config: TrainConfig,
+    out: Path | None,
+    *,
+    progress: bool,
+    stop_when_solved: bool,
+    workers: int,
+    async_collection: bool,
+    checkpoint_every: int,
+    resume: bool,
+    overwrite: bool,
+    callback,
+    eval_every: int,
+    eval_episodes: int,
+    update_threads: int,
+    loggers,
+) -> TrainResult:
+    """:func:`train` once its arguments are checked (and ``out`` locked)."""
     checkpoint = None
     if out is not None:  # everything is checked before anything is written
         checkpoint_path = prepare_run_directory(out, resume=resume, overwrite=overwrite)
@@ -279,6 +345,8 @@ def train(
                 writer = MetricsWriter(out / "metrics.csv")
                 for row in result.rows:
                     writer.write(row)
+                if checkpoint is not None:  # logger outputs: the checkpoint's rows, once
+                    rewind_logger_outputs(out, result.rows, loggers)
 
             start = time.perf_counter() - elapsed
             if progress:
@@ -340,6 +408,8 @@ def train(
                 result.rows.append(row)
                 if writer is not None:
                     writer.write(row)
+                if loggers is not None:
+                    loggers.log(row)
                 if callback is not None:
                     callback(row)
                 monitor.add(iteration, row["status"])  # warns once on a rejected streak
