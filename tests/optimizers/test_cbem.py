@@ -203,3 +203,69 @@ def test_cbem_solves_cartpole_with_the_paper_settings():
     assert result.solved_at["iteration"] <= 200
     rows = [r for r in result.rows if r.get("applied") is not None]
     assert all(r["kl"] <= 1e-4 for r in rows)
+
+
+def _sharp_actor(seed: int, scale: float = 4.0):
+    """A near-deterministic policy (weights scaled up), where the entropy bonus matters."""
+    torch.manual_seed(seed)
+    actor = make_actor(hidden=16)
+    with torch.no_grad():
+        for p in actor.parameters():
+            p.mul_(scale)
+    return actor
+
+
+def _mean_entropy(actor, td):
+    mask = td[MASK]
+    with torch.no_grad():
+        entropy = policy_distribution(actor, td).entropy()
+    return (entropy[mask].sum() / mask.sum()).item()
+
+
+def test_entropy_diagnostic_is_the_mean_over_valid_states():
+    actor = _sharp_actor(0, scale=1.0)
+    td = make_trajectories(mu=8, T=12, seed=3, reward_scale=2.0)
+    expected = _mean_entropy(actor, td)
+    out = CBEM(actor, delta=1e-3).step(td)
+    assert out["entropy"].item() == pytest.approx(expected, rel=1e-5)
+    assert "entropy_weight" not in out.keys()  # the paper's update: no bonus
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_entropy_bonus_raises_entropy_within_delta(seed):
+    """A strong bonus turns the step towards higher entropy, still under the KL bound."""
+    td = make_trajectories(mu=8, T=12, seed=10 + seed, reward_scale=2.0)
+    plain, bonus = _sharp_actor(seed), _sharp_actor(seed)
+    before = _mean_entropy(plain, td)
+    ref_logits = policy_distribution(bonus, td).logits.detach()
+    CBEM(plain, delta=1e-3).step(td)
+    out = CBEM(bonus, delta=1e-3, entropy_bonus=10.0).step(td)
+    assert out["accepted"] and out["entropy_weight"].item() == 10.0
+    assert _kl(ref_logits, bonus, td) <= 1e-3
+    assert _mean_entropy(bonus, td) > before
+    assert _mean_entropy(bonus, td) > _mean_entropy(plain, td)
+
+
+def test_entropy_floor_switches_the_bonus_off_above_it():
+    td = make_trajectories(mu=8, T=12, seed=5, reward_scale=2.0)
+    plain, floored, below = _sharp_actor(3), _sharp_actor(3), _sharp_actor(3)
+    entropy = _mean_entropy(plain, td)
+    CBEM(plain, delta=1e-3).step(td)
+    out = CBEM(floored, delta=1e-3, entropy_bonus=1.0, entropy_floor=entropy / 2).step(td)
+    assert out["entropy_weight"].item() == 0.0
+    assert _bitwise_equal(floored, list(plain.parameters()))  # the paper's step exactly
+    out = CBEM(below, delta=1e-3, entropy_bonus=1.0, entropy_floor=entropy * 2).step(td)
+    assert out["entropy_weight"].item() == 1.0
+    assert not _bitwise_equal(below, list(plain.parameters()))
+
+
+def test_entropy_options_are_validated():
+    actor = make_actor()
+    for kwargs in (
+        dict(entropy_bonus=-0.1),
+        dict(entropy_bonus=float("nan")),
+        dict(entropy_bonus=1.0, entropy_floor=0.0),
+        dict(entropy_bonus=1.0, entropy_floor=float("inf")),
+    ):
+        with pytest.raises(ValueError):
+            CBEM(actor, **kwargs)

@@ -45,6 +45,22 @@ CBEM_CREDITS = ("trajectory", "gae")
 CBEM_RETURN_TRANSFORMS = (None, "rank")
 
 
+def mean_policy_entropy(dist: torch.distributions.Distribution, mask: torch.Tensor):
+    """Mean entropy of ``dist`` (per state, ``[mu, T]``) over the valid states of ``mask``;
+    NaN where the distribution has no closed-form entropy (e.g. a tanh-squashed Gaussian).
+
+    A diagnostic of the policy's exploration: ``log(A)`` for a uniform categorical
+    policy over ``A`` actions, 0 for a deterministic one."""
+    try:
+        entropy = dist.entropy()
+    except NotImplementedError:
+        return torch.tensor(math.nan)
+    while entropy.dim() > mask.dim():
+        entropy = entropy.sum(-1)  # independent action dimensions
+    n_valid = mask.sum().clamp_min(1)
+    return (torch.where(mask, entropy, torch.zeros_like(entropy)).sum() / n_valid).float()
+
+
 class CBEM:
     """Constrained Bayesian Expectation-Maximization policy update (Algorithm 1).
 
@@ -123,6 +139,19 @@ class CBEM:
             the samples' values (returns or advantages) replaced by their ranks in the
             batch, scaled to [0, 1] (the fitness shaping that makes LEM solve LunarLander
             at T = 1000).
+        entropy_bonus (float): beyond the paper (0, the paper, by default): the ascent
+            direction of eq. 15-16 becomes ``g + w |g| / |h| h``, with ``g`` the gradient
+            of eq. 8-12, ``h = grad H(theta)`` the gradient of the policy's mean entropy
+            over the batch's valid states (:func:`mean_policy_entropy`) and ``w =
+            entropy_bonus`` (0 to ~1; ``w = 1`` weighs both directions alike). The
+            trust region (eq. 13-16) then bounds the step as before. It counters an
+            entropy collapse: with a few trajectories per update, steps at ``D1 = delta``
+            along a noisy ``g`` can drive the policy towards a deterministic but poor
+            one, from which the batches no longer say which way to go
+            (benchmarks/results/cbem-stalls).
+        entropy_floor (float, optional): with ``entropy_bonus``, apply it only while the
+            mean entropy ``H(theta)`` is below this many nats (``None``: always). For two
+            actions ``log 2 = 0.69`` is the uniform policy's entropy.
         action_key, mask_key, reward_key: where the batch keeps actions, validity and
             per-step rewards.
     """
@@ -149,6 +178,8 @@ class CBEM:
         segment_length: int = 50,
         critic: ValueBaseline | None = None,
         return_transform: str | None = None,
+        entropy_bonus: float = 0.0,
+        entropy_floor: float | None = None,
         action_key: NestedKey = "action",
         mask_key: NestedKey = MASK_KEY,
         reward_key: NestedKey = REWARD_KEY,
@@ -195,6 +226,14 @@ class CBEM:
             raise ValueError(
                 f"gram_precision must be one of {GRAM_PRECISIONS}, got {gram_precision!r}"
             )
+        if not (math.isfinite(entropy_bonus) and entropy_bonus >= 0):
+            raise ValueError(f"entropy_bonus must be finite and >= 0, got {entropy_bonus}")
+        if entropy_floor is not None and not (
+            math.isfinite(entropy_floor) and entropy_floor > 0
+        ):
+            raise ValueError(f"entropy_floor must be positive (or None), got {entropy_floor}")
+        self.entropy_bonus = entropy_bonus
+        self.entropy_floor = entropy_floor
         self.gram_precision = gram_precision
         self.actor = actor
         self.delta = delta
@@ -249,10 +288,14 @@ class CBEM:
         batch: equal returns, zero or non-finite gradient / CG step), ``backtracks``,
         ``step_fraction`` (``alpha``), ``cg_residual`` (relative), ``grad_norm``,
         ``step_scale`` (``sqrt(2 delta / Delta^T A Delta)``), ``expected_improvement``,
-        ``return_mean``, ``return_std``, ``scores_seconds`` (time spent on ``U``) and, when
+        ``return_mean``, ``return_std``, ``entropy`` (the policy's mean entropy over the
+        batch's valid states, :func:`mean_policy_entropy`), ``scores_seconds`` (time spent
+        on ``U``) and, when
         the gradient was computed, the GP's ``bq_*`` values (:class:`BQEstimate`:
         ``bq_scale``, ``bq_noise``, ``bq_relative_noise``, ``bq_fisher_damping``,
         ``bq_state_scale``, ``bq_log_evidence``, ``bq_weight_spread``); with
+        ``entropy_bonus > 0`` also ``entropy_weight`` (the ``w`` applied, 0 above
+        ``entropy_floor``); with
         ``credit="gae"`` also ``segments`` (their number) and ``value_loss`` (the
         critic's mean squared error after its fit).
         """
@@ -314,6 +357,35 @@ class CBEM:
             values = scaled_ranks(values)
         return samples, values, initial_observation, value_target
 
+    def _with_entropy_bonus(
+        self,
+        g: torch.Tensor,
+        trajectories: TensorDictBase,
+        mask: torch.Tensor,
+        entropy: torch.Tensor,
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        """``(g + w |g| / |h| h, w)`` of ``entropy_bonus``; ``w = 0`` (``g`` unchanged)
+        above ``entropy_floor`` or where ``h`` is zero or not finite."""
+        zero = torch.tensor(0.0)
+        if not torch.isfinite(entropy) or (
+            self.entropy_floor is not None and float(entropy) >= self.entropy_floor
+        ):
+            return g, zero
+        with torch.enable_grad():
+            h_mean = mean_policy_entropy(policy_distribution(self.actor, trajectories), mask)
+            grads = torch.autograd.grad(h_mean, self._params, allow_unused=True)
+        h = torch.cat(
+            [
+                (torch.zeros_like(p) if d is None else d).reshape(-1)
+                for d, p in zip(grads, self._params, strict=True)
+            ]
+        ).to(g.dtype)  # [P]
+        h_norm = h.norm()
+        if not (torch.isfinite(h).all() and h_norm > 0):
+            return g, zero
+        w = torch.tensor(float(self.entropy_bonus))
+        return g + w * (g.norm() / h_norm) * h, w
+
     def _update(
         self,
         trajectories: TensorDictBase,
@@ -325,6 +397,9 @@ class CBEM:
     ) -> TensorDict:
         """Eq. 8-16 with the quadrature over ``samples`` (trajectories or segments) valued
         by ``values``; the KL bound over every valid state of ``trajectories``."""
+        with torch.no_grad():
+            reference = detached_distribution(policy_distribution(self.actor, trajectories))
+        stats["entropy"] = mean_policy_entropy(reference, mask)
         spread = (values.max() - values.min()).abs()
         scale = values.abs().max().clamp_min(1.0)
         if not torch.isfinite(values).all() or spread <= 1e-6 * scale:
@@ -333,8 +408,6 @@ class CBEM:
             out.update(stats)
             return out
 
-        with torch.no_grad():
-            reference = detached_distribution(policy_distribution(self.actor, trajectories))
         t0 = time.perf_counter()
         U = trajectory_scores(
             self.actor,
@@ -358,6 +431,10 @@ class CBEM:
         del U
         if self.kernel != "identity":
             stats.update(estimate.diagnostics())
+        if self.entropy_bonus > 0:
+            g, stats["entropy_weight"] = self._with_entropy_bonus(
+                g, trajectories, mask, stats["entropy"]
+            )
 
         kl_fn, curvature_kl_fn = policy_kl_functions(
             self.actor, trajectories, mask, reference, hessian_subsample=self.hessian_subsample
