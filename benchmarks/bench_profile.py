@@ -2,22 +2,32 @@
 
 Runs the real training loop (:func:`torchrl_em.training.train`) with timing wrappers
 monkeypatched around the library's pieces (the library itself is not instrumented) and
-prints, per preset, the mean milliseconds per iteration of
+prints, per preset, the **median over the measured iterations** of the milliseconds per
+iteration of each part (and the mean), after ``--skip`` warm-up iterations that fill the
+repository with episodes of the policy being trained:
 
 * collection: gymnasium vector-env ``step``/``reset`` (the raw env), the policy forward in
   the collector, episode assembly + repository (``EpisodeRepository.extend``), and the
   rest of TorchRL's collector (``collector overhead`` = collection - the three above);
-* the update: repository ``sample``; LEM: loss forward, ``backward``, optimizer step and
-  KL check per lambda try (plus tries per update); CBEM / TRPO: scores ``U``, the
-  eq. 8-12 Gram/``eigh`` gradient, the Fisher-vector-product setup (KL graph), each
-  Fisher-vector product (count and ms each), CG's own vector algebra, the line search;
-  TRPO (and CBEM / LEM with ``credit="gae"``): GAE and the value fit; CBEM's segment
-  split. ``other`` is the rest of the update.
+* the update: repository ``sample``; the critic (``credit="gae"``, TRPO): its advantages
+  (``V`` forward + GAE) and its fit (minibatch Adam epochs; its backward passes and
+  optimizer steps are inside it); LEM: the reference policy forward, the loss epochs of
+  the lambda tries (loss forward, backward, optimizer step inside them), the KL check of
+  each try, the backtracking line search; CBEM / TRPO: the reference policy, the segment
+  split, the scores ``U``, the eq. 8-12 Gram/``eigh`` gradient, the Fisher-vector-product
+  setup (KL graph), each Fisher-vector product, CG's own vector algebra, the line search.
+  ``other`` is the rest of the update (median of the per-iteration remainders).
 
-The first ``--skip`` iterations (warm-up, repository filling) are left out.
+and the sizes the update computes on: the valid steps ``N`` of the sampled ``[mu, T]``
+batch, its padded fraction ``1 - N / (mu T)`` (what a pass over the padded batch wastes),
+the longest stored episode ``T_max``, and the rows fed through the actor's and the
+critic's first layer per valid step (``actor_rows_per_valid_step``: how many passes over
+the valid steps the update makes; ``actor_padded_fraction``: the fraction of those rows
+that were padding; the segments of CBEM's scores are counted as ``n L`` rows).
 
     python benchmarks/bench_profile.py --runs lem:cartpole:paper,cbem:lunarlander:paper
-    python benchmarks/bench_profile.py --fvp gauss_newton   # engine option, if supported
+    python benchmarks/bench_profile.py --runs lem:lunarlander:gae-T1000-rank-fast \\
+        --skip 20 --iterations 5 --csv benchmarks/results/profile/update_profile.csv
     python benchmarks/bench_profile.py --runs cbem:lunarlander:gae-T1000-rank:cbem.gram_precision=float32
 """
 
@@ -25,7 +35,12 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import csv
 import functools
+import os
+import platform
+import statistics
+import subprocess
 import sys
 import time
 import types
@@ -42,9 +57,11 @@ sys.path.insert(0, str(Path(__file__).parent))
 from common import parse_overrides  # noqa: E402
 
 import torchrl_em.optimizers.cbem as cbem_module
+import torchrl_em.optimizers.lem as lem_module
+import torchrl_em.optimizers.trpo as trpo_module
 import torchrl_em.optimizers.trust_region as trust_region
 import torchrl_em.training.loop as loop_module
-from torchrl_em.data.episodes import EpisodeRepository
+from torchrl_em.data.episodes import MASK_KEY, EpisodeRepository
 from torchrl_em.objectives.lem import LEMLoss
 from torchrl_em.optimizers.critic import ValueBaseline
 from torchrl_em.optimizers.lem import LEM
@@ -59,47 +76,92 @@ DEFAULT_RUNS = (
     "lem:cartpole:paper,lem:cartpole:tuned,cbem:cartpole:paper,cbem:cartpole:tuned,"
     "trpo:cartpole:paper,lem:lunarlander:paper,cbem:lunarlander:paper,trpo:lunarlander:paper"
 )
+#: the presets the update-cost work is about (``--runs recommended``)
+RECOMMENDED_RUNS = (
+    "lem:lunarlander:gae-T1000-rank-fast,cbem:lunarlander:gae-T1000-rank-fast,"
+    "trpo:lunarlander:T1000,ppo:lunarlander:tuned:max_steps=1000,"
+    "lem:bipedalwalker:gae-rank,cbem:bipedalwalker:gae-rank"
+)
+#: parts that hold no other top-level part: their sum plus ``other`` is the update
+TOP_LEVEL = (
+    "update: repository sample",
+    "update: critic advantages (V + GAE)",
+    "update: critic fit",
+    "update: reference policy",
+    "update: LEM loss epochs",
+    "update: LEM KL check (search)",
+    "update: backtracking line search",
+    "update: segments (credit=gae)",
+    "update: scores U",
+    "update: Gram/eigh gradient (eq. 8-12)",
+    "update: FVP setup (KL graph)",
+    "update: CG (incl. its FVPs)",
+    "update: TRPO policy forward (reference, surrogate gradient)",
+)
 
 
 class Timers:
-    """Accumulated seconds and call counts per named part; nested parts are not subtracted."""
+    """Seconds and call counts per named part, snapshotted at every iteration boundary.
+
+    ``active`` holds the parts running now: a part named in ``skip_inside`` of another is
+    not timed while that one runs (so that ``backward`` inside the critic's fit is the
+    fit's, not the policy loss's)."""
 
     def __init__(self) -> None:
         self.seconds: dict[str, float] = defaultdict(float)
         self.calls: dict[str, int] = defaultdict(int)
-        self.snapshots: list[tuple[dict, dict]] = []
+        self.sizes: dict[str, float] = defaultdict(float)
+        self.snapshots: list[tuple[dict, dict, dict]] = []
         self.in_update = False
+        self.active: dict[str, int] = defaultdict(int)
 
-    def wrap(self, name: str, fn):
+    def wrap(self, name: str, fn, *, unless: tuple[str, ...] = (), in_update: bool = False):
         @functools.wraps(fn)
         def timed(*args, **kwargs):
             if name.startswith("collect") and self.in_update:
                 return fn(*args, **kwargs)  # e.g. the policy evaluated by an update
+            if in_update and not self.in_update:
+                return fn(*args, **kwargs)  # e.g. a backward pass outside the update
+            if any(self.active[u] for u in unless) or self.active[name]:
+                return fn(*args, **kwargs)  # counted by the enclosing part
+            self.active[name] += 1
             t0 = clock()
             try:
                 return fn(*args, **kwargs)
             finally:
                 self.seconds[name] += clock() - t0
                 self.calls[name] += 1
+                self.active[name] -= 1
 
         return timed
 
     def snapshot(self) -> None:
-        self.snapshots.append((dict(self.seconds), dict(self.calls)))
+        self.snapshots.append((dict(self.seconds), dict(self.calls), dict(self.sizes)))
+
+
+def _first_linear(module) -> torch.nn.Module | None:
+    if module is None:
+        return None
+    for sub in module.modules():
+        if isinstance(sub, torch.nn.Linear):
+            return sub
+    return None
 
 
 @contextlib.contextmanager
 def patched(timers: Timers):
     """Install the timing wrappers; undo them on exit."""
     undo = []
+    hooked: set[int] = set()
 
-    def patch(owner, attr, name, wrapper=None):
+    def patch(owner, attr, name, wrapper=None, **kwargs):
         original = getattr(owner, attr, None)
         if original is None:  # a name this version of the library does not have
             return
         undo.append((owner, attr, original))
-        setattr(owner, attr, (wrapper or timers.wrap)(name, original))
+        setattr(owner, attr, (wrapper or functools.partial(timers.wrap, **kwargs))(name, original))
 
+    # collection
     patch(gym.vector.SyncVectorEnv, "step", "collect: env step (gymnasium)")
     patch(gym.vector.SyncVectorEnv, "reset", "collect: env step (gymnasium)")
     patch(ProbabilisticActor, "forward", "collect: policy forward")
@@ -111,37 +173,108 @@ def patched(timers: Timers):
         patch(CategoricalSampler, "forward", "collect: policy forward")
     patch(EpisodeRepository, "extend", "collect: episode assembly + repository")
     patch(EpisodeRepository, "sample", "update: repository sample")
+
+    # the critic
+    fit = "update: critic fit"
+    patch(ValueBaseline, "advantages", "update: critic advantages (V + GAE)")
+    patch(GAE, "forward", "update: GAE (inside advantages)")
+    patch(ValueBaseline, "fit", fit)
+    patch(TRPO, "_fit_value", fit)  # older versions
+
     # LEM (read-only here: the wrappers time lem.py's pieces, they change nothing)
-    patch(LEMLoss, "forward", "update: LEM loss forward")
-    patch(LEM, "_state_kl", "update: LEM KL check")
-    patch(torch.Tensor, "backward", "update: backward")
-    patch(torch.optim.Adam, "step", "update: optimizer step")
-    patch(torch.optim.SGD, "step", "update: optimizer step")
+    epochs = "update: LEM loss epochs"
+    search_kl = "update: LEM KL check (search)"
+    line_search = "update: backtracking line search"
+    patch(LEM, "_take_steps", epochs)
+    patch(LEM, "_reference_log_prob_graph", "update: reference policy")
+    patch(LEM, "_policy", "update: reference policy", unless=(epochs, line_search, search_kl))
+    patch(LEM, "_state_kl", search_kl, unless=(line_search,))
+    patch(LEMLoss, "forward", "update: loss forward (inside epochs)")
+    inside = dict(unless=(fit,), in_update=True)
+    patch(torch.Tensor, "backward", "update: policy loss backward (inside epochs)", **inside)
+    for opt in (torch.optim.Adam, torch.optim.SGD):
+        patch(opt, "step", "update: policy optimizer step (inside epochs)", **inside)
+    patch(lem_module, "backtracking_line_search", line_search)
+
     # CBEM / TRPO
+    patch(cbem_module, "policy_distribution", "update: reference policy")
+    patch(
+        trpo_module,
+        "policy_distribution",
+        "update: TRPO policy forward (reference, surrogate gradient)",
+        unless=(line_search,),
+    )
     patch(cbem_module, "trajectory_scores", "update: scores U")
     patch(cbem_module, "split_into_segments", "update: segments (credit=gae)")
     for attr in ("bayesian_quadrature_gradient", "bayesian_quadrature"):  # old / new name
         patch(cbem_module, attr, "update: Gram/eigh gradient (eq. 8-12)")
     for attr in ("conjugate_gradient", "_conjugate_gradient"):  # the engine calls the latter
         patch(trust_region, attr, "update: CG (incl. its FVPs)")
-    patch(trust_region, "backtracking_line_search", "update: line search")
-    patch(GAE, "forward", "update: GAE")
-    patch(TRPO, "_fit_value", "update: value fit")  # older versions
-    patch(ValueBaseline, "fit", "update: value fit")
+    patch(trust_region, "backtracking_line_search", line_search)
+
+    def record_segments(name, split):
+        @functools.wraps(split)
+        def run(*args, **kwargs):
+            segments, trajectory, start = split(*args, **kwargs)
+            if timers.in_update:
+                timers.sizes["segment_rows"] += segments.numel()
+                timers.sizes["segment_valid"] += float(segments.get(kwargs["mask_key"]).sum())
+            return segments, trajectory, start
+
+        return run
+
+    patch(cbem_module, "split_into_segments", "", record_segments)
+
+    def count_rows(counter):
+        def hook(module, args):
+            if timers.in_update and not timers.active["update: scores U"]:
+                timers.sizes[counter] += args[0].shape[:-1].numel()
+
+        return hook
+
+    def install_hooks(update) -> None:
+        if id(update) in hooked:
+            return
+        hooked.add(id(update))
+        actor = getattr(update, "actor", None)
+        if actor is None and hasattr(update, "loss_module"):
+            actor = update.loss_module.actor_network
+        critic = getattr(update, "critic", None)
+        value_network = getattr(critic, "value_network", None)
+        for module, counter in ((actor, "actor_rows"), (value_network, "critic_rows")):
+            layer = _first_linear(module)
+            if layer is not None:
+                layer.register_forward_pre_hook(count_rows(counter))
 
     def update_step(name, step):
         @functools.wraps(step)
-        def run(*args, **kwargs):
+        def run(self, batch, *args, **kwargs):
+            install_hooks(self)
+            mask = batch.get(MASK_KEY, None)
+            if mask is not None and batch.batch_dims == 2:
+                timers.sizes["batch_slots"] += mask.numel()
+                timers.sizes["batch_valid"] += float(mask.sum())
+                lengths = mask.sum(-1)
+                timers.sizes["t_max"] += float(lengths.max())
+                timers.sizes["t"] += mask.shape[-1]
+                timers.sizes["episodes"] += mask.shape[0]
             timers.in_update = True
             try:
-                return step(*args, **kwargs)
+                return step(self, batch, *args, **kwargs)
             finally:
                 timers.in_update = False
+                timers.sizes["updates"] += 1
 
         return run
 
     for cls in (LEM, cbem_module.CBEM, TRPO):
         patch(cls, "step", "", update_step)
+    try:
+        from torchrl_em.baselines.ppo import PPO
+    except ImportError:
+        PPO = None
+    if PPO is not None:
+        patch(PPO, "step", "", update_step)
 
     def fvp_factory(name, factory):
         @functools.wraps(factory)
@@ -150,7 +283,7 @@ def patched(timers: Timers):
             fvp = factory(*args, **kwargs)
             timers.seconds["update: FVP setup (KL graph)"] += clock() - t0
             timers.calls["update: FVP setup (KL graph)"] += 1
-            return timers.wrap("update: FVP product", fvp)
+            return timers.wrap("update: FVP product (inside CG)", fvp)
 
         return build
 
@@ -175,10 +308,19 @@ def patched(timers: Timers):
             setattr(owner, attr, original)
 
 
+def _deltas(snapshots, index: int) -> list[dict]:
+    """Per-iteration increments of snapshot component ``index`` (seconds, calls, sizes)."""
+    out = []
+    for before, after in zip(snapshots, snapshots[1:], strict=False):
+        a, b = before[index], after[index]
+        out.append({k: b.get(k, 0.0) - a.get(k, 0.0) for k in b})
+    return out
+
+
 def profile(
     algo: str, env: str, name: str, iterations: int, skip: int, engine: dict, **overrides
 ) -> dict:
-    """Mean ms per measured iteration of each part, plus loop totals from the loop's rows."""
+    """Median (and mean) ms per measured iteration of each part, sizes, loop totals."""
     if engine and algo in ("cbem", "trpo"):
         overrides[algo] = {**overrides.get(algo, {}), **engine}
     config = preset(algo, env, name, iterations=iterations + skip, **overrides)
@@ -186,66 +328,165 @@ def profile(
     with patched(timers):
         result = train(config, progress=False)
         timers.snapshot()
-    (s0, c0), (s1, c1) = timers.snapshots[skip], timers.snapshots[-1]
-    n = len(timers.snapshots) - 1 - skip
-    parts = {k: (s1.get(k, 0.0) - s0.get(k, 0.0)) * 1e3 / n for k in s1}
-    calls = {k: (c1.get(k, 0) - c0.get(k, 0)) / n for k in c1}
-    rows = result.rows[skip:]
-    collect = sum(r["collect_seconds"] for r in rows) * 1e3 / len(rows)
-    update = sum(r["update_seconds"] for r in rows) * 1e3 / len(rows)
+    # snapshot k is taken before iteration k + 1 collects; the last one after the loop
+    snaps = timers.snapshots[skip:]
+    seconds = _deltas(snaps, 0)[:iterations]
+    calls = _deltas(snaps, 1)[:iterations]
+    sizes = _deltas(snaps, 2)[:iterations]
+    rows = result.rows[skip : skip + iterations]
+    n = len(rows)
+    collect = [r["collect_seconds"] * 1e3 for r in rows]
+    update = [r["update_seconds"] * 1e3 for r in rows]
+    per_iter: dict[str, list[float]] = defaultdict(list)
     inner = ("collect: env step (gymnasium)", "collect: policy forward")
     inner += ("collect: episode assembly + repository",)
-    parts["collect: collector overhead (rest)"] = collect - sum(parts.get(k, 0.0) for k in inner)
-    # disjoint top-level parts of the update; nested ones (CG contains FVP products,
-    # the value fit contains backward passes) are shown but not subtracted twice
-    top = ["update: repository sample", "update: scores U", "update: Gram/eigh gradient (eq. 8-12)"]
-    top += ["update: FVP setup (KL graph)", "update: FVP product", "update: line search"]
-    top += ["update: GAE", "update: value fit"]
-    if algo == "lem":
-        top += ["update: LEM loss forward", "update: backward", "update: optimizer step"]
-        top += ["update: LEM KL check"]
-    parts["update: other"] = update - sum(parts.get(k, 0.0) for k in top)
-    extra = {
-        "collect_ms": collect,
-        "update_ms": update,
-        "iteration_ms": collect + update,
+    for i in range(n):
+        ms = {k: v * 1e3 for k, v in seconds[i].items()}
+        ms["collect: collector overhead (rest)"] = collect[i] - sum(ms.get(k, 0.0) for k in inner)
+        ms["update: other"] = update[i] - sum(ms.get(k, 0.0) for k in TOP_LEVEL)
+        for k, v in ms.items():
+            per_iter[k].append(v)
+    parts = {k: (statistics.median(v), statistics.fmean(v)) for k, v in per_iter.items()}
+    call_counts = {k: statistics.fmean(c.get(k, 0.0) for c in calls) for k in per_iter}
+    total = {k: sum(s.get(k, 0.0) for s in sizes) for k in set().union(*sizes)}
+    updates = max(total.get("updates", 0.0), 1.0)
+    valid = total.get("batch_valid", 0.0)
+    size = {
+        "episodes_per_update": total.get("episodes", 0.0) / updates,
+        "T": total.get("t", 0.0) / updates,
+        "T_max_mean": total.get("t_max", 0.0) / updates,
+        "valid_steps_per_update": valid / updates,
+        "batch_padded_fraction": 1 - valid / total["batch_slots"] if valid else float("nan"),
+    }
+    if valid:
+        size["actor_rows_per_valid_step"] = (
+            total.get("actor_rows", 0.0) + total.get("segment_rows", 0.0)
+        ) / valid
+        size["critic_rows_per_valid_step"] = total.get("critic_rows", 0.0) / valid
+        # rows fed to the actor that were padding: only the segments of the scores are
+        # padded (every other actor pass is on the valid steps: checked against N)
+        actor_rows = total.get("actor_rows", 0.0) + total.get("segment_rows", 0.0)
+        padded = total.get("segment_rows", 0.0) - total.get("segment_valid", 0.0)
+        size["actor_padded_fraction"] = padded / actor_rows if actor_rows else float("nan")
+        size["critic_padded_fraction"] = 0.0 if total.get("critic_rows") else float("nan")
+    return {
+        "parts": parts,
+        "calls": call_counts,
+        "sizes": size,
+        "collect_ms": statistics.median(collect),
+        "update_ms": statistics.median(update),
+        "update_ms_values": update,
         "steps_per_iteration": config.batch_steps,
         "num_envs": config.num_envs,
-        "calls": calls,
+        "tries": statistics.fmean(r.get("tries", 0) or 0 for r in rows) if algo == "lem" else None,
+        "iterations": n,
+        "skip": skip,
     }
-    if algo == "lem":
-        extra["tries"] = sum(r.get("tries", 0) for r in rows) / len(rows)
-    return {"parts": parts, **extra}
 
 
 def print_profile(label: str, prof: dict) -> None:
-    parts, calls = prof["parts"], prof["calls"]
-    total = prof["iteration_ms"]
+    parts, calls, sizes = prof["parts"], prof["calls"], prof["sizes"]
+    total = prof["collect_ms"] + prof["update_ms"]
     print(
         f"\n### {label}  (b = {prof['steps_per_iteration']}, {prof['num_envs']} env copies; "
-        f"iteration {total:.0f} ms = collection {prof['collect_ms']:.0f} + update "
-        f"{prof['update_ms']:.0f}"
-        + (f"; {prof['tries']:.1f} lambda tries" if "tries" in prof else "")
-        + ")"
+        f"median iteration: collection {prof['collect_ms']:.0f} ms + update "
+        f"{prof['update_ms']:.0f} ms over {prof['iterations']} iterations after "
+        f"{prof['skip']}" + (f"; {prof['tries']:.1f} lambda tries" if prof["tries"] else "") + ")"
     )
-    print("| part | ms / iteration | share | calls / iteration | ms / call |")
-    print("|---|---|---|---|---|")
-    for key in sorted(parts, key=lambda k: (not k.startswith("collect"), -parts[k])):
-        ms = parts[key]
-        if abs(ms) < 0.05 and key not in ("update: other",):
+    print(
+        "sizes: " + ", ".join(f"{k} {v:.3g}" for k, v in sizes.items())
+    )
+    print("| part | median ms / iteration | mean | share | calls / iteration | ms / call |")
+    print("|---|---|---|---|---|---|")
+    for key in sorted(parts, key=lambda k: (not k.startswith("collect"), -parts[k][0])):
+        med, mean = parts[key]
+        if abs(mean) < 0.05 and key != "update: other":
             continue
         n = calls.get(key)
-        per = f"{ms / n:.2f}" if n else ""
+        per = f"{mean / n:.2f}" if n else ""
         print(
-            f"| {key} | {ms:.1f} | {100 * ms / total:.0f}% | {'' if n is None else f'{n:.1f}'} | {per} |"
+            f"| {key} | {med:.1f} | {mean:.1f} | {100 * med / total:.0f}% | "
+            f"{'' if not n else f'{n:.1f}'} | {per} |"
         )
+
+
+def provenance() -> dict:
+    try:
+        commit = subprocess.run(
+            ["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True, check=False
+        ).stdout.strip()
+    except OSError:
+        commit = ""
+    cpu = platform.processor() or platform.machine()
+    with contextlib.suppress(OSError):
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                cpu = line.split(":", 1)[1].strip()
+                break
+    return {"commit": commit, "cpu": cpu, "cores": os.cpu_count(), "torch": torch.__version__}
+
+
+CSV_FIELDS = (
+    "run",
+    "kind",
+    "name",
+    "median",
+    "mean",
+    "share_of_iteration",
+    "calls_per_iteration",
+    "warmup_iterations",
+    "measured_iterations",
+    "clock",
+    "commit",
+    "cpu",
+    "cores",
+    "torch",
+    "note",
+)
+
+
+def csv_rows(label: str, prof: dict, clock_name: str, note: str) -> list[dict]:
+    common = dict(
+        run=label,
+        warmup_iterations=prof["skip"],
+        measured_iterations=prof["iterations"],
+        clock=clock_name,
+        note=note,
+        **provenance(),
+    )
+    total = prof["collect_ms"] + prof["update_ms"]
+    rows = [
+        dict(common, kind="ms", name="iteration: collection", median=prof["collect_ms"]),
+        dict(common, kind="ms", name="iteration: update", median=prof["update_ms"]),
+    ]
+    for key, (med, mean) in sorted(prof["parts"].items()):
+        if abs(mean) < 0.05 and key != "update: other":
+            continue
+        rows.append(
+            dict(
+                common,
+                kind="ms",
+                name=key,
+                median=round(med, 2),
+                mean=round(mean, 2),
+                share_of_iteration=round(med / total, 4),
+                calls_per_iteration=round(prof["calls"].get(key, 0.0), 2),
+            )
+        )
+    for key, value in prof["sizes"].items():
+        rows.append(dict(common, kind="size", name=key, median=round(value, 4)))
+    if prof["tries"]:
+        rows.append(dict(common, kind="size", name="lambda_tries", median=prof["tries"]))
+    return rows
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(
         description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
     )
-    parser.add_argument("--runs", default=DEFAULT_RUNS, help="algo:env:preset,...")
+    parser.add_argument(
+        "--runs", default=DEFAULT_RUNS, help="algo:env:preset[:overrides],... or 'recommended'"
+    )
     parser.add_argument("--iterations", type=int, default=0, help="measured (0: 20 / 4)")
     parser.add_argument("--skip", type=int, default=0, help="warm-up iterations (0: 3 / 2)")
     parser.add_argument(
@@ -253,6 +494,9 @@ def main() -> None:
     )
     parser.add_argument("--clock", choices=("cpu", "wall"), default="cpu")
     parser.add_argument("--max-steps", type=int, default=None, help="T (default the preset's)")
+    parser.add_argument("--seed", type=int, default=None, help="the preset's seed if not given")
+    parser.add_argument("--csv", type=Path, default=None, help="append the rows to this CSV")
+    parser.add_argument("--note", default="", help="a provenance note for the CSV rows")
     args = parser.parse_args()
     torch.set_num_threads(1)
     if args.clock == "cpu":
@@ -261,7 +505,8 @@ def main() -> None:
         loop_module.time = types.SimpleNamespace(perf_counter=time.process_time)
     print(f"clock: {args.clock}")
     engine = {"fvp": args.fvp} if args.fvp else {}
-    for run in args.runs.split(","):
+    runs = RECOMMENDED_RUNS if args.runs == "recommended" else args.runs
+    for run in runs.split(","):
         algo, env, name, *extra = run.split(":")  # e.g. cbem:lunarlander:paper:cbem.delta=1e-3
         small = env == "cartpole"
         iterations = args.iterations or (20 if small else 4)
@@ -269,8 +514,20 @@ def main() -> None:
         overrides = parse_overrides(extra)
         if args.max_steps is not None:
             overrides["max_steps"] = args.max_steps
+        if args.seed is not None:
+            overrides["seed"] = args.seed
         prof = profile(algo, env, name, iterations, skip, engine, **overrides)
-        print_profile(f"{algo} {env} {name}{''.join(' ' + e for e in extra)}", prof)
+        label = f"{algo} {env} {name}{''.join(' ' + e for e in extra)}"
+        print_profile(label, prof)
+        sys.stdout.flush()
+        if args.csv is not None:
+            args.csv.parent.mkdir(parents=True, exist_ok=True)
+            new = not args.csv.exists()
+            with args.csv.open("a", newline="") as f:
+                writer = csv.DictWriter(f, fieldnames=CSV_FIELDS)
+                if new:
+                    writer.writeheader()
+                writer.writerows(csv_rows(label, prof, args.clock, args.note))
 
 
 if __name__ == "__main__":

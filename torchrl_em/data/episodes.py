@@ -150,13 +150,29 @@ class EpisodeRepository:
             device of the first batch (CPU, or CUDA when the collector yields CUDA data).
 
     ``sample(mu)`` draws ``mu`` distinct episodes (fewer while the repository holds
-    fewer), a fresh draw each call.
+    fewer), a fresh draw each call, as ``[mu, T_max]``: the time axis is cut after the
+    last valid step of the longest episode drawn (:func:`trim_padding`). Every step cut
+    is padding of every episode, and every update masks padding out, so the update is the
+    same on a shorter batch; its passes over ``[mu, T]`` (GAE, the KL checks, the
+    scatter of the policy's outputs) cost ``T_max / T`` of the full length.
+
+    Args:
+        trim (bool): cut the sampled batch to ``T_max`` (default ``True``); ``False``
+            returns the full ``[mu, T]``. Can be changed on the instance.
     """
 
-    def __init__(self, capacity: int, max_steps: int, *, device: torch.device | str = "auto"):
+    def __init__(
+        self,
+        capacity: int,
+        max_steps: int,
+        *,
+        device: torch.device | str = "auto",
+        trim: bool = True,
+    ):
         if capacity <= 0:
             raise ValueError(f"repository capacity must be positive, got {capacity}")
         self.capacity = capacity
+        self.trim = trim
         self.assembler = EpisodeAssembler(max_steps)
         self._sampler = SamplerWithoutReplacement()
         self.buffer = ReplayBuffer(
@@ -199,7 +215,8 @@ class EpisodeRepository:
         return episodes
 
     def sample(self, mu: int) -> TensorDict:
-        """``mu`` episodes drawn without replacement, ``[min(mu, len(self)), T]``."""
+        """``mu`` episodes drawn without replacement, ``[min(mu, len(self)), T_max]``
+        (``T_max`` the longest of them; ``T`` with ``trim=False``)."""
         if mu <= 0:
             raise ValueError(f"mu must be positive, got {mu}")
         if len(self) == 0:
@@ -207,4 +224,31 @@ class EpisodeRepository:
         # SamplerWithoutReplacement keeps one permutation across draws (epoch semantics);
         # the paper draws each repository sample afresh, so start a new permutation.
         self._sampler._empty()
-        return self.buffer.sample(min(mu, len(self)))
+        batch = self.buffer.sample(min(mu, len(self)))
+        return trim_padding(batch) if self.trim else batch
+
+
+def trim_padding(trajectories: TensorDictBase, mask_key: NestedKey = MASK_KEY) -> TensorDictBase:
+    """``[mu, T]`` padded trajectories cut to ``[mu, T_max]``, ``T_max`` the index after
+    the last valid step of any of them (``mask_key``); the same batch when nothing can be
+    cut. The result is contiguous (a copy), so later passes run on dense tensors.
+
+    >>> import torch
+    >>> from tensordict import TensorDict
+    >>> mask = torch.tensor([[True, True, False, False], [True, False, False, False]])
+    >>> td = TensorDict({("collector", "mask"): mask}, [2, 4])
+    >>> trim_padding(td).shape
+    torch.Size([2, 2])
+    """
+    if trajectories.batch_dims != 2:
+        raise ValueError(
+            f"trim_padding: expected a [mu, T] batch, got {tuple(trajectories.batch_size)}"
+        )
+    mask = trajectories.get(mask_key)
+    if mask.dim() == 3:
+        mask = mask.squeeze(-1)
+    used = mask.any(0).nonzero()
+    t_max = int(used.max()) + 1 if used.numel() else 1
+    if t_max == mask.shape[-1]:
+        return trajectories
+    return trajectories[:, :t_max].contiguous()

@@ -206,7 +206,8 @@ def mean_state_kl(
 ) -> torch.Tensor:
     """``D1 = mean over valid states of KL(pi_theta(.|s) || pi_theta'(.|s))`` (eq. 4, 13).
 
-    ``reference`` is the policy at the start of the update; padding is masked out.
+    ``reference`` is the policy at the start of the update; padding is masked out, and the
+    result does not depend on how much of it there is (bit for bit).
     For categorical policies the KL is computed from log-softmaxed logits, which stays
     finite (and twice differentiable) where a probability underflows to 0 in float32;
     ``torch.distributions.kl_divergence`` returns inf there. It is summed as
@@ -230,7 +231,10 @@ def mean_state_kl(
     n_valid = mask.sum()
     if n_valid == 0:
         raise ValueError("mean_state_kl: the batch holds no valid state (empty mask)")
-    return torch.where(mask, kl, torch.zeros_like(kl)).sum() / n_valid
+    # The sum over the valid states in mask order: the same floats summed in the same
+    # order whatever padding surrounds them (a sum over [mu, T] with zeros on padding
+    # groups its terms by position, so float32 rounding would depend on T).
+    return kl[mask].sum() / n_valid
 
 
 def _expm1_minus_x(x: torch.Tensor) -> torch.Tensor:
