@@ -15,6 +15,7 @@ the medians over every paired seed with unsolved seeds counted as slowest; the f
 from __future__ import annotations
 
 import argparse
+import csv
 import glob
 import json
 import math
@@ -23,6 +24,118 @@ from pathlib import Path
 
 from torchrl_em.experiments.report import write_figure
 from torchrl_em.training.metrics import read_metrics
+
+RUN_FIELDS = [
+    "run_id",
+    "task",
+    "algo",
+    "preset",
+    "variant",
+    "flags",
+    "collection",
+    "seed",
+    "seed_role",
+    "solved",
+    "env_steps_to_solve",
+    "seconds_to_solve",
+    "best_avg100",
+    "last_avg100",
+    "env_steps_total",
+    "seconds_total",
+    "budget_env_steps",
+    "max_steps",
+    "stopped_by_hand",
+    "commit",
+    "started",
+    "cpu",
+    "torch_threads",
+    "update_threads",
+    "machine_shared",
+    "machine_note",
+    "batch",
+    "source_dir",
+]  # the columns of benchmarks/results/<task>/runs.csv
+CURVE_FIELDS = ["run_id", "algo", "preset", "seed", "env_steps", "avg100"]
+
+
+def _number(text: str) -> float:
+    try:
+        return float(text)
+    except (TypeError, ValueError):
+        return math.nan
+
+
+def _round(x: float, digits: int = 2):
+    return "" if math.isnan(x) else round(x, digits)
+
+
+def run_row(run_dir: Path) -> dict:
+    """One ``runs.csv`` row from a run folder's ``metrics.csv``, ``config.json`` and
+    ``provenance.json`` (if any). Solved = the first iteration whose ``solved`` flag is set;
+    best / last = the largest and the final 100-episode mean. Columns a run folder cannot
+    tell (preset, variant, machine sharing) are left empty for the caller to fill; the
+    env name is returned as ``_env``."""
+    with open(run_dir / "metrics.csv", newline="") as f:
+        metrics = list(csv.DictReader(f))
+    config = json.loads((run_dir / "config.json").read_text())
+    config = config.get("config", config)
+    solved = next((r for r in metrics if _number(r.get("solved")) == 1.0), None)
+    avg = [_number(r["avg100"]) for r in metrics]
+    known = [a for a in avg if not math.isnan(a)]
+    prov_path = run_dir / "provenance.json"
+    prov = json.loads(prov_path.read_text()) if prov_path.exists() else []
+    prov = [prov] if isinstance(prov, dict) else prov
+
+    def joined(key):
+        values = [str(p[key]) for p in prov if p.get(key) is not None]
+        return ";".join(dict.fromkeys(values))
+
+    cpus = [
+        f"{p['cpu']} ({p['cpu_capability']})" if p.get("cpu_capability") else p["cpu"]
+        for p in prov
+        if p.get("cpu")
+    ]
+    seed = int(config["seed"])
+    row = dict.fromkeys(RUN_FIELDS, "")
+    row.update(
+        _env=config["env"],
+        algo=config["algo"],
+        seed=seed,
+        collection="sync",
+        seed_role="tuning" if seed >= 1000 else "reporting",
+        solved="true" if solved else "false",
+        env_steps_to_solve=int(float(solved["env_steps"])) if solved else "",
+        seconds_to_solve=_round(_number(solved["seconds"]), 1) if solved else "",
+        best_avg100=_round(max(known)) if known else "",
+        last_avg100=_round(avg[-1]) if avg else "",
+        env_steps_total=int(float(metrics[-1]["env_steps"])) if metrics else 0,
+        seconds_total=_round(_number(metrics[-1]["seconds"]), 1) if metrics else "",
+        budget_env_steps=int(config["iterations"]) * int(config["batch_steps"]),
+        max_steps=int(config["max_steps"]),
+        stopped_by_hand="false",
+        commit=joined("git_commit"),
+        started=prov[0]["started"] if prov else "",
+        cpu=";".join(dict.fromkeys(cpus)),
+        torch_threads=joined("torch_threads"),
+        update_threads=joined("update_threads"),
+        source_dir=str(run_dir),
+    )
+    return row
+
+
+def curve_points(run_dir: Path, max_points: int = 120) -> list[tuple[int, float]]:
+    """(env steps, 100-episode mean) of a run, thinned to at most ``max_points`` evenly
+    spaced iterations (the last one always kept)."""
+    with open(run_dir / "metrics.csv", newline="") as f:
+        points = [
+            (int(float(r["env_steps"])), round(_number(r["avg100"]), 1))
+            for r in csv.DictReader(f)
+            if not math.isnan(_number(r["avg100"]))
+        ]
+    if len(points) <= max_points:
+        return points
+    step = (len(points) - 1) / (max_points - 1)
+    return [points[round(i * step)] for i in range(max_points)]
 
 
 def load_run(run_dir: Path) -> dict:
