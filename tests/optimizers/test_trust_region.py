@@ -411,3 +411,76 @@ def test_argument_validation():
             backtracking_line_search(params, step, lambda: torch.tensor(0.0), **kwargs)
     with pytest.raises(ValueError):
         fisher_vector_product(lambda: flat_concat(params).sum(), params, damping=-1.0)
+
+
+def _packed_vs_padded(monkeypatch, build, td, dtype):
+    """The same update stepped with the KL on the packed valid states and on the padded
+    batch (``PACKED_STATES``): parameters and diagnostics bit for bit."""
+    import torchrl_em.optimizers.trust_region as engine
+
+    results = []
+    for packed in (True, False):
+        monkeypatch.setattr(engine, "PACKED_STATES", packed)
+        update = build()
+        torch.manual_seed(3)
+        out = update.step(td)
+        results.append((out, [p.detach().clone() for p in update.actor.parameters()]))
+    (a, pa), (b, pb) = results
+    assert bool(a["applied"])
+    for key in ("kl", "accepted", "backtracks", "cg_residual", "step_scale"):
+        assert torch.equal(a[key], b[key]), key
+    for x, y in zip(pa, pb, strict=True):
+        assert torch.equal(x, y)
+
+
+@pytest.mark.parametrize("dtype", [torch.float64, torch.float32])
+@pytest.mark.parametrize("fvp", ["double_backprop", "gauss_newton"])
+def test_packed_kl_gives_the_padded_updates_bit_for_bit(monkeypatch, dtype, fvp):
+    from tensordict import pad
+
+    from tests.conftest import make_actor, make_trajectories
+    from torchrl_em.optimizers import CBEM, TRPO, ValueBaseline
+    from torchrl_em.optimizers.critic import make_value_network
+
+    td = make_trajectories(mu=12, T=40, seed=2, reward_scale=3.0)
+    td = pad(td.apply(lambda x: x.to(dtype) if x.is_floating_point() else x), [0, 0, 0, 30])
+
+    def cbem():
+        torch.manual_seed(0)
+        critic = ValueBaseline(make_value_network(4, (8,)).to(dtype), gamma=0.9, epochs=2)
+        actor = make_actor(hidden=8).to(dtype)
+        return CBEM(
+            actor, critic=critic, credit="gae", segment_length=5, hessian_subsample=3, delta=1e-2
+        )
+
+    def trpo():
+        torch.manual_seed(0)
+        actor = make_actor(hidden=8).to(dtype)
+        value = make_value_network(4, (8,)).to(dtype)
+        return TRPO(actor, value_network=value, delta=1e-2, fvp=fvp)
+
+    if fvp == "double_backprop":
+        _packed_vs_padded(monkeypatch, cbem, td, dtype)
+    _packed_vs_padded(monkeypatch, trpo, td, dtype)
+
+
+@pytest.mark.parametrize("distribution", ["normal", "tanh_normal"])
+def test_packed_kl_of_a_gaussian_policy_equals_the_padded_one(monkeypatch, distribution):
+    import torchrl_em.optimizers.trust_region as engine
+    from tests.functional.test_gaussian import gaussian_actor, gaussian_trajectories
+    from torchrl_em.functional import detached_distribution, policy_distribution
+
+    actor = gaussian_actor(hidden=(5,), seed=1, dtype=torch.float64, distribution=distribution)
+    td = gaussian_trajectories(mu=5, T=6, seed=1)
+    td = td.apply(lambda x: x.double() if x.is_floating_point() else x)
+    mask = td.get(("collector", "mask"))
+    assert not mask.all()
+    with torch.no_grad():
+        reference = detached_distribution(policy_distribution(actor, td))
+        for p in actor.parameters():
+            p.add_(0.05 * torch.randn_like(p))
+    values = []
+    for packed in (True, False):
+        monkeypatch.setattr(engine, "PACKED_STATES", packed)
+        values.append(engine.PolicyStateKL(actor, td, mask, reference)())
+    assert values[0] > 0 and torch.equal(values[0], values[1])

@@ -51,6 +51,41 @@ def policy_distribution(
     return _distribution(actor, trajectories, logits_key)
 
 
+def valid_state_distribution(
+    actor, states: TensorDictBase, *, logits_key: NestedKey = "logits"
+) -> D.Distribution:
+    """The action distribution of ``actor`` at the ``[N]`` valid states ``states`` of a
+    padded batch (``trajectories.select(*actor.in_keys)[mask]``), packed: the same
+    floats as :func:`policy_distribution` on the padded batch at those states, bit for
+    bit, without the ``[mu, T]`` scatter (its normalisation of the scattered logits is
+    repeated here on the packed ones)."""
+    dist = _distribution(actor, states, logits_key)  # [N]
+    if isinstance(dist, (D.Categorical, D.OneHotCategorical)):
+        return type(dist)(logits=dist.logits)
+    gaussian = gaussian_parameters(dist)
+    if gaussian is not None:
+        loc, log_scale, _ = gaussian
+        return _gaussian_like(dist, loc, log_scale.exp())
+    return dist
+
+
+def pack_distribution(dist: D.Distribution, mask: torch.Tensor) -> D.Distribution:
+    """``dist`` (``[mu, T]`` states) at the valid states ``mask``, ``[N]`` in mask order,
+    with its stored parameters indexed as they are (not recomputed from one another:
+    ``mean_state_kl`` of packed distributions equals the padded one bit for bit).
+    Categorical or Gaussian (:func:`check_supported_policy`)."""
+    check_supported_policy(dist)
+    if isinstance(dist, (D.Categorical, D.OneHotCategorical)):
+        logits = dist.logits[mask]
+        packed = type(dist)(logits=logits)
+        packed.logits = logits  # the stored log-probs themselves, not renormalised
+        return packed
+    base = dist.base_dist if isinstance(dist, D.TransformedDistribution) else dist
+    if isinstance(base, D.Independent):
+        base = base.base_dist
+    return _gaussian_like(dist, base.loc[mask], base.scale[mask])
+
+
 def _distribution(actor, td: TensorDictBase, logits_key: NestedKey) -> D.Distribution:
     if hasattr(actor, "get_dist"):
         return _per_state(actor.get_dist(td.copy()), td.batch_dims)

@@ -39,7 +39,9 @@ from torchrl_em.functional.policy import (
     distribution_rows,
     gaussian_parameters,
     mean_state_kl,
+    pack_distribution,
     policy_distribution,
+    valid_state_distribution,
 )
 
 #: Evaluates a scalar (``D1`` or a surrogate) at the current parameter values.
@@ -506,10 +508,20 @@ def gauss_newton_fisher_vector_product(
     return fvp
 
 
+#: :class:`PolicyStateKL` evaluates the KL on the packed valid states (``True``) or, the
+#: reference path kept for benchmarks and tests, on the padded ``[mu, T]`` batch.
+PACKED_STATES = True
+
+
 class PolicyStateKL:
     """``D1(theta, theta')`` (eq. 13) of ``actor`` from ``reference`` on the valid states of
     ``trajectories``, evaluated at the actor's current parameters when called; it also
-    builds its Hessian's Fisher-vector products (:meth:`fisher_vector_product`)."""
+    builds its Hessian's Fisher-vector products (:meth:`fisher_vector_product`).
+
+    The valid states are gathered once, ``[N]``, and every evaluation (each line-search
+    try, the graph the Fisher-vector products differentiate) runs on them: no ``[mu, T]``
+    scatter of the policy's outputs and no KL terms on padding, the same floats bit for
+    bit (:func:`~torchrl_em.functional.policy.valid_state_distribution`)."""
 
     def __init__(self, actor, trajectories, mask, reference, *, fvp: str | None = None):
         fvp = DEFAULT_FVP if fvp is None else fvp
@@ -522,8 +534,18 @@ class PolicyStateKL:
             reference,
         )
         self.fvp = fvp
+        in_keys = getattr(actor, "in_keys", None)
+        states = trajectories.select(*in_keys) if in_keys else trajectories
+        self.states = states[mask]  # [N]
+        self.packed = PACKED_STATES
+        if self.packed:
+            self.packed_reference = pack_distribution(reference, mask)  # [N]
+            self.valid = torch.ones(self.states.shape, dtype=torch.bool, device=mask.device)
 
     def __call__(self) -> torch.Tensor:
+        if self.packed:
+            new = valid_state_distribution(self.actor, self.states)
+            return mean_state_kl(self.packed_reference, new, self.valid)
         return mean_state_kl(
             self.reference, policy_distribution(self.actor, self.trajectories), self.mask
         )
@@ -534,11 +556,7 @@ class PolicyStateKL:
         method = method or self.fvp
         if method == "double_backprop":
             return fisher_vector_product(self, params, damping=damping)
-        in_keys = getattr(self.actor, "in_keys", None)
-        states = self.trajectories.select(*in_keys) if in_keys else self.trajectories
-        return gauss_newton_fisher_vector_product(
-            self.actor, states[self.mask], params, damping=damping
-        )
+        return gauss_newton_fisher_vector_product(self.actor, self.states, params, damping=damping)
 
 
 def policy_kl_functions(
