@@ -6,9 +6,14 @@ the test's directory are exactly what they were before, byte for byte: nothing w
 and for the resume cases nothing of the earlier run changed or removed).
 """
 
+import copy
+import functools
 import math
 import os
 import re
+import shutil
+import tempfile
+from pathlib import Path
 
 import gymnasium as gym
 import pytest
@@ -59,6 +64,12 @@ def _lem(actor=None):
 def _with_reward(value):
     td = make_trajectories()
     td["next", "reward"][0, 0] = value
+    return td
+
+
+def _with_observation(value):
+    td = make_trajectories()
+    td["observation"][1, 0, 0] = value
     return td
 
 
@@ -132,6 +143,52 @@ CASES = {
         lambda tmp: TRPO(make_actor()).step(make_trajectories()[:0]),
         ValueError,
         "empty",
+    ),
+    "batch without action (LEM)": (
+        lambda tmp: _lem().step(make_trajectories().exclude("action")),
+        ValueError,
+        "LEM: the batch has no action entry 'action'; add it, or point the update at another "
+        "key with loss.set_keys(action=...)",
+    ),
+    "batch without action (CBEM)": (
+        lambda tmp: CBEM(make_actor()).step(make_trajectories().exclude("action")),
+        ValueError,
+        "CBEM: the batch has no action entry 'action'",
+    ),
+    "batch without action (TRPO)": (
+        lambda tmp: TRPO(make_actor()).step(make_trajectories().exclude("action")),
+        ValueError,
+        "TRPO: the batch has no action entry 'action'",
+    ),
+    "batch without reward (LEM)": (
+        lambda tmp: _lem().step(make_trajectories().exclude(("next", "reward"))),
+        ValueError,
+        "LEM: the batch has no reward entry ('next', 'reward')",
+    ),
+    "batch without reward (CBEM)": (
+        lambda tmp: CBEM(make_actor()).step(make_trajectories().exclude(("next", "reward"))),
+        ValueError,
+        "CBEM: the batch has no reward entry ('next', 'reward')",
+    ),
+    "batch without reward (TRPO)": (
+        lambda tmp: TRPO(make_actor()).step(make_trajectories().exclude(("next", "reward"))),
+        ValueError,
+        "TRPO: the batch has no reward entry ('next', 'reward')",
+    ),
+    "NaN observation (LEM)": (
+        lambda tmp: _lem().step(_with_observation(math.nan)),
+        ValueError,
+        "LEM: the batch holds non-finite (NaN or inf) values in 'observation'",
+    ),
+    "NaN observation (CBEM)": (
+        lambda tmp: CBEM(make_actor()).step(_with_observation(math.nan)),
+        ValueError,
+        "CBEM: the batch holds non-finite (NaN or inf) values in 'observation'",
+    ),
+    "inf observation (TRPO)": (
+        lambda tmp: TRPO(make_actor()).step(_with_observation(math.inf)),
+        ValueError,
+        "TRPO: the batch holds non-finite (NaN or inf) values in 'observation'",
     ),
     "empty repository": (lambda tmp: EpisodeRepository(5, 10).sample(2), ValueError, "empty"),
     "corrupt checkpoint": (_corrupt_checkpoint, CheckpointError, "corrupt"),
@@ -288,7 +345,51 @@ def _damaged_checkpoint_run(tmp):
     state = {key: 0 for key in ("env_steps", "elapsed", "env", "carrier")}
     state |= {"config": config, "iteration": 2, "policy": [], "update": {}, "rows": [{}]}
     state |= {"repository": {}, "tracker": {}, "rng": torch.get_rng_state()}
-    save_checkpoint(tmp / "out" / "checkpoint.pt", state)
+    save_checkpoint(tmp / "out" / "checkpoint.pt", state, check=False)
+
+
+@functools.cache
+def _real_checkpoint() -> dict:
+    """The checkpoint ``torchrl-em train --iterations 3`` (``TRAIN``) leaves at iteration 2."""
+    from torchrl_em.training import train
+
+    class _Stop(Exception):
+        pass
+
+    def stop_at_3(row):
+        if row["iteration"] == 3:
+            raise _Stop
+
+    out = Path(tempfile.mkdtemp()) / "run"
+    with pytest.raises(_Stop):
+        train(
+            preset("lem", "cartpole", iterations=3),
+            out_dir=out,
+            progress=False,
+            checkpoint_every=2,
+            callback=stop_at_3,
+        )
+    state = load_checkpoint(out / "checkpoint.pt")
+    shutil.rmtree(out.parent)
+    return state
+
+
+def _checkpoint_edited(edit):
+    """Setup: an earlier run whose (real) checkpoint had ``edit`` applied to it."""
+
+    def setup(tmp):
+        _earlier_run(tmp)
+        state = copy.deepcopy(_real_checkpoint())
+        state.pop("format_version")
+        edit(state)
+        save_checkpoint(tmp / "out" / "checkpoint.pt", state, check=False)
+
+    return setup
+
+
+def _nan_weights(state):
+    first = next(iter(state["policy"]))
+    state["policy"][first] = torch.full_like(state["policy"][first], math.nan)
 
 
 def _a_file(tmp):
@@ -486,6 +587,48 @@ CLI_CASES = {
         "policy is a list",
         _damaged_checkpoint_run,
     ),
+    "--resume a checkpoint whose tracker.solved_at is a string": (
+        [*TRAIN, "--resume"],
+        "tracker.solved_at is a str ('soon')",
+        _checkpoint_edited(lambda s: s["tracker"].update(solved_at="soon")),
+    ),
+    "--resume a checkpoint with NaN policy weights": (
+        [*TRAIN, "--resume"],
+        "holds NaN or infinite values",
+        _checkpoint_edited(_nan_weights),
+    ),
+    "--resume a checkpoint with a string in its rows": (
+        [*TRAIN, "--resume"],
+        "rows[1].mean_return is a str",
+        _checkpoint_edited(lambda s: s["rows"][1].update(mean_return="12.5")),
+    ),
+    "--resume a checkpoint with a string window entry": (
+        [*TRAIN, "--resume"],
+        "tracker.window[0] is 'x', not a finite return",
+        _checkpoint_edited(lambda s: s["tracker"]["window"].__setitem__(0, "x")),
+    ),
+    "--resume a checkpoint with negative env_steps": (
+        [*TRAIN, "--resume"],
+        "env_steps is -5, below 0",
+        _checkpoint_edited(lambda s: s.update(env_steps=-5)),
+    ),
+    "--resume a checkpoint with a NaN elapsed": (
+        [*TRAIN, "--resume"],
+        "elapsed is nan, not a finite number of seconds",
+        _checkpoint_edited(lambda s: s.update(elapsed=math.nan)),
+    ),
+    "--resume a checkpoint whose env state was removed": (
+        [*TRAIN, "--resume"],
+        "it lacks the environments' state (env, carrier)",
+        _checkpoint_edited(lambda s: s.update(env=None, carrier=None)),
+    ),
+    "--resume a checkpoint whose solve point lies after it": (
+        [*TRAIN, "--resume"],
+        "tracker.solved_at.iteration is 9, not an iteration in 1..2",
+        _checkpoint_edited(
+            lambda s: s["tracker"].update(solved_at={"iteration": 9, "env_steps": 1})
+        ),
+    ),
     "reproduce --preset unknown": (
         [*REPRODUCE, "--preset", "nosuch"],
         "unknown preset 'nosuch' for env 'cartpole'; known: [",  # then the sorted names
@@ -547,3 +690,69 @@ def test_lambertw_takes_python_numbers_and_meta_tensors():
     assert lambertw(0).item() == 0.0
     meta = lambertw(torch.empty(3, 2, device="meta", dtype=torch.float64))
     assert meta.device.type == "meta" and meta.shape == (3, 2) and meta.dtype == torch.float64
+
+
+def test_a_damaged_state_never_replaces_a_good_checkpoint(tmp_path):
+    path = tmp_path / "checkpoint.pt"
+    good = copy.deepcopy(_real_checkpoint())
+    good.pop("format_version")
+    save_checkpoint(path, good)
+    before = path.read_bytes()
+    bad = copy.deepcopy(good) | {"tracker": {"window": [], "solved_at": "soon"}}
+    with pytest.raises(CheckpointError, match=r"not writing .*tracker.solved_at is a str"):
+        save_checkpoint(path, bad)
+    assert path.read_bytes() == before
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["checkpoint.pt"]
+
+
+@pytest.mark.parametrize("failure", [OSError(28, "No space left on device"), RuntimeError("x")])
+def test_a_failed_checkpoint_write_keeps_the_old_file(tmp_path, monkeypatch, failure):
+    from torchrl_em.training.checkpoint import CheckpointWriteError
+
+    path = tmp_path / "checkpoint.pt"
+    state = copy.deepcopy(_real_checkpoint())
+    state.pop("format_version")
+    save_checkpoint(path, state)
+    before = path.read_bytes()
+
+    def failing_save(obj, target):
+        Path(target).write_bytes(b"half")
+        raise failure
+
+    monkeypatch.setattr(torch, "save", failing_save)
+    with pytest.raises(CheckpointWriteError, match="cannot write checkpoint .*previous .* kept"):
+        save_checkpoint(path, state)
+    assert path.read_bytes() == before
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["checkpoint.pt"]
+
+
+def test_a_checkpoint_write_error_in_train_is_one_line_exit_1(tmp_path, monkeypatch, capsys):
+    import torchrl_em.training.checkpoint as checkpoint
+
+    def failing_save(obj, target):
+        raise OSError(28, "No space left on device")
+
+    monkeypatch.setattr(checkpoint.torch, "save", failing_save)
+    out = tmp_path / "out"
+    argv = [a.format(tmp=tmp_path) for a in TRAIN] + ["--checkpoint-every", "1"]
+    assert main(argv) == 1
+    err = capsys.readouterr().err
+    assert "cannot write checkpoint" in err and "No space left" in err
+    assert "Traceback" not in err
+    assert not (out / "checkpoint.pt").exists() and not (out / "checkpoint.pt.tmp").exists()
+
+
+def test_a_checkpoint_without_env_state_from_several_workers_resumes_with_a_warning(
+    tmp_path, capsys
+):
+    from torchrl_em.training import train
+
+    _checkpoint_edited(lambda s: (s.update(env=None, carrier=None), s.pop("exact")))(tmp_path)
+    result = train(
+        preset("lem", "cartpole", iterations=3),
+        out_dir=tmp_path / "out",
+        progress=False,
+        resume=True,
+    )
+    assert result.resumed_from == 2 and len(result.rows) == 3
+    assert "holds no environment state" in capsys.readouterr().err

@@ -54,6 +54,73 @@ def validate_trajectories(
     return mask
 
 
+def validate_update_batch(
+    trajectories: TensorDictBase,
+    *,
+    who: str,
+    actor=None,
+    action_key: NestedKey = "action",
+    mask_key: NestedKey = MASK_KEY,
+    reward_key: NestedKey = REWARD_KEY,
+    min_trajectories: int = 2,
+    renames: dict[str, str] | None = None,
+) -> torch.Tensor:
+    """The checks at the top of every update's ``step`` (LEM, CBEM, TRPO); returns the
+    mask ``[mu, T]``.
+
+    :func:`validate_trajectories` (shape, mask, finite rewards), then the entries an
+    update reads, each a ``ValueError`` naming it, as :class:`~torchrl_em.objectives.LEMLoss`
+    does: the action, the reward (``("next", "reward")``), and the actor's inputs
+    (``actor.in_keys``, default ``"observation"``), which must be finite on valid steps,
+    as must ``("next", <input>)`` where the batch has it. ``renames`` says how to point
+    the update at another key, by entry (default ``action_key=...``, ``reward_key=...``;
+    LEM: ``loss.set_keys(action=...)``).
+    """
+    if renames is None:
+        renames = {"action": "action_key=...", "reward": "reward_key=..."}
+    mask = validate_trajectories(
+        trajectories,
+        mask_key=mask_key,
+        reward_key=reward_key,
+        min_trajectories=min_trajectories,
+        who=who,
+    )
+    inputs = list(getattr(actor, "in_keys", None) or ["observation"]) if actor is not None else []
+    if not inputs:
+        inputs = ["observation"]
+    for name, key in (("action", action_key), ("reward", reward_key)):
+        if trajectories.get(key, None) is None:
+            hint = (
+                f", or point the update at another key with {renames[name]}"
+                if name in renames
+                else ""
+            )
+            raise ValueError(f"{who}: the batch has no {name} entry {key!r}; add it{hint}")
+    for key in inputs:
+        value = trajectories.get(key, None)
+        if value is None:
+            raise ValueError(
+                f"{who}: the batch has no entry {key!r}, an input of the actor (its in_keys)"
+            )
+        for where, entry in ((key, value), (("next", key), _next_entry(trajectories, key))):
+            if entry is None or not entry.is_floating_point():
+                continue
+            valid = entry[mask] if entry.shape[: mask.dim()] == mask.shape else entry
+            if not torch.isfinite(valid).all():
+                raise ValueError(
+                    f"{who}: the batch holds non-finite (NaN or inf) values in {where!r} "
+                    "on valid steps (a diverged env or a broken observation transform?)"
+                )
+    return mask
+
+
+def _next_entry(trajectories: TensorDictBase, key: NestedKey):
+    following = trajectories.get("next", None)
+    if following is None or not isinstance(following, TensorDictBase):
+        return None
+    return following.get(key, None)
+
+
 def _one_hot_distribution(distribution_class) -> bool:
     from torchrl.modules import MaskedOneHotCategorical, OneHotCategorical
 

@@ -10,7 +10,7 @@ from typing import Literal
 import torch
 from tensordict import TensorDict, TensorDictBase
 
-from torchrl_em.data.validate import validate_trajectories
+from torchrl_em.data.validate import validate_update_batch
 from torchrl_em.functional.policy import (
     detached_distribution,
     mean_state_kl,
@@ -308,8 +308,17 @@ class LEM:
         ``kl_search`` (D1 of the last lambda try), ``loss`` (before the last try's step).
         """
         keys = self.loss_module.tensor_keys
-        mask = validate_trajectories(
-            trajectories, mask_key=keys.mask, reward_key=keys.reward, who="LEM"
+        mask = validate_update_batch(
+            trajectories,
+            who="LEM",
+            actor=self.loss_module.actor_network,
+            action_key=keys.action,
+            mask_key=keys.mask,
+            reward_key=keys.reward,
+            renames={
+                "action": "loss.set_keys(action=...)",
+                "reward": "loss.set_keys(reward=...)",
+            },
         )
         value_target = None
         if self.critic is not None:  # credit="advantage": GAE from the learned baseline

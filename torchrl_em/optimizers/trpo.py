@@ -10,8 +10,8 @@ from tensordict import NestedKey, TensorDict, TensorDictBase
 from tensordict.nn import TensorDictModule
 from torch import nn
 
-from torchrl_em.data.episodes import MASK_KEY
-from torchrl_em.data.validate import validate_trajectories
+from torchrl_em.data.episodes import MASK_KEY, REWARD_KEY
+from torchrl_em.data.validate import validate_update_batch
 from torchrl_em.functional.policy import (
     detached_distribution,
     policy_distribution,
@@ -161,7 +161,15 @@ class TRPO:
         ``cg_residual``, ``surrogate_improvement``, ...) and ``value_loss`` (mean squared
         error after the fit).
         """
-        mask = validate_trajectories(trajectories, mask_key=self.mask_key, who="TRPO")  # [mu, T]
+        mask = validate_update_batch(  # [mu, T]
+            trajectories,
+            who="TRPO",
+            actor=self.actor,
+            action_key=self.action_key,
+            mask_key=self.mask_key,
+            reward_key=REWARD_KEY,
+            renames={"action": "action_key=..."},
+        )
         n_valid = mask.sum()
         ranked = self.return_transform == "rank"
         advantage, value_target = self.critic.advantages(

@@ -28,7 +28,12 @@ from torchrl_em.envs.collection import COLLECTOR_OPTIONS, collection_policy
 from torchrl_em.envs.make import env_factory, env_spec, make_env, restore_env, snapshot_env
 from torchrl_em.functional.returns import undiscounted_returns
 from torchrl_em.training.algorithms import Algorithm, build_algorithm
-from torchrl_em.training.checkpoint import CheckpointError, load_checkpoint, save_checkpoint
+from torchrl_em.training.checkpoint import (
+    CheckpointError,
+    check_resume_environments,
+    load_checkpoint,
+    save_checkpoint,
+)
 from torchrl_em.training.config import TrainConfig, with_section_defaults
 from torchrl_em.training.health import UpdateMonitor
 from torchrl_em.training.interrupts import (
@@ -297,6 +302,9 @@ def _train(
                     f"{checkpoint_path} was written by a different configuration; "
                     "use another --out, the same settings, or --overwrite"
                 )
+            check_resume_environments(
+                checkpoint, checkpoint_path, exact=workers == 1 and not async_collection
+            )
 
     torch.set_num_threads(1)  # collection-bound: one thread is ~5x faster on small nets
     torch.manual_seed(config.seed)
@@ -528,6 +536,7 @@ def _checkpoint_state(
         "rng": torch.get_rng_state(),
         "env": snapshot_env(env) if exact else None,
         "carrier": td_to_plain(collector._carrier) if exact else None,
+        "exact": exact,  # env and carrier saved: a resume replays the environments
     }
 
 
