@@ -12,7 +12,7 @@ from torch import nn
 
 from torchrl_em.data.episodes import MASK_KEY, REWARD_KEY
 from torchrl_em.data.segments import split_into_segments
-from torchrl_em.data.validate import validate_trajectories
+from torchrl_em.data.validate import validate_trajectories, validate_update_batch
 from torchrl_em.functional.policy import (
     detached_distribution,
     policy_distribution,
@@ -299,6 +299,14 @@ class CBEM:
         ``credit="gae"`` also ``segments`` (their number) and ``value_loss`` (the
         critic's mean squared error after its fit).
         """
+        validate_update_batch(
+            trajectories,
+            who="CBEM",
+            actor=self.actor,
+            action_key=self.action_key,
+            mask_key=self.mask_key,
+            reward_key=self.reward_key,
+        )
         mask = validate_trajectories(
             trajectories, mask_key=self.mask_key, reward_key=self.reward_key, who="CBEM"
         )  # [mu, T]
