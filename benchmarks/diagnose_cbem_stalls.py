@@ -97,6 +97,9 @@ def cbem_keywords(extra: dict):
 
 
 def commit() -> str:
+    """The package's commit: ``$RUN_COMMIT`` (for a run from an exported tree) or git's."""
+    if os.environ.get("RUN_COMMIT"):
+        return os.environ["RUN_COMMIT"]
     with contextlib.suppress(Exception):
         return subprocess.check_output(
             ["git", "rev-parse", "--short", "HEAD"], text=True, cwd=Path(__file__).parent
@@ -112,10 +115,30 @@ def cpu_name() -> str:
     return platform.processor() or "unknown"
 
 
-def run_one(algo: str, preset_name: str, variant: str, seed: int, out: Path) -> dict:
-    from torchrl_em.training import preset, train
+#: Former preset names of the recommended CartPole presets -> their current ones.
+RENAMED = {("cbem", "optuna-4seeds"): "default", ("ppo", "tuned"): "default"}
 
-    config = preset(algo, "cartpole", preset_name, seed=seed)
+
+def make_config(algo: str, preset_name: str, seed: int | None = None):
+    """``preset(algo, "cartpole", preset_name)`` with ``seed``; a former name
+    (:data:`RENAMED`) is looked up under its current one if the old one is gone."""
+    import dataclasses
+
+    from torchrl_em.training import preset
+
+    try:
+        config = preset(algo, "cartpole", preset_name)
+    except ValueError:
+        if (algo, preset_name) not in RENAMED:
+            raise
+        config = preset(algo, "cartpole", RENAMED[(algo, preset_name)])
+    return config if seed is None else dataclasses.replace(config, seed=seed)
+
+
+def run_one(algo: str, preset_name: str, variant: str, seed: int, out: Path) -> dict:
+    from torchrl_em.training import train
+
+    config = make_config(algo, preset_name, seed)
     capacity = config.repository_capacity
     stored: deque[int] = deque(maxlen=capacity)  # iteration each stored episode ended in
     rows: list[dict] = []
@@ -200,7 +223,9 @@ def read_run(path: Path) -> list[dict]:
 
 
 def stall_summary(rows: list[dict], delta: float, *, last: int = 200) -> dict:
-    """Means over the last ``last`` iterations of a run (the plateau of a stalled run)."""
+    """Means over the last ``last`` iterations of a run (the plateau of a stalled run; a
+    solved run's last iterations before its solve), and the entropy (mean over 25
+    iterations) at 10k, 20k and 30k env steps."""
     tail = rows[-last:]
     updates = [r for r in tail if r["status"] in ("accepted", "rejected")]
 
@@ -224,7 +249,15 @@ def stall_summary(rows: list[dict], delta: float, *, last: int = 200) -> dict:
         "skipped_share": sum(r["status"] == "skipped_degenerate" for r in tail) / len(tail),
         "age_mean": mean("age_mean"),
         "expected_improvement": mean("expected_improvement", updates),
+        **{f"entropy_{k}k": _entropy_at(rows, 1000 * k) for k in (10, 20, 30)},
     }
+
+
+def _entropy_at(rows: list[dict], env_steps: int) -> float:
+    before = [r["entropy"] for r in rows if r["env_steps"] <= env_steps][-25:]
+    vals = [v for v in before if v == v]
+    reached = rows and rows[-1]["env_steps"] >= env_steps
+    return statistics.fmean(vals) if vals and reached else math.nan
 
 
 def cmd_summarize(args) -> None:
@@ -233,18 +266,16 @@ def cmd_summarize(args) -> None:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from torchrl_em.training import preset
-
     src, dest = Path(args.out), Path(args.dest)
     dest.mkdir(parents=True, exist_ok=True)
     records = [json.loads(x) for x in (src / "runs.jsonl").read_text().splitlines()]
     records = [r for r in records if r["variant"] in args.variants.split(",")]
-    delta = preset("cbem", "cartpole", args.preset).cbem.delta
+    delta = make_config("cbem", args.preset).cbem.delta
     thinned = []
     print("| variant | seed | solved | iterations | final avg100 | entropy | KL/delta | "
           "step fraction | backtracks | CG residual | spread of C | return std | skipped | "
-          "age |")
-    print("|" + "---|" * 14)
+          "age | entropy at 10k / 20k / 30k steps |")
+    print("|" + "---|" * 15)
     runs = []
     for r in records:
         if r["algo"] != "cbem":
@@ -257,7 +288,8 @@ def cmd_summarize(args) -> None:
             f"{s['iterations']} | {s['final_avg100']:.1f} | {s['entropy']:.3f} | "
             f"{s['kl_over_delta']:.2f} | {s['step_fraction']:.2f} | {s['backtracks']:.2f} | "
             f"{s['cg_residual']:.2g} | {s['weight_spread']:.3g} | {s['return_std']:.1f} | "
-            f"{s['skipped_share']:.2f} | {s['age_mean']:.1f} |"
+            f"{s['skipped_share']:.2f} | {s['age_mean']:.1f} | "
+            + " / ".join(_num(s[f"entropy_{k}k"]) for k in (10, 20, 30)) + " |"
         )
         for row in rows[:: args.thin]:
             thinned.append({"variant": r["variant"], "seed": r["seed"],
@@ -267,31 +299,36 @@ def cmd_summarize(args) -> None:
         writer = csv.DictWriter(f, fieldnames=fields)
         writer.writeheader()
         for row in thinned:
-            writer.writerow({k: _fmt(row[k]) for k in fields})
+            writer.writerow({k: _fmt(row.get(k, math.nan)) for k in fields})
 
     panels = [
         ("avg100", "100-episode mean return"),
         ("entropy", "policy entropy (nats)"),
         ("kl", "accepted KL / delta"),
         ("step_fraction", "line-search step fraction"),
+        ("backtracks", "line-search backtracks"),
+        ("cg_residual", "CG residual |g - A Delta| / |g|"),
         ("return_std", "returns' std in the batch"),
-        ("bq_weight_spread", "spread of C (max/min eig.)"),
-        ("expected_improvement", "linear model's gain at the step"),
+        ("skipped", "share of batches skipped as degenerate"),
+        ("bq_weight_spread", "spread of C (max/min eigenvalue)"),
         ("age_mean", "mean age of stored episodes (updates)"),
     ]
-    fig, axes = plt.subplots(4, 2, figsize=(11, 12), sharex=True)
+    fig, axes = plt.subplots(5, 2, figsize=(11, 14), sharex=True)
     window = 25
     for ax, (key, title) in zip(axes.flat, panels, strict=True):
         for r, rows in runs:
             x = [row["env_steps"] for row in rows]
-            y = [row[key] / (delta if key == "kl" else 1.0) for row in rows]
-            if key in ("kl", "step_fraction", "expected_improvement"):
+            if key == "skipped":
+                y = [float(row["status"] == "skipped_degenerate") for row in rows]
+            else:
+                y = [row[key] / (delta if key == "kl" else 1.0) for row in rows]
+            if key in ("kl", "step_fraction", "backtracks", "cg_residual", "bq_weight_spread"):
                 y = [v if row["status"] == "accepted" else math.nan
                      for v, row in zip(y, rows, strict=True)]
             y = _rolling(y, 1 if key == "avg100" else window)
             ax.plot(x, y, color="tab:blue" if r["solved"] else "tab:red", lw=1, alpha=0.8)
         ax.set_title(title, fontsize=10)
-        if key in ("bq_weight_spread", "expected_improvement"):
+        if key == "cg_residual":
             ax.set_yscale("log")
     for ax in axes[-1]:
         ax.set_xlabel("env steps")
@@ -304,12 +341,17 @@ def cmd_summarize(args) -> None:
         write_runs_csv(records, Path(args.runs_csv))
 
 
+def _num(value: float) -> str:
+    return "-" if value != value else f"{value:.3f}"
+
+
 def _rolling(values: list[float], n: int) -> list[float]:
+    """Mean of the finite values among the last ``n`` (NaN where there is none)."""
     out, buf = [], deque(maxlen=n)
     for v in values:
-        if v == v:
-            buf.append(v)
-        out.append(statistics.fmean(buf) if buf else math.nan)
+        buf.append(v)
+        finite = [x for x in buf if x == x]
+        out.append(statistics.fmean(finite) if finite else math.nan)
     return out
 
 
