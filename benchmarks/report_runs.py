@@ -1,7 +1,16 @@
 """Table and figure over finished ``torchrl-em train`` runs, grouped by label.
 
-    python benchmarks/report_runs.py --env lunarlander --out benchmarks/results/X \
+    python benchmarks/report_runs.py --env lunarlander --out /work/exp/report \
         --runs "ppo tuned=/work/exp/ppo_s*" "lem gae=/work/exp/lemgae_s*"
+
+To publish runs, append them as rows of the task's ``runs.csv`` (and their curves to its
+``curves.csv``) instead of committing the run folders, then rerun
+``benchmarks/summarize_results.py``:
+
+    python benchmarks/report_runs.py --env lunarlander --out /work/exp/report \
+        --runs "ppo tuned=/work/exp/ppo_s*" \
+        --append-csv benchmarks/results/lunarlander/runs.csv \
+        --set preset=tuned machine_shared=false "machine_note=one run at a time"
 
 Each run directory holds ``metrics.csv`` and ``config.json``. Per label the table gives
 the seeds, the solve count, the median env steps and wall seconds to solve (over the seeds
@@ -121,6 +130,72 @@ def run_row(run_dir: Path) -> dict:
         source_dir=str(run_dir),
     )
     return row
+
+
+GYM_LIMIT = {  # gymnasium's own episode limit per env: a task name says T only where it differs
+    "cartpole": 500,
+    "lunarlander": 1000,
+    "lunarlander-continuous": 1000,
+    "bipedalwalker": 1600,
+    "bipedalwalker-continuous": 1600,
+    "pendulum": 200,
+    "hopper": 1000,
+    "halfcheetah": 1000,
+}
+
+
+def task_name(env: str, max_steps: int) -> str:
+    """``("cartpole", 200)`` -> ``"cartpole-t200"``; ``("lunarlander", 1000)`` -> ``"lunarlander"``."""
+    return env if GYM_LIMIT.get(env) == max_steps else f"{env}-t{max_steps}"
+
+
+def append_rows(csv_path: Path, run_dirs: list[Path], fields: dict[str, str]) -> list[dict]:
+    """Append one :func:`run_row` per run folder to ``csv_path`` (a task's ``runs.csv``),
+    ``fields`` filling the columns a run folder cannot tell (preset, variant, machine
+    notes, ...), and the curves of the reporting runs to the ``curves.csv`` beside it."""
+    unknown = set(fields) - set(RUN_FIELDS)
+    if unknown:
+        raise SystemExit(f"--set: unknown columns {sorted(unknown)}; columns are {RUN_FIELDS}")
+    with open(csv_path, newline="") as f:
+        old = list(csv.DictReader(f))
+    next_id = max((int(r["run_id"]) for r in old), default=-1) + 1
+    known = {r["source_dir"] for r in old}
+    rows = []
+    for run_dir in run_dirs:
+        if str(run_dir) in known:
+            raise SystemExit(f"{run_dir} is already a row of {csv_path}")
+        row = run_row(run_dir)
+        row["task"] = task_name(row.pop("_env"), int(row["max_steps"]))
+        if row["task"] != csv_path.parent.name:
+            raise SystemExit(f"{run_dir} is task {row['task']}, not {csv_path.parent.name}")
+        row.update(fields)
+        row["batch"] = row["batch"] or str(run_dir.parent)
+        row["run_id"] = next_id
+        next_id += 1
+        rows.append(row)
+    with open(csv_path, "a", newline="") as f:
+        csv.DictWriter(f, RUN_FIELDS, lineterminator="\n").writerows(rows)
+    curves = csv_path.parent / "curves.csv"
+    new = not curves.exists()
+    with open(curves, "a", newline="") as f:
+        writer = csv.DictWriter(f, CURVE_FIELDS, lineterminator="\n")
+        if new:
+            writer.writeheader()
+        for row, run_dir in zip(rows, run_dirs, strict=True):
+            if row["seed_role"] != "reporting":
+                continue
+            for steps, avg in curve_points(run_dir):
+                writer.writerow(
+                    dict(
+                        run_id=row["run_id"],
+                        algo=row["algo"],
+                        preset=row["preset"],
+                        seed=row["seed"],
+                        env_steps=steps,
+                        avg100=avg,
+                    )
+                )
+    return rows
 
 
 def curve_points(run_dir: Path, max_points: int = 120) -> list[tuple[int, float]]:
@@ -313,6 +388,22 @@ def main() -> None:
         metavar="A:B",
         help="label pairs compared seed by seed: who solved first, sign test, medians",
     )
+    parser.add_argument(
+        "--append-csv",
+        type=Path,
+        default=None,
+        metavar="RUNS_CSV",
+        help="also append every run of --runs as a row of this runs.csv "
+        "(benchmarks/results/<task>/runs.csv) and its curve to the curves.csv beside it",
+    )
+    parser.add_argument(
+        "--set",
+        nargs="+",
+        default=[],
+        metavar="COLUMN=VALUE",
+        help="with --append-csv: columns the run folders cannot tell (preset, variant, "
+        "collection, seed_role, machine_shared, machine_note, batch, flags)",
+    )
     args = parser.parse_args()
     groups = {}
     for spec in args.runs:
@@ -339,6 +430,12 @@ def main() -> None:
     (out / "runs.md").write_text("\n".join(lines) + "\n")
     write_figure(args.env, groups, out / "runs.png")
     print("\n".join(lines))
+    if args.append_csv is not None:
+        fields = dict(item.split("=", 1) for item in args.set)
+        rows = append_rows(
+            args.append_csv, [Path(r["dir"]) for g in groups.values() for r in g], fields
+        )
+        print(f"appended {len(rows)} rows to {args.append_csv}")
 
 
 if __name__ == "__main__":

@@ -17,7 +17,7 @@ import sys
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-from report_runs import CURVE_FIELDS, RUN_FIELDS, curve_points, run_row  # noqa: E402
+from report_runs import CURVE_FIELDS, RUN_FIELDS, curve_points, run_row, task_name  # noqa: E402
 
 ROOT = Path("benchmarks/results")
 
@@ -698,19 +698,83 @@ REPRODUCE_BUDGET = {  # reproduce --budget of the folders written by `torchrl-em
 }
 
 
-def task_name(env: str, max_steps: int) -> str:
-    own = {
-        "cartpole": 500,
-        "lunarlander": 1000,
-        "lunarlander-continuous": 1000,
-        "bipedalwalker": 1600,
-        "bipedalwalker-continuous": 1600,
-        "pendulum": 200,
-        "hopper": 1000,
-        "halfcheetah": 1000,
-    }
-    return env if own[env] == max_steps else f"{env}-t{max_steps}"
-
+# Flags of the tuning-seed variants, from the tables of the READMEs of their folders:
+# (folder, variant) -> (preset, flags, other fields).
+_SEG = "lunarlander-beyond/T1000-cbem-segments"
+_SEG_BASE = (
+    "LEM gae-T1000-rank-fast's data settings (T = 1000, 489 iterations, 16 copies, gamma "
+    "0.999, 32-episode repository, --value-lr 0.0077 --value-epochs 10) + --credit gae "
+    "--return-transform rank --gae-lambda 0.95 --hessian-subsample 4 --delta 1e-3"
+)
+_TRPO = "--max-steps 1000 --iterations 123 --batch-steps 8192 --mu 16 --capacity 16"
+_RANK = "lunarlander-beyond/T1000-rank"
+_LI = "--max-steps 1000 --iterations 489 --minibatches 16 --epochs 4"
+_BW_LEM = (
+    "--iterations 977 --batch-steps 2048 --num-envs 16 --mu 32 --capacity 32 --gamma 0.99 "
+    "--lr 8.7e-4 --delta 0.0034 --epochs 4 --minibatches 16 --adapt-lambda 3 --lambda-scale "
+    "returns --lambda-init 0.048 --credit gae --gae-lambda 0.9 --value-lr 7.7e-3 "
+    "--value-epochs 10 --return-transform rank"
+)
+_BW_CBEM = (
+    "--iterations 977 --batch-steps 2048 --num-envs 16 --mu 32 --capacity 32 --gamma 0.99 "
+    "--fisher-damping 4.894011343514495 --noise 2.7635622528784283 --hessian-subsample 4 "
+    "--credit gae --segment-length 25 --return-transform rank --gae-lambda 0.9 "
+    "--value-lr 7.7e-3 --value-epochs 10 --delta "
+)
+_BW12 = "bipedalwalker-2M/probe-session12"
+VARIANT_FLAGS = {
+    ("bipedalwalker-2M/probe-session10", "gae-rank-probe"): ("paper", _BW_LEM, {}),
+    (_BW12, "seg-d1e-2"): ("paper", _BW_CBEM + "1e-2", {}),
+    (_BW12, "seg-d1e-3"): ("paper", _BW_CBEM + "1e-3", {}),
+    (_BW12, "seg-d3e-3"): ("paper", _BW_CBEM + "3e-3", {}),
+    (_SEG, "L25"): ("optuna", _SEG_BASE + " --segment-length 25", {}),
+    (_SEG, "L50"): ("optuna", _SEG_BASE + " --segment-length 50", {}),
+    (_SEG, "L50-delta3e-3"): ("optuna", _SEG_BASE + " --segment-length 50 --delta 3e-3", {}),
+    (_SEG, "L50-gl98"): ("optuna", _SEG_BASE + " --segment-length 50 --gae-lambda 0.98", {}),
+    (_SEG, "L50-ve5"): ("optuna", _SEG_BASE + " --segment-length 50 --value-epochs 5", {}),
+    (_SEG, "gl90"): ("gae-T1000-rank", "--gae-lambda 0.9 --stop-when-solved", {}),
+    (_SEG, "mc"): ("gae-T1000-rank", "--kernel identity --stop-when-solved", {}),
+    (_SEG, "mu64"): ("gae-T1000-rank", "--mu 64 --capacity 64 --stop-when-solved", {}),
+    (_SEG, "L10"): ("gae-T1000-rank", "--segment-length 10 --stop-when-solved", {}),
+    (_SEG, "vh64-f32"): (
+        "gae-T1000-rank",
+        "--value-hidden 64,64 --gram-precision float32 --stop-when-solved",
+        {},
+    ),
+    ("lunarlander-beyond/T1000-trpo", "b8192-mu16-norank-d1e-2"): (
+        "optuna",
+        _TRPO + " --delta 0.01",
+        {},
+    ),
+    ("lunarlander-beyond/T1000-trpo", "b8192-mu16-rank-d1e-2"): (
+        "optuna",
+        _TRPO + " --delta 0.01 --return-transform rank",
+        {},
+    ),
+    ("lunarlander-beyond/T1000-trpo", "b8192-mu16-rank"): (
+        "optuna",
+        _TRPO + " --return-transform rank",
+        {},
+    ),
+    (_RANK, "g999-rank"): (
+        "gae-T1000",
+        "--gamma 0.999 --return-transform rank --stop-when-solved",
+        {},
+    ),
+    (_RANK, "g999-psib"): ("gae-T1000", "--gamma 0.999 --psi baseline", {}),
+    (_RANK, "g999-li1"): ("optuna-gae", _LI + " --lambda-init 1", {}),
+    (_RANK, "g999-li10"): ("optuna-gae", _LI + " --lambda-init 10", {}),
+    (_RANK, "rank-ve3"): ("gae-T1000-rank", "--value-epochs 3 --stop-when-solved", {}),
+    (_RANK, "rank-ve2"): ("gae-T1000-rank", "--value-epochs 2 --stop-when-solved", {}),
+    (_RANK, "rank-vh64"): ("gae-T1000-rank", "--value-hidden 64,64 --stop-when-solved", {}),
+    (_RANK, "rank-b4096"): ("gae-T1000-rank", "--batch-steps 4096 --stop-when-solved", {}),
+    (_RANK, "rank-mu32"): ("gae-T1000-rank", "--mu 32 --capacity 32 --stop-when-solved", {}),
+    (_RANK, "rank-ut2-alone"): (
+        "gae-T1000-rank",
+        "--update-threads 2 --stop-when-solved",
+        dict(machine_shared="false", machine_note="the only job on the machine"),
+    ),
+}
 
 # Machine notes per folder prefix, from the READMEs, where FOLDERS gives none.
 MACHINE = [
@@ -778,6 +842,9 @@ def folder_rows() -> tuple[list[dict], dict]:
         row["batch"] = (
             re.sub(r"/(runs[^/]*)/[^/]+$", "", rel) if "/runs" in rel else str(Path(rel).parent)
         )
+        if (row["batch"], row["variant"]) in VARIANT_FLAGS:
+            preset, flags, extra = VARIANT_FLAGS[(row["batch"], row["variant"])]
+            row.update(preset=preset, flags=flags, **extra)
         session = re.search(r"-(s1\d)$", rel)  # runs of one folder on different days
         if session:
             row["batch"] += f" ({session.group(1)})"

@@ -1,0 +1,95 @@
+"""benchmarks/report_runs.py: one runs.csv row per run folder, on a folder written here."""
+
+from __future__ import annotations
+
+import csv
+import importlib.util
+import json
+import sys
+from pathlib import Path
+
+import pytest
+
+BENCHMARKS = Path(__file__).resolve().parents[2] / "benchmarks"
+HEAD = "iteration,env_steps,mean_return,max_return,episodes,avg100,solved,seconds\n"
+
+
+@pytest.fixture(scope="module")
+def rr():
+    sys.path.insert(0, str(BENCHMARKS))
+    try:
+        spec = importlib.util.spec_from_file_location("report_runs", BENCHMARKS / "report_runs.py")
+        module = importlib.util.module_from_spec(spec)
+        spec.loader.exec_module(module)
+    finally:
+        sys.path.remove(str(BENCHMARKS))
+    return module
+
+
+def _run(folder: Path, seed: int, avg: list[float], solved_at: int | None) -> Path:
+    folder.mkdir(parents=True)
+    lines = [
+        f"{i + 1},{100 * (i + 1)},0,0,1,{a},{int(solved_at is not None and i >= solved_at)},"
+        f"{0.5 * (i + 1)}\n"
+        for i, a in enumerate(avg)
+    ]
+    (folder / "metrics.csv").write_text(HEAD + "".join(lines))
+    config = dict(
+        env="cartpole", algo="lem", seed=seed, iterations=10, batch_steps=100, max_steps=200
+    )
+    (folder / "config.json").write_text(json.dumps(config))
+    prov = [
+        dict(
+            started="2026-01-01T00:00:00+00:00",
+            cpu="AMD EPYC",
+            cpu_capability="AVX2",
+            torch_threads=1,
+            git_commit="abc",
+        )
+    ]
+    (folder / "provenance.json").write_text(json.dumps(prov))
+    return folder
+
+
+def test_run_row(rr, tmp_path):
+    row = rr.run_row(_run(tmp_path / "a", 3, [10.0, 199.0, 150.0, 120.0], solved_at=1))
+    assert row["solved"] == "true" and row["env_steps_to_solve"] == 200
+    assert row["seconds_to_solve"] == 1.0
+    assert (row["best_avg100"], row["last_avg100"]) == (199.0, 120.0)
+    assert row["budget_env_steps"] == 1000 and row["seed_role"] == "reporting"
+    assert (row["cpu"], row["commit"], row["torch_threads"]) == ("AMD EPYC (AVX2)", "abc", "1")
+    unsolved = rr.run_row(_run(tmp_path / "b", 1000, [10.0, 20.0], solved_at=None))
+    assert unsolved["solved"] == "false" and unsolved["env_steps_to_solve"] == ""
+    assert unsolved["seed_role"] == "tuning"
+
+
+def test_task_name(rr):
+    assert rr.task_name("cartpole", 200) == "cartpole-t200"
+    assert rr.task_name("lunarlander", 1000) == "lunarlander"
+    assert rr.task_name("pendulum", 200) == "pendulum"
+
+
+def test_curve_points_thins_and_keeps_the_last(rr, tmp_path):
+    run = _run(tmp_path / "c", 0, [float(i) for i in range(500)], solved_at=None)
+    points = rr.curve_points(run, max_points=50)
+    assert len(points) == 50 and points[0] == (100, 0.0) and points[-1] == (50_000, 499.0)
+
+
+def test_append_rows(rr, tmp_path):
+    task = tmp_path / "cartpole-t200"
+    task.mkdir()
+    with open(task / "runs.csv", "w", newline="") as f:
+        csv.DictWriter(f, rr.RUN_FIELDS).writeheader()
+    runs = [_run(tmp_path / "r0", 5, [50.0, 196.0], 1), _run(tmp_path / "r1", 1001, [9.0], None)]
+    rr.append_rows(task / "runs.csv", runs, {"preset": "tuned", "machine_shared": "false"})
+    rows = list(csv.DictReader(open(task / "runs.csv")))
+    assert [(r["run_id"], r["seed"], r["preset"]) for r in rows] == [
+        ("0", "5", "tuned"),
+        ("1", "1001", "tuned"),
+    ]
+    curves = list(csv.DictReader(open(task / "curves.csv")))
+    assert {r["run_id"] for r in curves} == {"0"}  # the tuning-seed run draws no curve
+    with pytest.raises(SystemExit, match="already a row"):
+        rr.append_rows(task / "runs.csv", runs[:1], {})
+    with pytest.raises(SystemExit, match="unknown columns"):
+        rr.append_rows(task / "runs.csv", [], {"presett": "x"})
