@@ -79,11 +79,11 @@ class StallDetector:
     After a warning the detector re-arms once ``avg100`` improves by ``min_gain``.
 
     Args:
-        patience: iterations without gain before the warning (>= 2; 150).
+        patience: iterations without gain before the warning (>= 2; 100).
         min_gain: the gain of ``avg100`` that counts as progress (> 0; 5.0, in return
             units).
         low_entropy: entropy (nats) below which the policy counts as near-deterministic
-            (>= 0; 0.15: a two-action policy choosing one action ~97% of the time).
+            (>= 0; 0.2: a two-action policy choosing one action ~95% of the time).
         skipped_share: share of skipped (or rejected) updates that names them the cause
             (in (0, 1]; 0.5).
         bound_fraction: mean accepted step fraction at or above which steps count as
@@ -92,10 +92,10 @@ class StallDetector:
 
     def __init__(
         self,
-        patience: int = 150,
+        patience: int = 100,
         *,
         min_gain: float = 5.0,
-        low_entropy: float = 0.15,
+        low_entropy: float = 0.2,
         skipped_share: float = 0.5,
         bound_fraction: float = 0.8,
     ) -> None:
