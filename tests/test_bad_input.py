@@ -13,6 +13,7 @@ import os
 import re
 import shutil
 import tempfile
+import types
 from pathlib import Path
 
 import gymnasium as gym
@@ -27,7 +28,7 @@ from torchrl_em.cli import main
 from torchrl_em.data import EpisodeRepository
 from torchrl_em.data.validate import check_actor_action_spec
 from torchrl_em.functional import lambertw
-from torchrl_em.models import make_categorical_actor
+from torchrl_em.models import make_categorical_actor, make_gaussian_actor
 from torchrl_em.objectives import LEMLoss
 from torchrl_em.optimizers import CBEM, LEM, TRPO
 from torchrl_em.training import preset
@@ -65,6 +66,15 @@ def _with_reward(value):
     td = make_trajectories()
     td["next", "reward"][0, 0] = value
     return td
+
+
+def _unbounded_action_env():
+    from torchrl.data import Composite, Unbounded
+
+    return types.SimpleNamespace(
+        action_spec=Unbounded(shape=(1,)),
+        observation_spec=Composite(observation=Unbounded(shape=(3,))),
+    )
 
 
 def _with_observation(value):
@@ -189,6 +199,12 @@ CASES = {
         lambda tmp: TRPO(make_actor()).step(_with_observation(math.inf)),
         ValueError,
         "TRPO: the batch holds non-finite (NaN or inf) values in 'observation'",
+    ),
+    "tanh_normal actor on an unbounded action spec": (
+        lambda tmp: make_gaussian_actor(_unbounded_action_env(), distribution="tanh_normal"),
+        ValueError,
+        "distribution='tanh_normal' squashes actions onto the action bounds, but the env's "
+        "action spec (UnboundedContinuous) is unbounded",
     ),
     "empty repository": (lambda tmp: EpisodeRepository(5, 10).sample(2), ValueError, "empty"),
     "corrupt checkpoint": (_corrupt_checkpoint, CheckpointError, "corrupt"),
@@ -756,3 +772,20 @@ def test_a_checkpoint_without_env_state_from_several_workers_resumes_with_a_warn
     )
     assert result.resumed_from == 2 and len(result.rows) == 3
     assert "holds no environment state" in capsys.readouterr().err
+
+
+def test_reproduce_after_a_settings_mismatch_does_not_suggest_overwrite(tmp_path, capsys):
+    run = tmp_path / "out" / "runs" / "lem-seed0"
+    run.mkdir(parents=True)
+    state = copy.deepcopy(_real_checkpoint())  # iterations=3, not what --budget 0.5 gives
+    state.pop("format_version")
+    save_checkpoint(run / "checkpoint.pt", state)
+    before = _snapshot(tmp_path)
+    with pytest.raises(SystemExit) as exit_info:
+        main([a.format(tmp=tmp_path) for a in REPRODUCE] + ["--algos", "lem", "--budget", "0.5"])
+    err = capsys.readouterr().err
+    assert exit_info.value.code == 2
+    assert "was written by a different configuration; reproduce continues each run" in err
+    assert f"remove {run} to start that run again" in err
+    assert "--overwrite" not in err and "Traceback" not in err
+    assert _snapshot(tmp_path) == before

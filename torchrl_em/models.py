@@ -121,12 +121,9 @@ def make_gaussian_actor(
     if distribution == "normal":
         distribution_class, distribution_kwargs = IndependentNormal, {}
     else:
-        space = action_spec.space
+        low, high = action_bounds(action_spec, needed_by="distribution='tanh_normal'")
         distribution_class = TanhNormal
-        distribution_kwargs = {
-            "low": space.low[(0,) * (space.low.dim() - 1)],
-            "high": space.high[(0,) * (space.high.dim() - 1)],
-        }
+        distribution_kwargs = {"low": low, "high": high}
     return ProbabilisticActor(
         module,
         in_keys=["loc", "scale"],
@@ -134,6 +131,41 @@ def make_gaussian_actor(
         distribution_kwargs=distribution_kwargs,
         return_log_prob=True,
         spec=action_spec,
+    )
+
+
+#: Action bounds at or beyond this size count as none (``TanhNormal`` would overflow).
+_HUGE = 1e30
+
+
+def action_bounds(action_spec, *, needed_by: str) -> tuple[torch.Tensor, torch.Tensor]:
+    """The finite ``(low, high)`` of a bounded continuous action spec, one value per action
+    dimension; ``ValueError`` for an unbounded one (``TanhNormal`` would squash onto
+    ``+-inf``, or the dtype's extremes of TorchRL's ``Unbounded``, and sample infinite
+    actions).
+
+    Examples:
+        >>> from torchrl.data import Bounded, Unbounded
+        >>> from torchrl_em.models import action_bounds
+        >>> action_bounds(Bounded(low=-2.0, high=2.0, shape=(1,)), needed_by="x")
+        (tensor([-2.]), tensor([2.]))
+        >>> action_bounds(Unbounded(shape=(1,)), needed_by="x")
+        Traceback (most recent call last):
+        ...
+        ValueError: x squashes actions onto the action bounds, but the env's action spec (Unbounded...
+    """
+    space = getattr(action_spec, "space", None)
+    low, high = getattr(space, "low", None), getattr(space, "high", None)
+    if low is not None and high is not None:
+        low = low[(0,) * (low.dim() - 1)]
+        high = high[(0,) * (high.dim() - 1)]
+        # TorchRL's Unbounded specs give the dtype's extremes: as good as infinite here
+        if (low.abs() < _HUGE).all() and (high.abs() < _HUGE).all():
+            return low, high
+    raise ValueError(
+        f"{needed_by} squashes actions onto the action bounds, but the env's action spec "
+        f"({type(action_spec).__name__}) is unbounded: its samples would be +-inf. Use "
+        "distribution='normal', or give the env finite bounds (a Bounded action spec)"
     )
 
 

@@ -38,13 +38,42 @@ def test_reproduce_cli_writes_figure_and_table_with_every_algorithm(tmp_path):
     assert stamps == {p: p.stat().st_mtime_ns for p in (tmp_path / "runs").glob("*/metrics.csv")}
 
 
-def test_budget_scales_iterations_and_tuned_falls_back_to_paper():
+def _partial_preset():
+    """A (preset, env, algorithm with it, algorithm without it) of the preset table."""
+    from torchrl_em.experiments.reproduce import ALL_ALGOS
+    from torchrl_em.training.config import PRESETS
+
+    for algo, env, name in sorted(PRESETS):
+        lacking = [a for a in ALL_ALGOS if (a, env, name) not in PRESETS]
+        if lacking:
+            return name, env, algo, lacking[0]
+    pytest.skip("every preset exists for every algorithm")
+
+
+def test_budget_scales_iterations_and_a_missing_preset_is_an_error():
     assert run_config("lem", "cartpole", 0, budget=0.5).iterations == 100
     assert run_config("lem", "lunarlander", 0, budget=0.001).iterations == 2
-    assert run_config("lem", "cartpole", 0, preset_name="tuned").batch_steps == 104
-    assert run_config("dqn", "cartpole", 0, preset_name="tuned").batch_steps == 800  # no tuned DQN
+    name, env, having, lacking = _partial_preset()
+    assert run_config(having, env, 0, preset_name=name).algo == having
+    with pytest.raises(
+        ValueError, match=f"preset '{name}' does not exist on '{env}' for {lacking}"
+    ):
+        run_config(lacking, env, 0, preset_name=name)  # no silent fallback to paper
     with pytest.raises(ValueError, match="budget"):
         run_config("lem", "cartpole", 0, budget=0)
+
+
+def test_reproduce_names_every_algorithm_without_the_preset(tmp_path, capsys):
+    from torchrl_em.cli import main
+
+    name, env, having, lacking = _partial_preset()
+    argv = ["reproduce", "--env", env, "--preset", name, "--algos", f"{having},{lacking}"]
+    with pytest.raises(SystemExit) as exit_info:
+        main([*argv, "--seeds", "0", "--out", str(tmp_path / "r"), "--no-progress"])
+    err = capsys.readouterr().err
+    assert exit_info.value.code == 2
+    assert f"does not exist on '{env}' for {lacking}" in err and f"--algos {having} " in err
+    assert not (tmp_path / "r").exists()
 
 
 @pytest.mark.parametrize(

@@ -6,6 +6,7 @@ import json
 import math
 from pathlib import Path
 
+from torchrl_em.training.checkpoint import CheckpointError
 from torchrl_em.training.config import PRESETS, TrainConfig, preset, with_section_defaults
 from torchrl_em.training.loop import train
 from torchrl_em.training.metrics import read_metrics
@@ -21,23 +22,37 @@ REPORTING_SEEDS = (0, 1, 2)
 def run_config(
     algo: str, env: str, seed: int, *, preset_name: str = "paper", budget: float = 1.0, **overrides
 ) -> TrainConfig:
-    """The config of one run: the named preset (falling back to ``paper`` for algorithms
-    without it), its iterations scaled by ``budget`` (at least 1)."""
+    """The config of one run: the named preset, its iterations scaled by ``budget`` (at
+    least 1). ``ValueError`` when ``algo`` has no such preset on ``env`` (no silent
+    fallback to another preset)."""
     if not (0 < budget and math.isfinite(budget)):
         raise ValueError(f"budget must be a positive finite fraction, got {budget}")
     check_preset_name(env, preset_name)
-    name = preset_name if (algo, env, preset_name) in PRESETS else "paper"
-    config = preset(algo, env, name, seed=seed, **overrides)
+    check_algos_have_preset([algo], env, preset_name)
+    config = preset(algo, env, preset_name, seed=seed, **overrides)
     config.iterations = max(1, math.ceil(config.iterations * budget))
     return config
 
 
 def check_preset_name(env: str, preset_name: str) -> None:
     """``ValueError`` listing the known presets unless some algorithm has ``preset_name``
-    on ``env`` (the others then run ``paper``)."""
+    on ``env``."""
     known = sorted({n for _, e, n in PRESETS if e == env})
     if preset_name not in known:
         raise ValueError(f"unknown preset {preset_name!r} for env {env!r}; known: {known}")
+
+
+def check_algos_have_preset(algos, env: str, preset_name: str) -> None:
+    """``ValueError`` naming the ``algos`` that have no preset ``preset_name`` on ``env``
+    (and those that have it), so that a report titled with a preset ran that preset."""
+    missing = [a for a in algos if (a, env, preset_name) not in PRESETS]
+    if missing:
+        having = [a for a in ALL_ALGOS if (a, env, preset_name) in PRESETS]
+        raise ValueError(
+            f"preset {preset_name!r} does not exist on {env!r} for {', '.join(missing)} "
+            f"(it does for {', '.join(having) or 'no algorithm'}): give --algos "
+            f"{','.join(a for a in algos if a not in missing) or '...'} or another --preset"
+        )
 
 
 def reproduce(
@@ -77,6 +92,8 @@ def reproduce(
         raise ValueError("give at least one seed")
     if jobs < 1:
         raise ValueError(f"jobs must be >= 1, got {jobs}")
+    check_preset_name(env, preset_name)
+    check_algos_have_preset(algos, env, preset_name)  # all named at once
     configs = {
         (algo, seed): run_config(
             algo, env, seed, preset_name=preset_name, budget=budget, **(overrides or {})
@@ -136,14 +153,21 @@ def run_and_record(
     run's checkpoint; without one, starts again (a run killed before its first checkpoint
     leaves only partial metrics behind)."""
     resume = (run_dir / CHECKPOINT_FILE).is_file()
-    run = train(
-        config,
-        out_dir=run_dir,
-        progress=progress,
-        checkpoint_every=checkpoint_every,
-        resume=resume,
-        overwrite=not resume,
-        workers=workers,
-    )
+    try:
+        run = train(
+            config,
+            out_dir=run_dir,
+            progress=progress,
+            checkpoint_every=checkpoint_every,
+            resume=resume,
+            overwrite=not resume,
+            workers=workers,
+        )
+    except CheckpointError as error:  # train's advice (--overwrite) is not reproduce's
+        raise CheckpointError(
+            f"{error.reason}; reproduce continues each run from its checkpoint: rerun with "
+            f"the settings it started with, give another --out, or remove {run_dir} to start "
+            "that run again"
+        ) from None
     result = {"config": config.to_dict(), "solved_at": run.solved_at, "seconds": run.seconds}
     (run_dir / RESULT_FILE).write_text(json.dumps(result, indent=2))

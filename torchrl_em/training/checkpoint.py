@@ -49,7 +49,23 @@ REQUIRED_KEYS = (
 
 
 class CheckpointError(RuntimeError):
-    """A checkpoint file that cannot be used (corrupt, or from another configuration)."""
+    """A checkpoint file that cannot be used (corrupt, or from another configuration).
+
+    ``reason``: the message without the advice of ``torchrl-em train`` (``--overwrite``),
+    for callers that give their own (``torchrl-em reproduce``)."""
+
+    def __init__(self, message: str, *, reason: str | None = None) -> None:
+        super().__init__(message)
+        self.reason = reason or message
+
+
+#: What ``torchrl-em train`` suggests for a checkpoint that cannot be resumed.
+OVERWRITE_ADVICE = "use --overwrite to start the run again"
+
+
+def unusable_checkpoint(reason: str, advice: str = OVERWRITE_ADVICE) -> CheckpointError:
+    """``CheckpointError(f"{reason}; {advice}")`` that keeps ``reason`` apart."""
+    return CheckpointError(f"{reason}; {advice}", reason=reason)
 
 
 class CheckpointWriteError(OSError):
@@ -93,22 +109,22 @@ def load_checkpoint(path: str | Path) -> dict:
     try:
         state = torch.load(path, weights_only=True)
     except Exception as error:  # torch raises several types for a damaged file
-        raise CheckpointError(
+        raise unusable_checkpoint(
             f"cannot read checkpoint {path}: it is corrupt or not a checkpoint ({error})"
         ) from None
     if not isinstance(state, dict) or state.get("format_version") != FORMAT_VERSION:
-        raise CheckpointError(f"{path} is not a torchrl-em checkpoint (format {FORMAT_VERSION})")
+        raise unusable_checkpoint(
+            f"{path} is not a torchrl-em checkpoint (format {FORMAT_VERSION})"
+        )
     missing = [key for key in REQUIRED_KEYS if key not in state]
     if missing:
-        raise CheckpointError(
-            f"checkpoint {path} lacks {missing} (edited or truncated?): it cannot be resumed; "
-            "use --overwrite to start the run again"
+        raise unusable_checkpoint(
+            f"checkpoint {path} lacks {missing} (edited or truncated?): it cannot be resumed"
         )
     problems = checkpoint_problems(state)
     if problems:
-        raise CheckpointError(
-            f"checkpoint {path} is damaged: {'; '.join(problems)}; it cannot be resumed "
-            "(use --overwrite to start the run again)"
+        raise unusable_checkpoint(
+            f"checkpoint {path} is damaged: {'; '.join(problems)}; it cannot be resumed"
         )
     return state
 
@@ -265,9 +281,9 @@ def check_resume_environments(state: dict, path: str | Path, *, exact: bool, say
     if state["env"] is not None and state["carrier"] is not None:
         return
     if state["env"] is not None or state["carrier"] is not None or state.get("exact") is True:
-        raise CheckpointError(
+        raise unusable_checkpoint(
             f"checkpoint {path} is damaged: it lacks the environments' state (env, carrier) "
-            "that its run saved; it cannot be resumed exactly (use --overwrite to start again)"
+            "that its run saved; it cannot be resumed exactly"
         )
     import sys
 
@@ -280,4 +296,3 @@ def check_resume_environments(state: dict, path: str | Path, *, exact: bool, say
         print(f"warning: {message}", file=sys.stderr, flush=True)
     else:
         say(message)
-

@@ -33,6 +33,7 @@ from torchrl_em.training.checkpoint import (
     check_resume_environments,
     load_checkpoint,
     save_checkpoint,
+    unusable_checkpoint,
 )
 from torchrl_em.training.config import TrainConfig, with_section_defaults
 from torchrl_em.training.health import UpdateMonitor
@@ -298,9 +299,9 @@ def _train(
         if checkpoint_path is not None:
             checkpoint = load_checkpoint(checkpoint_path)
             if with_section_defaults(checkpoint["config"]) != config.to_dict():
-                raise CheckpointError(
-                    f"{checkpoint_path} was written by a different configuration; "
-                    "use another --out, the same settings, or --overwrite"
+                raise unusable_checkpoint(
+                    f"{checkpoint_path} was written by a different configuration",
+                    "use another --out, the same settings, or --overwrite",
                 )
             check_resume_environments(
                 checkpoint, checkpoint_path, exact=workers == 1 and not async_collection
@@ -338,9 +339,9 @@ def _train(
                 except (KeyError, TypeError, ValueError, RuntimeError, IndexError) as error:
                     if isinstance(error, CheckpointError):
                         raise
-                    raise CheckpointError(
+                    raise unusable_checkpoint(
                         f"checkpoint {out / CHECKPOINT_FILE} does not fit this run "
-                        f"({type(error).__name__}: {error}); use --overwrite to start again"
+                        f"({type(error).__name__}: {error})"
                     ) from None
                 monitor.load(row.get("status") for row in result.rows)
 
