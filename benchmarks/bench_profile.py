@@ -78,10 +78,27 @@ DEFAULT_RUNS = (
 )
 #: the presets the update-cost work is about (``--runs recommended``)
 RECOMMENDED_RUNS = (
-    "lem:lunarlander:gae-T1000-rank-fast,cbem:lunarlander:gae-T1000-rank-fast,"
-    "trpo:lunarlander:T1000,ppo:lunarlander:tuned:max_steps=1000,"
-    "lem:bipedalwalker:gae-rank,cbem:bipedalwalker:gae-rank"
+    "lem:lunarlander:default,cbem:lunarlander:default,trpo:lunarlander:default,"
+    "ppo:lunarlander:default,lem:bipedalwalker-t200:default,cbem:bipedalwalker-t200:default"
 )
+
+
+def resolve_preset(algo: str, env: str, name: str, **overrides):
+    """:func:`preset`, following a preset's rename (``gae-T1000-rank-fast`` on
+    ``lunarlander`` is now ``default``) where the library records one."""
+    try:
+        return preset(algo, env, name, **overrides)
+    except ValueError:
+        try:
+            from torchrl_em.config.presets import renamed_presets
+        except ImportError:
+            raise
+        renamed = renamed_presets().get((algo, env, name))
+        if renamed is None:
+            raise
+        return preset(algo, renamed[0], renamed[1], **overrides)
+
+
 #: parts that hold no other top-level part: their sum plus ``other`` is the update
 TOP_LEVEL = (
     "update: repository sample",
@@ -323,7 +340,7 @@ def profile(
     """Median (and mean) ms per measured iteration of each part, sizes, loop totals."""
     if engine and algo in ("cbem", "trpo"):
         overrides[algo] = {**overrides.get(algo, {}), **engine}
-    config = preset(algo, env, name, iterations=iterations + skip, **overrides)
+    config = resolve_preset(algo, env, name, iterations=iterations + skip, **overrides)
     timers = Timers()
     with patched(timers):
         result = train(config, progress=False)
@@ -393,9 +410,7 @@ def print_profile(label: str, prof: dict) -> None:
         f"{prof['update_ms']:.0f} ms over {prof['iterations']} iterations after "
         f"{prof['skip']}" + (f"; {prof['tries']:.1f} lambda tries" if prof["tries"] else "") + ")"
     )
-    print(
-        "sizes: " + ", ".join(f"{k} {v:.3g}" for k, v in sizes.items())
-    )
+    print("sizes: " + ", ".join(f"{k} {v:.3g}" for k, v in sizes.items()))
     print("| part | median ms / iteration | mean | share | calls / iteration | ms / call |")
     print("|---|---|---|---|---|---|")
     for key in sorted(parts, key=lambda k: (not k.startswith("collect"), -parts[k][0])):

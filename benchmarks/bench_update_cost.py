@@ -1,0 +1,290 @@
+"""Update seconds per iteration, the old code path against the new one, side by side.
+
+For each preset: train it (the real loop, one process) and keep, at the iterations of
+``--states``, a copy of the repository and of the update's state (policy, optimizer,
+critic, lambda start). Then, for every kept state and ``--repeats`` times, restore the
+state and time one update (``repository.sample(mu)`` + ``update.step``, what the loop's
+``update_seconds`` counts) on each code path, alternating which goes first, with the same
+seed: the two paths see the same episodes, the same minibatch draws and, where they are
+exact, end at the same parameters (checked and printed: ``same result``).
+
+Code paths (switches the library keeps for this comparison):
+
+* ``old``: the ``[mu, T]`` batch as stored (``EpisodeRepository(trim=False)``) and the
+  trust-region KL on the padded batch (``trust_region.PACKED_STATES = False``);
+* ``new``: the batch cut to its longest episode (``trim=True``, the default) and the KL
+  on the packed valid states (the default).
+
+With ``--solve-seeds`` it then trains each preset to its solve threshold on those seeds
+with each path (``--stop-when-solved``) and prints wall seconds, env steps to solve and
+the env-limited time (env steps / the raw gymnasium rate of the same env copies,
+measured in the same run by :func:`common.raw_vector_env_fps`).
+
+    python benchmarks/bench_update_cost.py
+    python benchmarks/bench_update_cost.py --runs lem:lunarlander:default --states 20,60,100
+    python benchmarks/bench_update_cost.py --solve-seeds 0,1 --csv /tmp/update_cost.csv
+"""
+
+from __future__ import annotations
+
+import argparse
+import copy
+import csv
+import functools
+import statistics
+import sys
+import time
+from pathlib import Path
+
+import torch
+
+sys.path.insert(0, str(Path(__file__).parent))
+from bench_profile import provenance, resolve_preset  # noqa: E402
+from common import parse_overrides, raw_vector_env_fps  # noqa: E402
+
+import torchrl_em.optimizers.trust_region as trust_region
+from torchrl_em.data.episodes import EpisodeRepository
+from torchrl_em.optimizers.cbem import CBEM
+from torchrl_em.optimizers.lem import LEM
+from torchrl_em.optimizers.trpo import TRPO
+from torchrl_em.training import train
+
+DEFAULT_RUNS = "lem:lunarlander:default,cbem:lunarlander:default"
+#: the switches of each code path
+PATHS = {"old": dict(trim=False, packed=False), "new": dict(trim=True, packed=True)}
+
+
+def set_path(path: str, repository: EpisodeRepository | None = None) -> None:
+    switches = PATHS[path]
+    trust_region.PACKED_STATES = switches["packed"]
+    if repository is not None:
+        repository.trim = switches["trim"]
+
+
+def _policy(update):
+    return update.loss_module if isinstance(update, LEM) else update.actor
+
+
+def _snapshot(update, repository) -> dict:
+    return {
+        "stored": repository.buffer[:].clone(),
+        "update": copy.deepcopy(update.state_dict()),
+        "policy": copy.deepcopy(_policy(update).state_dict()),
+    }
+
+
+def _restore(update, state: dict) -> None:
+    _policy(update).load_state_dict(state["policy"])
+    update.load_state_dict(copy.deepcopy(state["update"]))
+
+
+def _fingerprint(update) -> list[torch.Tensor]:
+    modules = [_policy(update)]
+    critic = getattr(update, "critic", None)
+    if getattr(critic, "value_network", None) is not None:
+        modules.append(critic.value_network)
+    return [p.detach().clone() for m in modules for p in m.parameters()]
+
+
+def kept_states(config, states: list[int]) -> tuple[object, int, list[dict]]:
+    """Train ``config`` for ``max(states)`` iterations; the update object, the capacity
+    and a snapshot at each iteration of ``states``."""
+    captured: dict = {}
+    undo = []
+
+    def capture(cls, attr, key):
+        original = getattr(cls, attr)
+
+        @functools.wraps(original)
+        def run(self, *args, **kwargs):
+            captured[key] = self
+            return original(self, *args, **kwargs)
+
+        undo.append((cls, attr, original))
+        setattr(cls, attr, run)
+
+    capture(EpisodeRepository, "sample", "repository")
+    for cls in (LEM, CBEM, TRPO):
+        capture(cls, "step", "update")
+    snapshots: list[dict] = []
+
+    def callback(row: dict) -> None:
+        if row["iteration"] in states and "update" in captured:
+            snap = _snapshot(captured["update"], captured["repository"])
+            snap["iteration"] = row["iteration"]
+            snap["env_steps"] = row["env_steps"]
+            snapshots.append(snap)
+
+    set_path("new")
+    try:
+        train(config, progress=False, callback=callback)
+    finally:
+        for cls, attr, original in reversed(undo):
+            setattr(cls, attr, original)
+    return captured["update"], captured["repository"].capacity, snapshots
+
+
+def time_paths(config, update, capacity: int, snapshots, repeats: int) -> list[dict]:
+    """One row per (state, repeat, path): update seconds and whether the paths agree."""
+    rows = []
+    for snap in snapshots:
+        repository = EpisodeRepository(capacity, config.max_steps)
+        repository.buffer.extend(snap["stored"])
+        mask = snap["stored"].get(("collector", "mask"))
+        for r in range(repeats):
+            order = ("old", "new") if r % 2 == 0 else ("new", "old")
+            results = {}
+            for path in order:
+                _restore(update, snap)
+                set_path(path, repository)
+                torch.manual_seed(1000 + r)
+                t0 = time.perf_counter()
+                out = update.step(repository.sample(config.mu))
+                seconds = time.perf_counter() - t0
+                results[path] = (seconds, _fingerprint(update), out)
+            same = all(
+                torch.equal(a, b) for a, b in zip(results["old"][1], results["new"][1], strict=True)
+            ) and torch.equal(results["old"][2]["kl"], results["new"][2]["kl"])
+            for path in PATHS:
+                rows.append(
+                    {
+                        "iteration": snap["iteration"],
+                        "env_steps": snap["env_steps"],
+                        "episodes": int(mask.shape[0]),
+                        "valid_steps": int(mask.sum()),
+                        "t_max": int(mask.sum(-1).max()),
+                        "repeat": r,
+                        "path": path,
+                        "update_seconds": results[path][0],
+                        "same_result": same,
+                    }
+                )
+    set_path("new")
+    return rows
+
+
+def solve_times(config_of, seeds: list[int]) -> list[dict]:
+    """Train ``config_of(seed)`` to the solve threshold on each seed with each path; wall
+    seconds, env steps, update and collection seconds, and the env-limited time."""
+    config = config_of(seeds[0])
+    fps = raw_vector_env_fps(config.env, config.num_envs, config.max_steps)
+    rows = []
+    for seed in seeds:
+        for path in PATHS:
+            original = EpisodeRepository.sample
+
+            @functools.wraps(original)
+            def sample(self, mu, _path=path, _original=original):
+                set_path(_path, self)
+                return _original(self, mu)
+
+            EpisodeRepository.sample = sample
+            try:
+                set_path(path)
+                t0 = time.perf_counter()
+                result = train(config_of(seed), progress=False, stop_when_solved=True)
+                wall = time.perf_counter() - t0
+            finally:
+                EpisodeRepository.sample = original
+                set_path("new")
+            last = result.rows[-1]
+            solved = any(r.get("solved") for r in result.rows)
+            steps = last["env_steps"]
+            rows.append(
+                {
+                    "seed": seed,
+                    "path": path,
+                    "solved": solved,
+                    "env_steps": steps,
+                    "wall_seconds": wall,
+                    "update_seconds": sum(r["update_seconds"] for r in result.rows),
+                    "collect_seconds": sum(r["collect_seconds"] for r in result.rows),
+                    "raw_env_fps": fps,
+                    "env_limited_seconds": steps / fps,
+                }
+            )
+    return rows
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
+    parser.add_argument("--runs", default=DEFAULT_RUNS, help="algo:env:preset[:overrides],...")
+    parser.add_argument(
+        "--states", default="20,50,80", help="iterations at which the state is kept"
+    )
+    parser.add_argument("--repeats", type=int, default=3, help="timed updates per state/path")
+    parser.add_argument("--seed", type=int, default=0, help="seed of the training run")
+    parser.add_argument("--solve-seeds", default="", help="seeds to train to the solve (slow)")
+    parser.add_argument("--csv", type=Path, default=None, help="write the rows to this CSV")
+    parser.add_argument("--note", default="", help="provenance note for the CSV")
+    args = parser.parse_args()
+    torch.set_num_threads(1)
+    states = sorted(int(s) for s in args.states.split(","))
+    out_rows = []
+    prov = provenance()
+    for run in args.runs.split(","):
+        algo, env, name, *extra = run.split(":")
+        overrides = parse_overrides(extra)
+        config = resolve_preset(
+            algo, env, name, iterations=max(states), seed=args.seed, **overrides
+        )
+        update, capacity, snapshots = kept_states(config, states)
+        rows = time_paths(config, update, capacity, snapshots, args.repeats)
+        print(f"\n### {run} (seed {args.seed}; {args.repeats} timed updates per state and path)")
+        print(
+            "| iteration | env steps | valid steps N | T_max | old s | new s | old / new | same result |"
+        )
+        print("|---|---|---|---|---|---|---|---|")
+        for it in states:
+            here = [r for r in rows if r["iteration"] == it]
+            if not here:
+                continue
+            old = statistics.median(r["update_seconds"] for r in here if r["path"] == "old")
+            new = statistics.median(r["update_seconds"] for r in here if r["path"] == "new")
+            same = all(r["same_result"] for r in here)
+            h = here[0]
+            print(
+                f"| {it} | {h['env_steps']} | {h['valid_steps']} | {h['t_max']} | {old:.3f} | "
+                f"{new:.3f} | {old / new:.2f} | {same} |"
+            )
+        old = statistics.median(r["update_seconds"] for r in rows if r["path"] == "old")
+        new = statistics.median(r["update_seconds"] for r in rows if r["path"] == "new")
+        print(f"median over states: old {old:.3f} s, new {new:.3f} s, old / new {old / new:.2f}")
+        for r in rows:
+            out_rows.append({"run": run, "kind": "update", "seed": args.seed, **r, **prov})
+        sys.stdout.flush()
+        if args.solve_seeds:
+            seeds = [int(s) for s in args.solve_seeds.split(",")]
+            config_of = functools.partial(resolve_preset, algo, env, name, **overrides)
+            solves = solve_times(lambda seed, of=config_of: of(seed=seed), seeds)
+            print(f"\n#### {run}: to the solve threshold")
+            print(
+                "| seed | path | solved | env steps | wall s | update s | collect s | env-limited s | wall / env-limited |"
+            )
+            print("|---|---|---|---|---|---|---|---|---|")
+            for s in solves:
+                print(
+                    f"| {s['seed']} | {s['path']} | {s['solved']} | {s['env_steps']} | "
+                    f"{s['wall_seconds']:.0f} | {s['update_seconds']:.0f} | "
+                    f"{s['collect_seconds']:.0f} | {s['env_limited_seconds']:.1f} | "
+                    f"{s['wall_seconds'] / s['env_limited_seconds']:.1f} |"
+                )
+            for s in solves:
+                out_rows.append({"run": run, "kind": "solve", **s, **prov})
+            sys.stdout.flush()
+    if args.csv is not None:
+        args.csv.parent.mkdir(parents=True, exist_ok=True)
+        fields: list[str] = []
+        for row in out_rows:
+            fields += [k for k in row if k not in fields]
+        with args.csv.open("w", newline="") as f:
+            writer = csv.DictWriter(f, fieldnames=[*fields, "note"])
+            writer.writeheader()
+            for row in out_rows:
+                writer.writerow({**row, "note": args.note})
+
+
+if __name__ == "__main__":
+    main()
