@@ -626,6 +626,10 @@ def index_md(tasks: dict[str, list[dict]]) -> str:
         "[tuning/trials.csv](tuning/trials.csv): every trial of the `torchrl-em tune` studies "
         "(study, trial, state, objective value, the preset a trial became, params and preset "
         "overrides as JSON, tuning seeds, budget, per-seed scores, commit, command).",
+        "",
+        "New runs are published as rows, not folders: `python benchmarks/report_runs.py ... "
+        "--append-csv benchmarks/results/<task>/runs.csv --set preset=... machine_shared=...`, "
+        "then `python benchmarks/summarize_results.py`.",
     ]
     return "\n".join(lines) + "\n"
 
