@@ -110,3 +110,97 @@ def test_evaluate_names_a_directory_that_is_not_a_run(tmp_path):
 def test_unknown_config_keys_are_refused():
     with pytest.raises(ValueError, match="unknown settings"):
         config_from_dict({"algo": "lem", "typo": 1})
+
+
+class _Malicious:
+    """A pickle that would run a command when loaded without ``weights_only``."""
+
+    def __reduce__(self):
+        import os
+
+        return (os.system, ("echo pwned > pwned.txt",))
+
+
+def _damage(name, content):
+    def setup(run):
+        path = run / name
+        path.write_bytes(content(path) if callable(content) else content)
+
+    return setup
+
+
+def _malicious(path):
+    import io
+
+    buffer = io.BytesIO()
+    torch.save({"weight": _Malicious()}, buffer)
+    return buffer.getvalue()
+
+
+def _other_env(path):
+    import io
+
+    state = torch.load(path, weights_only=True)
+    state = {k: torch.cat([v, v[:1]]) for k, v in state.items()}  # other observation sizes
+    buffer = io.BytesIO()
+    torch.save(state, buffer)
+    return buffer.getvalue()
+
+
+@pytest.mark.parametrize(
+    "setup, argv, message",
+    [
+        (_damage("policy.pt", _malicious), [], "policy.pt: not the plain weights of a"),
+        (_damage("policy.pt", _other_env), [], "policy.pt does not fit the policy of"),
+        (
+            _damage("policy.pt", lambda p: p.read_bytes()[: len(p.read_bytes()) // 2]),
+            [],
+            "policy.pt: not the plain weights of a torchrl-em policy (truncated",
+        ),
+        (_damage("config.json", b'{"algo": "lem", '), [], "config.json is not valid JSON"),
+        (_damage("config.json", b"[1, 2]"), [], "config.json holds a list, not a torchrl"),
+        (
+            _damage("config.json", b'{"algo": "lem", "mu": "many"}'),
+            [],
+            "config.json is not a usable configuration",
+        ),
+        (None, ["--video", "{tmp}/film"], "must end in one of"),
+        (None, ["--video", "{tmp}/folder.gif"], "is a directory: give a file name"),
+        (None, ["--video", "{run}/policy.pt/x.gif"], "which is a file, not a directory"),
+        (None, ["--video", "{tmp}/locked/x.gif"], "no permission to write in"),
+    ],
+)
+def test_evaluate_refuses_bad_files_before_any_episode(
+    run_dir, tmp_path, monkeypatch, capsys, setup, argv, message
+):
+    import shutil
+
+    import torchrl_em.experiments.evaluate as evaluate
+
+    run = tmp_path / "run"
+    shutil.copytree(run_dir, run)
+    (tmp_path / "folder.gif").mkdir()
+    (tmp_path / "locked").mkdir()
+    real_access = evaluate.os.access
+    monkeypatch.setattr(  # chmod cannot stop root: os.access is what is consulted
+        evaluate.os, "access", lambda p, m: "locked" not in str(p) and real_access(p, m)
+    )
+    if setup is not None:
+        setup(run)
+
+    def no_episodes(*args, **kwargs):
+        raise AssertionError("an episode ran before the input was checked")
+
+    monkeypatch.setattr(evaluate, "run_episodes", no_episodes)
+    monkeypatch.chdir(tmp_path)
+    before = sorted(p.relative_to(tmp_path) for p in tmp_path.rglob("*"))
+    with pytest.raises(SystemExit) as exit_info:
+        main(
+            ["evaluate", "--run", str(run), "--no-progress", "--episodes", "2"]
+            + [a.format(tmp=tmp_path, run=run) for a in argv]
+        )
+    err = capsys.readouterr().err
+    assert exit_info.value.code == 2, err
+    assert message in err and "Traceback" not in err
+    assert sorted(p.relative_to(tmp_path) for p in tmp_path.rglob("*")) == before
+    assert not (tmp_path / "pwned.txt").exists()

@@ -18,6 +18,7 @@ import importlib.util
 import json
 import math
 import os
+import sys
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -32,7 +33,16 @@ from torchrl_em.training.algorithms import build_algorithm
 from torchrl_em.training.config import ALGO_CONFIGS, TrainConfig
 from torchrl_em.training.loggers import quiet_torchrl_info
 
-__all__ = ["EvaluationResult", "ReturnStats", "evaluate_run", "load_run", "write_video"]
+__all__ = [
+    "EvaluationResult",
+    "ReturnStats",
+    "check_video_path",
+    "evaluate_run",
+    "load_run",
+    "read_config",
+    "read_policy_weights",
+    "write_video",
+]
 
 #: Environment seeds of the evaluation episodes start here (training uses small seeds).
 EVAL_SEED = 10_000
@@ -108,12 +118,63 @@ def load_run(run_dir: str | Path) -> tuple[TrainConfig, torch.nn.Module]:
             raise ValueError(
                 f"{run} has no {name}: pass the --out directory of a finished torchrl-em train run"
             )
-    config = config_from_dict(json.loads((run / "config.json").read_text()))
+    config = read_config(run / "config.json")
     probe = make_env(config.env, num_envs=1, max_steps=config.max_steps)
-    policy = build_algorithm(config, probe).policy
-    probe.close()
-    policy.load_state_dict(torch.load(run / "policy.pt", weights_only=True))
+    try:
+        policy = build_algorithm(config, probe).policy
+    finally:
+        probe.close()
+    weights = read_policy_weights(run / "policy.pt")
+    try:
+        policy.load_state_dict(weights)
+    except RuntimeError as error:
+        first = str(error).strip().splitlines()
+        detail = " ".join(line.strip() for line in first[1:3]) or first[0]
+        raise ValueError(
+            f"{run / 'policy.pt'} does not fit the policy of {run / 'config.json'} "
+            f"({config.algo} on {config.env}, hidden {list(config.hidden)}): written by "
+            f"another run or env? ({detail})"
+        ) from None
     return config, policy
+
+
+def read_config(path: str | Path) -> TrainConfig:
+    """The checked :class:`TrainConfig` of a run's ``config.json``; ``ValueError`` naming
+    the file when it is not valid JSON or not a torchrl-em configuration."""
+    path = Path(path)
+    try:
+        data = json.loads(path.read_text())
+    except (UnicodeDecodeError, json.JSONDecodeError) as error:
+        raise ValueError(f"{path} is not valid JSON ({error}): a damaged or edited file?") from None
+    if not isinstance(data, dict):
+        raise ValueError(f"{path} holds a {type(data).__name__}, not a torchrl-em configuration")
+    try:
+        config = config_from_dict(data)
+        config.validate()
+    except (TypeError, ValueError) as error:
+        raise ValueError(f"{path} is not a usable configuration: {error}") from None
+    return config
+
+
+def read_policy_weights(path: str | Path) -> dict:
+    """The ``state_dict`` in a run's ``policy.pt``, read with ``weights_only=True``;
+    ``ValueError`` naming the file when it is damaged, not plain weights (a pickle that
+    would run code is refused by torch), or not made of tensors."""
+    path = Path(path)
+    try:
+        state = torch.load(path, weights_only=True)
+    except Exception as error:  # UnpicklingError, RuntimeError, EOFError, ... by damage
+        first = str(error).strip().splitlines()[0] if str(error).strip() else type(error).__name__
+        raise ValueError(
+            f"cannot load {path}: not the plain weights of a torchrl-em policy "
+            f"(truncated, or a pickle torch refuses to run: {first})"
+        ) from None
+    if not isinstance(state, dict) or not all(isinstance(v, torch.Tensor) for v in state.values()):
+        raise ValueError(f"{path} does not hold a policy's state_dict (named tensors)")
+    for name, value in state.items():
+        if value.is_floating_point() and not torch.isfinite(value).all():
+            raise ValueError(f"{path}: weight {name!r} holds NaN or infinite values")
+    return state
 
 
 def first_episode_returns(rollout: TensorDictBase) -> torch.Tensor:
@@ -170,8 +231,11 @@ def record_frames(config: TrainConfig, policy, *, seed: int = EVAL_SEED) -> torc
     return rollout.get("pixels")
 
 
-def write_video(frames: torch.Tensor, path: str | Path, *, fps: int = 25, stride: int = 2) -> Path:
-    """Write ``frames`` (every ``stride``-th, at half size) to a ``.gif`` or ``.mp4`` file."""
+def check_video_path(path: str | Path) -> Path:
+    """``ValueError`` unless a video can be written to ``path``: a ``.gif`` or ``.mp4``
+    name, the packages it needs, and a writable place (an existing directory named
+    ``path``, a file there that cannot be replaced, or no writable directory to create it
+    in are refused). Writes nothing."""
     path = Path(path)
     if path.suffix not in VIDEO_SUFFIXES:
         raise ValueError(f"--video must end in one of {VIDEO_SUFFIXES}, got {path.name!r}")
@@ -181,6 +245,23 @@ def write_video(frames: torch.Tensor, path: str | Path, *, fps: int = 25, stride
         raise ValueError(
             "an .mp4 video needs imageio-ffmpeg (pip install imageio-ffmpeg); .gif works without"
         )
+    if path.is_dir():
+        raise ValueError(f"--video {path} is a directory: give a file name")
+    if path.exists() and not os.access(path, os.W_OK):
+        raise ValueError(f"--video {path}: no permission to overwrite that file")
+    probe = path.parent
+    while not probe.exists() and probe.parent != probe:
+        probe = probe.parent
+    if not probe.is_dir():
+        raise ValueError(f"--video {path} lies under {probe}, which is a file, not a directory")
+    if not os.access(probe, os.W_OK | os.X_OK):
+        raise ValueError(f"--video {path}: no permission to write in {probe}")
+    return path
+
+
+def write_video(frames: torch.Tensor, path: str | Path, *, fps: int = 25, stride: int = 2) -> Path:
+    """Write ``frames`` (every ``stride``-th, at half size) to a ``.gif`` or ``.mp4`` file."""
+    path = check_video_path(path)
     import imageio.v3 as iio
 
     clip = frames[::stride, ::2, ::2].numpy()
@@ -208,8 +289,8 @@ def evaluate_run(
     """
     if episodes < 1:
         raise ValueError(f"episodes must be >= 1, got {episodes}")
-    if video is not None and Path(video).suffix not in VIDEO_SUFFIXES:
-        raise ValueError(f"--video must end in one of {VIDEO_SUFFIXES}, got {Path(video).name!r}")
+    if video is not None:
+        check_video_path(video)  # before any episode runs
     quiet_torchrl_info()
     torch.set_num_threads(1)
     config, policy = load_run(run_dir)
@@ -250,5 +331,8 @@ def run_command(args, parser) -> int:
         )
     except ValueError as error:
         parser.error(str(error))
+    except OSError as error:  # e.g. the disk filled up while the video was written
+        print(f"torchrl-em evaluate: error: {error}", file=sys.stderr)
+        return 1
     print(result.report())
     return 0
