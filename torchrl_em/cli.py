@@ -4,117 +4,69 @@ from __future__ import annotations
 
 import argparse
 import contextlib
-import dataclasses
-import math
 import sys
 import warnings
 
+from torchrl_em.config.presets import DEFAULT_PRESET, PRESETS
+from torchrl_em.config.schema import ALGO_CONFIGS, RUN_SETTINGS, TrainConfig, setting_info
 from torchrl_em.envs.make import ENVS
 from torchrl_em.experiments.evaluate import add_parser as add_evaluate_parser
-from torchrl_em.training.config import ALGO_CONFIGS, PRESETS, RUN_SETTINGS
 from torchrl_em.training.loggers import LOGGERS, row_logger
 from torchrl_em.tuning.command import add_parser as add_tune_parser
 
-#: Algorithm options: flag -> (help, type). A flag applies to the chosen --algo's section.
-ALGO_OPTIONS: dict[str, tuple[str, type]] = {
-    "delta": ("bound on the mean state KL per update (Table I: LEM/TRPO 1e-3, CBEM 1e-4)", float),
-    "lr": ("LEM: learning rate alpha of eq. 26 (Table I: 1e-3)", float),
-    "optimizer": ("LEM: adam (default) or sgd (eq. 26 literally)", str),
-    "epochs": ("LEM: optimizer steps on the loss per lambda try", int),
-    "minibatches": (
-        "LEM, beyond the paper: optimizer steps per epoch, each on a random 1/n of the "
-        "samples (1: the full batch)",
-        int,
-    ),
-    "adapt_lr": (
-        "LEM, beyond the paper: factor of a KL-adaptive learning rate (e.g. 1.5: lr / 1.5 "
-        "after a step over delta, x 1.5 after one below delta/2); unset: lr stays fixed",
-        float,
-    ),
-    "adapt_lambda": (
-        "LEM, beyond the paper: carry the lambda search over updates, its start / F after "
-        "a step below delta/2 (e.g. 3); unset: every search starts at --lambda-init",
-        float,
-    ),
-    "lambda_init": ("LEM: first Lagrange multiplier of the search (1)", float),
-    "lambda_factor": ("LEM: growth of lambda between tries (10)", float),
-    "max_tries": ("LEM: lambda tries per update (10)", int),
-    "on_failure": (
-        "LEM, when no lambda fits delta: backtrack (default: shrink the step until the KL "
-        "meets delta), reject, or keep_last (the paper; over delta under Adam)",
-        str,
-    ),
-    "lambda_scale": (
-        "LEM: absolute (lambda = 1, 10, ..., the paper) or returns (relative to the "
-        "spread of the batch's returns)",
-        str,
-    ),
-    "return_transform": (
-        "LEM: none, shift or minmax (for negative returns), or beyond the paper rank "
-        "(each value's rank in the batch, in [0, 1]); CBEM: none or rank; TRPO: none or, "
-        "beyond standard TRPO, rank (centred ranks of the advantages)",
-        str,
-    ),
-    "credit": (
-        "LEM: trajectory (the paper: each step weighted by its trajectory's return), or "
-        "beyond the paper reward_to_go or gae (per-step, learned V(s)); CBEM: trajectory "
-        "or, beyond the paper, gae (quadrature over segments valued by GAE advantages)",
-        str,
-    ),
-    "segment_length": (
-        "CBEM --credit gae, beyond the paper: steps per segment (50)",
-        int,
-    ),
-    "entropy_coeff": (
-        "LEM, beyond the paper: entropy bonus per valid step, against eq. 26's modified "
-        "rewards (0: none, the paper; e.g. 0.01; negative: a penalty that sharpens it)",
-        float,
-    ),
-    "psi": (
-        "LEM: eq. 25's normaliser, mean (the paper) or, beyond it with --credit gae, "
-        "baseline (anchored at the target of a zero advantage)",
-        str,
-    ),
-    "kernel": (
-        "CBEM: fisher (eq. 9-12), identity (C = I ablation) or fisher+initial_state",
-        str,
-    ),
-    "hyperparameters": (
-        "CBEM: fixed (--fisher-damping, --noise) or fitted (GP marginal likelihood)",
-        str,
-    ),
-    "fisher_damping": (
-        "CBEM: damping eps of the sampled Fisher, relative to trace(M)/(mu P)",
-        float,
-    ),
-    "noise": ("CBEM: sigma of eq. 12, relative to mu", float),
-    "gram_precision": (
-        "CBEM: float64 (default) or float32, the dtype of eq. 9-12's Gram matrix (faster "
-        "with many segments)",
-        str,
-    ),
-    "cg_iterations": ("CBEM/TRPO: conjugate-gradient iterations (10)", int),
-    "cg_damping": ("CBEM/TRPO: damping added to the KL Hessian in CG", float),
-    "backtrack_factor": ("CBEM/TRPO: line-search shrink factor (0.8)", float),
-    "max_backtracks": ("CBEM/TRPO: line-search tries (15)", int),
-    "hessian_subsample": (
-        "CBEM/TRPO: build CG's KL Hessian from every k-th trajectory (1: all, the paper; the "
-        "KL bound is still checked on the whole batch)",
-        int,
-    ),
-    "gae_lambda": ("TRPO, LEM/CBEM --credit gae: GAE lambda (TRPO 0.97, LEM/CBEM 0.95)", float),
-    "value_lr": ("TRPO, LEM/CBEM --credit gae: value-network Adam learning rate", float),
-    "value_epochs": ("TRPO, LEM/CBEM --credit gae: value-network epochs per iteration", int),
-    "value_minibatches": ("TRPO, LEM/CBEM --credit gae: Adam steps per value epoch", int),
-    "value_hidden": (
-        "TRPO, LEM/CBEM --credit gae: value-network widths, e.g. 64,64 (default: --hidden)",
-        lambda text: _hidden(text, flag="--value-hidden"),
-    ),
-}
+
+def _parse_value(info, flag: str):
+    """The argparse ``type=`` of a schema setting (``none`` where it may be unset)."""
+
+    def parse(text: str):
+        if info.optional and text.lower() == "none":
+            return None
+        try:
+            if info.kind is bool:
+                return {"true": True, "1": True, "yes": True, "false": False, "0": False,
+                        "no": False}[text.lower()]
+            if info.kind is tuple:
+                return tuple(int(h) for h in text.split(","))
+            return info.kind(text)
+        except (ValueError, KeyError):
+            what = {bool: "true or false", tuple: "comma-separated integers", int: "an integer",
+                    float: "a number", str: "a string"}[info.kind]
+            raise argparse.ArgumentTypeError(f"{flag} takes {what}, got {text!r}") from None
+
+    return parse
+
+
+def algorithm_flags() -> dict[str, dict[str, object]]:
+    """Every algorithm setting of :mod:`torchrl_em.config.schema` as one ``train`` flag:
+    ``name -> {algo: SettingInfo}`` (a name several algorithms share is one flag that
+    applies to the chosen ``--algo``'s setting)."""
+    flags: dict[str, dict[str, object]] = {}
+    for algo, cls in ALGO_CONFIGS.items():
+        for name, info in setting_info(cls).items():
+            if info.flag:
+                flags.setdefault(name, {})[algo] = info
+    return flags
+
+
+def _flag_help(per_algo: dict) -> str:
+    parts = []
+    for algo, info in per_algo.items():
+        default = "none" if info.default is None else _text(info.default)
+        extra = ", beyond the paper" if info.beyond_paper else ""
+        parts.append(f"{algo.upper()}{extra}: {info.doc} (schema default {default})")
+    return "; ".join(parts).replace("%", "%%")
+
+
+def _text(value) -> str:
+    if isinstance(value, tuple | list):
+        return ",".join(str(v) for v in value)
+    if isinstance(value, float):
+        return f"{value:g}"
+    return str(value)
 
 
 def _algos() -> list[str]:
-    return sorted({a for a, _, _ in PRESETS})
+    return list(ALGO_CONFIGS)
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -133,9 +85,15 @@ def build_parser() -> argparse.ArgumentParser:
     )
     train.add_argument(
         "--preset",
-        default="paper",
-        help="named settings: paper (Table I, default), tuned, ...; `torchrl-em presets` "
-        "lists them all with what each changes",
+        default=DEFAULT_PRESET,
+        help="named settings of --algo on --env: default (the recommended one), paper "
+        "(Table I, on the paper's tasks), ...; `torchrl-em presets` lists them",
+    )
+    train.add_argument(
+        "--preset-file",
+        default=None,
+        help="a YAML file of further presets, in the format of torchrl_em/config/presets/ALGO.yaml "
+        "(e.g. benchmarks/configs/ALGO.yaml, the experimental ones)",
     )
     train.add_argument(
         "--seed", type=int, default=0, help="random seed of torch and the environments (default 0)"
@@ -203,12 +161,16 @@ def build_parser() -> argparse.ArgumentParser:
     presets = commands.add_parser(
         "presets",
         help="list the named presets as a table",
-        description="A markdown table of every named preset and the settings it changes "
-        "from that algorithm's paper preset (Table I). The study behind each preset is "
-        "named in its comment in torchrl_em/training/config.py.",
+        description="A markdown table of the presets (torchrl_em/config/presets/*.yaml): task, "
+        "its episode limit T, algorithm, preset (the recommended default marked), description "
+        "and the source of its evidence.",
     )
     presets.add_argument("--algo", choices=_algos(), help="only this algorithm's presets")
     presets.add_argument("--env", choices=sorted(ENVS), help="only this environment's presets")
+    presets.add_argument(
+        "--settings", action="store_true", help="add what each changes from the schema defaults"
+    )
+    presets.add_argument("--preset-file", default=None, help="also list this file's presets")
     reproduce = commands.add_parser(
         "reproduce",
         help="rerun the paper's experiments on one environment",
@@ -265,49 +227,46 @@ def build_parser() -> argparse.ArgumentParser:
     add_tune_parser(commands)  # torchrl-em tune: options and logic in torchrl_em/tuning/
     add_evaluate_parser(commands)  # torchrl-em evaluate: logic in experiments/evaluate.py
     common = train.add_argument_group("run settings (default: the preset's)")
-    common.add_argument("--iterations", type=int, help="training iterations")
-    common.add_argument("--batch-steps", type=int, help="b: environment steps per iteration")
-    common.add_argument("--mu", type=int, help="trajectories per update")
-    common.add_argument("--capacity", type=int, help="repository size in episodes (default mu)")
-    common.add_argument("--max-steps", type=int, help="T: episode cap")
-    common.add_argument("--gamma", type=float, help="discount of the returns")
-    common.add_argument("--hidden", type=_hidden, help="tanh hidden sizes, e.g. 32,32")
-    common.add_argument("--num-envs", type=int, help="environment copies stepped together")
+    for name, info in setting_info(TrainConfig).items():
+        if info.flag:
+            flag = "--" + name.replace("_", "-")
+            default = "the task's limit" if name == "max_steps" else _text(info.default)
+            common.add_argument(
+                flag,
+                dest=name,
+                type=_parse_value(info, flag),
+                help=f"{info.doc} (schema default {default})".replace("%", "%%"),
+            )
     algo = train.add_argument_group("algorithm settings (default: the preset's)")
-    for name, (text, kind) in ALGO_OPTIONS.items():
-        algo.add_argument("--" + name.replace("_", "-"), dest=name, type=kind, help=text)
+    for name, per_algo in algorithm_flags().items():
+        flag = "--" + name.replace("_", "-")
+        info = next(iter(per_algo.values()))
+        algo.add_argument(flag, dest=name, type=_parse_value(info, flag), help=_flag_help(per_algo))
     return parser
-
-
-def _hidden(text: str, flag: str = "--hidden") -> tuple[int, ...]:
-    try:
-        sizes = tuple(int(h) for h in text.split(","))
-    except ValueError:
-        raise argparse.ArgumentTypeError(
-            f"{flag} takes comma-separated integers, got {text!r}"
-        ) from None
-    return sizes
 
 
 def config_from_args(args: argparse.Namespace):
     """Turn parsed ``train`` arguments into a validated :class:`TrainConfig`."""
-    from torchrl_em.training.config import preset
+    from torchrl_em.config.presets import preset
 
     common = {key: getattr(args, key) for key in RUN_SETTINGS if getattr(args, key) is not None}
-    section_fields = {f.name for f in dataclasses.fields(ALGO_CONFIGS[args.algo])}
+    section_fields = set(setting_info(ALGO_CONFIGS[args.algo]))
     section = {}
-    for name in ALGO_OPTIONS:
+    for name in algorithm_flags():
         value = getattr(args, name)
         if value is None:
             continue
         if name not in section_fields:
             raise ValueError(f"--{name.replace('_', '-')} does not apply to --algo {args.algo}")
-        section[name] = None if value == "none" else value
-    for name, value in {**common, **section}.items():
-        if isinstance(value, float) and not math.isfinite(value):
-            raise ValueError(f"--{name.replace('_', '-')} must be a finite number, got {value}")
+        section[name] = value
     return preset(
-        args.algo, args.env, args.preset, seed=args.seed, **common, **{args.algo: section}
+        args.algo,
+        args.env,
+        args.preset,
+        preset_file=args.preset_file,
+        seed=args.seed,
+        **common,
+        **{args.algo: section},
     )
 
 
@@ -411,7 +370,7 @@ def main(argv: list[str] | None = None) -> int:
                     checkpoint_every=args.checkpoint_every,
                     resume=args.resume,
                     overwrite=args.overwrite,
-                    callback=row_logger(args.logger, out),  # --logger: each row, TorchRL's logger
+                    logger=row_logger(args.logger, out),  # --logger: TorchRL's logger
                 )
         except (ValueError, CheckpointError) as error:
             parser.error(str(error))
@@ -462,10 +421,14 @@ def main(argv: list[str] | None = None) -> int:
         print(table.read_text())
         print(f"wrote {table} and {table.with_suffix('.png')}")
     elif args.command == "presets":
-        from torchrl_em.training.config import presets_table
+        from torchrl_em.config.presets import presets_table
 
         try:
-            print(presets_table(args.algo, args.env))
+            print(
+                presets_table(
+                    args.algo, args.env, settings=args.settings, preset_file=args.preset_file
+                )
+            )
         except ValueError as error:
             parser.error(str(error))
     elif args.command == "tune":

@@ -79,12 +79,14 @@ def test_every_trajectory_algorithm_and_ppo_build_a_gaussian_policy_on_pendulum(
             assert float(dist.high.max()) == 2.0 and float(dist.low.min()) == -2.0
 
 
-def test_presets_cover_every_new_env():
-    for env in (*CONTINUOUS, *MUJOCO):
+def test_continuous_tasks_have_defaults_and_no_paper_presets():
+    tasks = ("pendulum", "lunarlander-continuous-t200", "bipedalwalker-continuous-t200", *MUJOCO)
+    for env in tasks:
         for algo in ("lem", "cbem", "trpo", "ppo", "reinforce"):
-            assert (algo, env, "paper") in PRESETS, (algo, env)
+            assert (algo, env, "default") in PRESETS, (algo, env)
             assert preset(algo, env).env == env
-        assert ("dqn", env, "paper") not in PRESETS  # DQN needs discrete actions
+        assert not any((a, e) == ("dqn", env) for a, e, _ in PRESETS)  # DQN: discrete only
+        assert not any((e, n) == (env, "paper") for _, e, n in PRESETS)  # not in Table I
     assert preset("trpo", "hopper").max_steps == 1000
 
 

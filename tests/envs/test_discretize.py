@@ -19,14 +19,14 @@ def test_table_is_the_cartesian_product_in_order():
 
 
 def test_bipedalwalker_has_81_joint_actions_and_passes_check_env_specs():
-    env = make_env("bipedalwalker", num_envs=2, max_steps=30, seed=0)
+    env = make_env("bipedalwalker-t200", num_envs=2, max_steps=30, seed=0)
     assert env.action_spec.space.n == 81 and env.action_spec.dtype == torch.int64
     check_env_specs(env)
     env.close()
 
 
 def test_every_index_reaches_the_env_as_its_joint_action():
-    env = make_env("bipedalwalker", num_envs=1, max_steps=200, seed=0)
+    env = make_env("bipedalwalker-t200", num_envs=1, max_steps=200, seed=0)
     td = env.reset()
     table = JointActionDiscretizer().build_table(4)
     for index in range(81):

@@ -76,8 +76,10 @@ def test_trpo_rank_transform_through_the_config(tmp_path):
 
 
 def test_lunarlander_env_and_the_collector_run_the_trainers_policy(tmp_path):
-    cfg = config("trainer=cbem", "env=lunarlander", "trainer.total_frames=800", log_dir=tmp_path)
-    assert cfg.env.name == "lunarlander" and cfg.trainer.max_steps == 200
+    cfg = config(
+        "trainer=cbem", "env=lunarlander-t200", "trainer.total_frames=800", log_dir=tmp_path
+    )
+    assert cfg.env.name == "lunarlander-t200" and cfg.trainer.max_steps is None
     trainer = instantiate(cfg.trainer)
     assert trainer.policy.module[0].module[0].in_features == 8  # LunarLander's 8 observations
     trainer.train()
@@ -113,25 +115,24 @@ def test_cbem_segments_valued_by_gae_through_the_config(tmp_path):
     assert set(update.state_dict()) == {"value_network", "value_optimizer"}
 
 
-def test_lem_takes_the_envs_preset_return_transform(tmp_path):
-    """LunarLander's negative returns need the paper preset's ``shift`` (eq. 23's target is
-    undefined below -lambda/e^2); CartPole's preset has none."""
+def test_lem_return_transform_is_the_schemas_unless_set(tmp_path):
+    """The Hydra field has the schema's default (none, Table I's CartPole); LunarLander's
+    negative returns need ``shift`` (eq. 23's target is undefined below -lambda/e^2)."""
     from torchrl_em.objectives.lem import RETURN_TRANSFORMS
 
-    lunar = instantiate(
-        config("env=lunarlander", "trainer.total_frames=800", log_dir=tmp_path).trainer
-    )
     cartpole = instantiate(config("trainer.total_frames=800", log_dir=tmp_path).trainer)
-    chosen = instantiate(
+    lunar = instantiate(
         config(
-            "trainer.return_transform=minmax", "trainer.total_frames=800", log_dir=tmp_path
+            "env=lunarlander-t200",
+            "trainer.return_transform=shift",
+            "trainer.total_frames=800",
+            log_dir=tmp_path,
         ).trainer
     )
-    for trainer in (lunar, cartpole, chosen):
+    for trainer in (lunar, cartpole):
         trainer.collector.shutdown()
     assert lunar.update.loss_module.return_transform is RETURN_TRANSFORMS["shift"]
     assert cartpole.update.loss_module.return_transform is None
-    assert chosen.update.loss_module.return_transform is RETURN_TRANSFORMS["minmax"]
 
 
 def test_an_unknown_field_is_a_clear_error(tmp_path):
@@ -198,3 +199,62 @@ def test_continuous_env_gets_a_gaussian_policy_and_lem_per_step_credit(tmp_path)
     assert "Normal" in type(dist).__name__
     trainer.train()
     assert trainer.collected_frames == 1600
+
+
+def test_torchrls_gym_env_with_its_time_limit_and_one_hot_actions():
+    """TorchRL's own GymEnv works as it does for TorchRL's trainers: T is read from its
+    500-step TimeLimit (no max_steps to set), and its default one-hot action spec gets a
+    one-hot actor (no categorical_action_encoding needed)."""
+    from omegaconf import OmegaConf
+
+    env = {"_target_": "torchrl.envs.GymEnv", "env_name": "CartPole-v1"}
+    collector = {
+        "_target_": "torchrl.collectors.Collector",
+        "_partial_": True,
+        "create_env_fn": env,
+        "frames_per_batch": 400,
+        "total_frames": -1,
+        "auto_register_policy_transforms": False,
+    }
+    cfg = OmegaConf.merge(
+        OmegaConf.structured(LEMTrainerConfig),
+        {"env": env, "collector": collector, "total_frames": 800, "progress_bar": False},
+    )
+    trainer = instantiate(cfg)
+    assert trainer.repository_hook.repository.max_steps == 500
+    trainer.train()
+    assert trainer.collected_frames == 800
+
+
+def test_an_env_node_that_is_not_an_env_says_what_to_use(tmp_path):
+    cfg = config("trainer.env=3", log_dir=tmp_path)
+    with pytest.raises(Exception, match="trainer.env must be an env config"):
+        instantiate(cfg.trainer)
+
+
+def test_optimizer_may_be_the_schemas_name_or_a_partial_config(tmp_path):
+    sgd = instantiate(config("trainer.optimizer=sgd", log_dir=tmp_path).trainer)
+    own = instantiate(
+        config(
+            "+trainer.optimizer._target_=torch.optim.RMSprop",
+            "+trainer.optimizer._partial_=true",
+            "+trainer.optimizer.lr=0.01",
+            log_dir=tmp_path,
+        ).trainer
+    )
+    for trainer in (sgd, own):
+        trainer.collector.shutdown()
+    assert isinstance(sgd.update.optimizer, torch.optim.SGD)
+    assert isinstance(own.update.optimizer, torch.optim.RMSprop)
+
+
+def test_a_users_own_actor_network(tmp_path):
+    """``trainer.actor_network``: a policy of the user's own, as TorchRL's PPOTrainerConfig."""
+    from torchrl_em.envs import make_env
+    from torchrl_em.models import make_actor
+
+    actor = make_actor(make_env("cartpole", num_envs=1), (8,))
+    cfg = config("trainer=cbem", "trainer.total_frames=800", log_dir=tmp_path)
+    trainer = instantiate(cfg.trainer, actor_network=actor)
+    assert trainer.policy is actor
+    trainer.train()

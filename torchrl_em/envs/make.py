@@ -17,34 +17,53 @@ from torchrl_em.envs.discretize import JointActionDiscretizer
 
 @dataclass(frozen=True)
 class EnvSpec:
-    """A named task of the paper's experiments (section V)."""
+    """A named task: a gymnasium environment, its episode limit ``T`` and solve level.
+
+    A task's name says its episode limit wherever it differs from the gymnasium
+    environment's own (``-t200``: the paper's T = 200). BipedalWalker's native torques are
+    ``bipedalwalker-continuous*``; ``bipedalwalker-t200`` is the paper's 81 joint actions.
+    """
 
     gym_id: str
     #: undiscounted mean return over 100 consecutive episodes that counts as solved
     solve_threshold: float | None
+    #: ``T``, the episode limit (gymnasium's own unless the name says otherwise)
+    max_steps: int
     #: continuous actions replaced by :class:`JointActionDiscretizer`'s joint indices
     discretize: bool = False
     #: a module the task needs beyond the base install (its optional extra has the same name)
     requires: str | None = None
+    #: one of the paper's tasks (section V, Table I): ``torchrl-em reproduce`` runs these
+    paper: bool = False
 
 
 ENVS: dict[str, EnvSpec] = {
-    "cartpole": EnvSpec("CartPole-v1", 195.0),
-    "lunarlander": EnvSpec("LunarLander-v3", 200.0),
-    # 4 continuous joint torques, discretized to {-1, 0, +1}^4 = 81 joint actions.
-    "bipedalwalker": EnvSpec("BipedalWalker-v3", None, discretize=True),
+    # The paper's CartPole: gymnasium's CartPole-v0 (200 steps, solved at 195).
+    "cartpole": EnvSpec("CartPole-v0", 195.0, 200, paper=True),
+    "lunarlander": EnvSpec("LunarLander-v3", 200.0, 1000),
+    # The paper's LunarLander: episodes cut at T = 200 (gymnasium's limit is 1000).
+    "lunarlander-t200": EnvSpec("LunarLander-v3", 200.0, 200, paper=True),
+    # The paper's BipedalWalker: 4 continuous joint torques discretized to {-1, 0, +1}^4 =
+    # 81 joint actions, T = 200. Gymnasium's 300 needs its 1600-step episodes: no threshold.
+    "bipedalwalker-t200": EnvSpec("BipedalWalker-v3", None, 200, discretize=True, paper=True),
     # Continuous actions (beyond the paper), for Gaussian policies (torchrl_em.models.make_actor).
     # Pendulum has no gymnasium threshold; -200 over its 200 steps is the usual "solved"
     # (SB3 zoo's and most reports' level: the pole swung up and held within ~10 steps).
-    "pendulum": EnvSpec("Pendulum-v1", -200.0),
+    "pendulum": EnvSpec("Pendulum-v1", -200.0, 200),
     # LunarLander-v3 with continuous=True: 2 throttles in [-1, 1]; gymnasium's threshold.
-    "lunarlander-continuous": EnvSpec("LunarLanderContinuous-v3", 200.0),
-    # BipedalWalker-v3's 4 native torques in [-1, 1] (no discretization). Gymnasium's 300
-    # needs its 1600-step episodes, out of reach at the paper's T = 200: no threshold.
-    "bipedalwalker-continuous": EnvSpec("BipedalWalker-v3", None),
-    # MuJoCo (pip install torchrl-em[mujoco]); gymnasium's thresholds, for T = 1000.
-    "hopper": EnvSpec("Hopper-v5", 3800.0, requires="mujoco"),
-    "halfcheetah": EnvSpec("HalfCheetah-v5", 4800.0, requires="mujoco"),
+    "lunarlander-continuous": EnvSpec("LunarLanderContinuous-v3", 200.0, 1000),
+    "lunarlander-continuous-t200": EnvSpec("LunarLanderContinuous-v3", 200.0, 200),
+    # BipedalWalker-v3's 4 native torques in [-1, 1]: gymnasium's task, and at T = 200.
+    "bipedalwalker-continuous": EnvSpec("BipedalWalker-v3", 300.0, 1600),
+    "bipedalwalker-continuous-t200": EnvSpec("BipedalWalker-v3", None, 200),
+    # MuJoCo (pip install torchrl-em[mujoco]); gymnasium's limits and thresholds.
+    "hopper": EnvSpec("Hopper-v5", 3800.0, 1000, requires="mujoco"),
+    "halfcheetah": EnvSpec("HalfCheetah-v5", 4800.0, 1000, requires="mujoco"),
+}
+
+#: Former task names, for the error that names their successor.
+RENAMED_ENVS = {
+    "bipedalwalker": "bipedalwalker-t200 (the paper's 81 joint actions, T = 200)",
 }
 
 
@@ -52,6 +71,8 @@ def env_spec(name: str) -> EnvSpec:
     try:
         return ENVS[name]
     except KeyError:
+        if name in RENAMED_ENVS:
+            raise ValueError(f"env {name!r} is now named {RENAMED_ENVS[name]}") from None
         raise ValueError(f"unknown env {name!r}; choose one of {sorted(ENVS)}") from None
 
 
@@ -163,13 +184,13 @@ def wrap_gym_env(gym_env, name: str, **wrapper_kwargs) -> EnvBase:
 
 
 def make_env(
-    name: str, *, num_envs: int = 8, max_steps: int = 200, seed: int | None = None
+    name: str, *, num_envs: int = 8, max_steps: int | None = None, seed: int | None = None
 ) -> EnvBase:
     """A TorchRL env over ``num_envs`` copies of task ``name`` in one process.
 
     The copies run in a gymnasium ``SyncVectorEnv`` with autoreset disabled, so TorchRL
     resets finished copies itself (faster, and episode boundaries stay exact), each
-    capped at ``max_steps`` (T) steps. Discrete actions are integer indices
+    capped at ``max_steps`` (T) steps (default: the task's limit, :attr:`EnvSpec.max_steps`). Discrete actions are integer indices
     (``Categorical`` spec); continuous ones keep gymnasium's ``Box`` bounds (a
     ``Bounded`` spec; the tasks clip out-of-range actions themselves).
     Collection-heavy code should call ``torch.set_num_threads(1)``.
@@ -178,6 +199,8 @@ def make_env(
     check_requirements(name)
     if num_envs <= 0:
         raise ValueError(f"num_envs must be positive, got {num_envs}")
+    if max_steps is None:
+        max_steps = spec.max_steps
     if max_steps <= 0:
         raise ValueError(f"max_steps (T) must be positive, got {max_steps}")
     factory = functools.partial(_make_gym_env, spec.gym_id, max_steps)

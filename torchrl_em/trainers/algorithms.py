@@ -30,7 +30,6 @@ state and stored episodes, different later batches.
 
 from __future__ import annotations
 
-import dataclasses
 from functools import partial
 from typing import Any
 
@@ -39,14 +38,11 @@ from tensordict import TensorDict
 from torchrl.collectors import Collector
 from torchrl.trainers import Trainer, UpdateWeights
 
+from torchrl_em.config.schema import CBEMConfig, LEMConfig, TRPOConfig, setting_info
 from torchrl_em.data.episodes import EpisodeRepository
 from torchrl_em.objectives.lem import LEMLoss
-from torchrl_em.optimizers.cbem import CBEM
-from torchrl_em.optimizers.critic import ValueBaseline
-from torchrl_em.optimizers.lem import LEM
-from torchrl_em.optimizers.trpo import TRPO
 from torchrl_em.trainers.steppers import EpisodeUpdateStepper, register_episode_repository
-from torchrl_em.training.config import CBEMConfig, TRPOConfig
+from torchrl_em.training.algorithms import build_cbem_update, build_lem_update, build_trpo_update
 from torchrl_em.training.loggers import quiet_torchrl_info
 
 __all__ = ["CBEMTrainer", "EpisodeTrainer", "LEMTrainer", "TRPOTrainer"]
@@ -163,37 +159,54 @@ class EpisodeTrainer(Trainer):
         return [h["episode_return"] for h in self.repository_hook.history]
 
 
+def _settings(kwargs: dict, config_class):
+    """Take the algorithm's settings (the fields of ``config_class``, its schema in
+    :mod:`torchrl_em.config.schema`) out of ``kwargs`` and validate them; the rest go to
+    :class:`EpisodeTrainer`."""
+    names = set(setting_info(config_class))
+    return config_class(**{name: kwargs.pop(name) for name in names & kwargs.keys()})
+
+
+def policy_widths(actor: torch.nn.Module, default=(32, 32)) -> tuple[int, ...]:
+    """The hidden widths of an MLP actor (the output sizes of its ``Linear`` layers but
+    the last), for a critic of the same shape; ``default`` where it has fewer than two."""
+    widths = [m.out_features for m in actor.modules() if isinstance(m, torch.nn.Linear)]
+    return tuple(widths[:-1]) if len(widths) > 1 else tuple(default)
+
+
 class LEMTrainer(EpisodeTrainer):
     """LEM (Algorithm 2): first-order steps on the LEM loss (eq. 24-26) inside the lambda
     search that keeps the mean state KL (eq. 13) under ``delta``.
 
+    Every setting of :class:`~torchrl_em.config.schema.LEMConfig` is a keyword argument of
+    the same name and default (``delta``, ``lr``, ``credit``, ...; ``torchrl-em train
+    --help`` lists them); the rest go to :class:`EpisodeTrainer` (``collector``,
+    ``total_frames``, ``mu``, ``max_steps``, ...). ``value_hidden=None``: the actor's widths.
+    Categorical, Gaussian and TanhNormal actors.
+
     Keyword Args:
-        loss_module (LEMLoss): the LEM loss over the collector's policy.
-        optimizer (torch.optim.Optimizer, optional): default ``Adam(loss.parameters(), lr)``.
-        lr (float): learning rate ``alpha`` of eq. 26 for the default optimizer (Table I 1e-3).
-        delta, epochs, lambda_init, lambda_factor, max_tries, on_failure, lambda_scale: the
-            lambda search (:class:`~torchrl_em.optimizers.LEM`; Table I: delta 1e-3).
-        minibatches (int): optimizer steps per epoch, each on 1/n of the samples (beyond
-            the paper; 1 = full batch).
-        adapt_lr (float, optional): factor of LEM's KL-adaptive learning rate (beyond the
-            paper; ``None`` keeps the optimizer's rate fixed).
-        adapt_lambda (float, optional): factor of LEM's adaptive lambda start (beyond the
-            paper; ``None``: every search starts at ``lambda_init``).
-        **kwargs: :class:`EpisodeTrainer`'s (``collector``, ``total_frames``, ``mu``, ...).
+        actor_network: the collector's policy (a ``ProbabilisticActor``); the loss is
+            built from the loss settings (``credit``, ``return_transform``, ...).
+        loss_module (LEMLoss, optional): a loss of your own instead of ``actor_network``
+            (the loss settings are then the loss's own, not keyword arguments).
+        optimizer (str or torch.optim.Optimizer): the schema's ``"adam"`` (default) or
+            ``"sgd"`` at ``lr``, or an optimizer of your own over the loss's parameters.
+        critic (ValueBaseline, optional): the ``V(s)`` of ``credit="gae"``; default one
+            built from the ``value_*`` settings.
+        gamma (float): discount of the returns (0.99).
 
     Examples:
         >>> import torch
         >>> from torchrl.collectors import Collector
         >>> from torchrl_em.envs import make_env
         >>> from torchrl_em.models import make_categorical_actor
-        >>> from torchrl_em.objectives import LEMLoss
         >>> from torchrl_em.trainers import LEMTrainer
-        >>> env = make_env("cartpole", num_envs=4, max_steps=200, seed=0)
+        >>> env = make_env("cartpole", num_envs=4, seed=0)
         >>> actor = make_categorical_actor(env)
         >>> collector = Collector(env, actor, frames_per_batch=200, total_frames=-1,
         ...                       auto_register_policy_transforms=False)
         >>> trainer = LEMTrainer(collector=collector, total_frames=400, mu=4, max_steps=200,
-        ...                      loss_module=LEMLoss(actor), lr=1e-2, delta=1e-2,
+        ...                      actor_network=actor, lr=1e-2, delta=1e-2,
         ...                      progress_bar=False)
         >>> trainer.train()
         >>> trainer.collected_frames
@@ -205,78 +218,74 @@ class LEMTrainer(EpisodeTrainer):
     def __init__(
         self,
         *,
-        loss_module: LEMLoss,
-        optimizer: torch.optim.Optimizer | None = None,
-        lr: float = 1e-3,
-        delta: float = 1e-3,
-        epochs: int = 1,
-        lambda_init: float = 1.0,
-        lambda_factor: float = 10.0,
-        max_tries: int = 10,
-        on_failure: str = "backtrack",
-        lambda_scale: str = "absolute",
-        minibatches: int = 1,
-        adapt_lr: float | None = None,
-        adapt_lambda: float | None = None,
+        actor_network: torch.nn.Module | None = None,
+        loss_module: LEMLoss | None = None,
+        optimizer: str | torch.optim.Optimizer = LEMConfig.optimizer,
         critic=None,
+        gamma: float = 0.99,
         **kwargs,
     ) -> None:
-        if not isinstance(loss_module, LEMLoss):
-            raise TypeError(f"loss_module must be a LEMLoss, got {type(loss_module).__name__}")
-        if optimizer is None:
-            if not lr > 0:
-                raise ValueError(f"lr must be positive, got {lr}")
-            optimizer = torch.optim.Adam(loss_module.parameters(), lr=lr)
-        update = LEM(
-            loss_module,
-            optimizer,
-            delta=delta,
-            epochs=epochs,
-            lambda_init=lambda_init,
-            lambda_factor=lambda_factor,
-            max_tries=max_tries,
-            on_failure=on_failure,
-            lambda_scale=lambda_scale,
-            minibatches=minibatches,
-            adapt_lr=adapt_lr,
-            adapt_lambda=adapt_lambda,
+        if isinstance(optimizer, str):
+            kwargs["optimizer"], optimizer = optimizer, None  # the schema's setting
+        if loss_module is not None:
+            if not isinstance(loss_module, LEMLoss):
+                raise TypeError(f"loss_module must be a LEMLoss, got {type(loss_module).__name__}")
+            given = sorted(set(_LOSS_SETTINGS) & kwargs.keys())
+            if given:
+                raise ValueError(
+                    f"{given} are settings of the loss: with loss_module= set them on the "
+                    "LEMLoss, or pass actor_network= instead"
+                )
+            if actor_network is not None and actor_network is not loss_module.actor_network:
+                raise ValueError("actor_network is not the loss_module's actor")
+            actor_network = loss_module.actor_network
+        elif actor_network is None:
+            raise TypeError("LEMTrainer needs actor_network= (or loss_module=)")
+        settings = _settings(kwargs, LEMConfig)
+        update = build_lem_update(
+            settings,
+            actor_network,
+            gamma=gamma,
+            hidden=policy_widths(actor_network),
+            loss=loss_module,
+            optimizer=optimizer,
             critic=critic,
         )
-        super().__init__(update=update, policy=loss_module.actor_network, **kwargs)
+        super().__init__(update=update, policy=actor_network, **kwargs)
+
+
+#: LEMConfig fields that configure the loss (given by ``loss_module=`` instead).
+_LOSS_SETTINGS = ("credit", "return_transform", "entropy_coeff", "psi")
 
 
 class CBEMTrainer(EpisodeTrainer):
     """CBEM (Algorithm 1): the Bayesian-quadrature policy gradient (eq. 8-12) and a
     conjugate-gradient natural step with a KL line search (eq. 14-16).
 
+    Every setting of :class:`~torchrl_em.config.schema.CBEMConfig` is a keyword argument of
+    the same name and default; the rest go to :class:`EpisodeTrainer`.
+    ``value_hidden=None``: the actor's widths. Categorical, Gaussian and TanhNormal actors.
+
     Keyword Args:
-        actor_network: the collector's categorical policy (a ``ProbabilisticActor``).
-        delta (float): trust-region size on the mean state KL (Table I: 1e-4).
+        actor_network: the collector's policy (a ``ProbabilisticActor``).
+        critic (ValueBaseline, optional): the ``V(s)`` of the beyond-the-paper
+            ``credit="gae"``; default one built from the ``value_*`` settings.
         gamma (float): discount of the trajectory returns (0.99).
-        kernel, hyperparameters, fisher_damping, noise, cg_iterations, cg_damping,
-        backtrack_factor, max_backtracks, hessian_subsample, credit, segment_length,
-        return_transform, gram_precision: the fields of
-            :class:`~torchrl_em.training.config.CBEMConfig` (CBEM's settings; same defaults).
-        gae_lambda, value_lr, value_epochs, value_minibatches, value_hidden: the critic of
-            the beyond-the-paper ``credit="gae"`` (a
-            :class:`~torchrl_em.optimizers.ValueBaseline`; ``value_hidden=None``: its
-            default widths).
-        **kwargs: :class:`EpisodeTrainer`'s (``collector``, ``total_frames``, ``mu``, ...).
     """
 
     _algo_name = "CBEM"
 
-    def __init__(self, *, actor_network: torch.nn.Module, gamma: float = 0.99, **kwargs) -> None:
-        settings = _pop_settings(kwargs, CBEMConfig)  # the fields of CBEMConfig, as CBEM's
-        critic_fields = {  # CBEMConfig's critic fields -> ValueBaseline's arguments
-            argument: settings.pop(name, None) for name, argument in _CRITIC_ARGUMENTS.items()
-        }
-        critic_settings = {k: v for k, v in critic_fields.items() if v is not None}
-        if "hidden" in critic_settings:
-            critic_settings["hidden"] = tuple(critic_settings["hidden"])
-        if settings.get("credit") == "gae":
-            settings["critic"] = ValueBaseline(gamma=gamma, **critic_settings)
-        update = CBEM(actor_network, gamma=gamma, **settings)
+    def __init__(
+        self, *, actor_network: torch.nn.Module, critic=None, gamma: float = 0.99, **kwargs
+    ) -> None:
+        settings = _settings(kwargs, CBEMConfig)
+        update = build_cbem_update(
+            settings,
+            actor_network,
+            gamma=gamma,
+            hidden=policy_widths(actor_network),
+            critic=critic,
+        )
         super().__init__(update=update, policy=actor_network, **kwargs)
 
 
@@ -284,17 +293,15 @@ class TRPOTrainer(EpisodeTrainer):
     """TRPO with GAE advantages (the paper's baseline) on the same trust-region engine as
     CBEM, updating on the latest ``mu`` whole episodes (on-policy: keep ``capacity = mu``).
 
+    Every setting of :class:`~torchrl_em.config.schema.TRPOConfig` is a keyword argument of
+    the same name and default; the rest go to :class:`EpisodeTrainer`.
+    ``value_hidden=None``: the actor's widths. Categorical, Gaussian and TanhNormal actors.
+
     Keyword Args:
-        actor_network: the collector's categorical policy.
+        actor_network: the collector's policy (a ``ProbabilisticActor``).
         value_network (TensorDictModule, optional): ``V(s)`` writing ``"state_value"``;
             default a tanh MLP of ``value_hidden``.
-        delta (float): trust-region size on the mean state KL (Table I: 1e-3).
         gamma (float): discount of the returns (0.99).
-        gae_lambda, value_lr, value_epochs, value_minibatches, value_hidden, cg_iterations,
-        cg_damping, backtrack_factor, max_backtracks, hessian_subsample, return_transform:
-            the fields of :class:`~torchrl_em.training.config.TRPOConfig` (TRPO's settings; same defaults,
-            ``value_hidden=None``: TRPO's default widths).
-        **kwargs: :class:`EpisodeTrainer`'s (``collector``, ``total_frames``, ``mu``, ...).
     """
 
     _algo_name = "TRPO"
@@ -307,28 +314,12 @@ class TRPOTrainer(EpisodeTrainer):
         gamma: float = 0.99,
         **kwargs,
     ) -> None:
-        settings = _pop_settings(kwargs, TRPOConfig)  # the fields of TRPOConfig, as TRPO's
-        if settings.get("value_hidden") is None:
-            settings.pop("value_hidden", None)  # TRPO's default widths
-        else:
-            settings["value_hidden"] = tuple(settings["value_hidden"])
-        update = TRPO(actor_network, value_network=value_network, gamma=gamma, **settings)
+        settings = _settings(kwargs, TRPOConfig)
+        update = build_trpo_update(
+            settings,
+            actor_network,
+            gamma=gamma,
+            hidden=policy_widths(actor_network),
+            value_network=value_network,
+        )
         super().__init__(update=update, policy=actor_network, **kwargs)
-
-
-#: CBEMConfig's critic fields and the :class:`ValueBaseline` arguments they set.
-_CRITIC_ARGUMENTS = {
-    "gae_lambda": "gae_lambda",
-    "value_lr": "lr",
-    "value_epochs": "epochs",
-    "value_minibatches": "minibatches",
-    "value_hidden": "hidden",
-}
-
-
-def _pop_settings(kwargs: dict, config_class) -> dict:
-    """Take the algorithm's settings (the fields of ``config_class``, the same names as the
-    update's keyword arguments) out of ``kwargs``; the rest go to :class:`EpisodeTrainer`.
-    One list of settings: the config dataclass (``torchrl_em.training.config``)."""
-    names = {f.name for f in dataclasses.fields(config_class)}
-    return {name: kwargs.pop(name) for name in names & kwargs.keys()}

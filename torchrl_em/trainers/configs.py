@@ -24,22 +24,22 @@ bad values (``mu: 1``, ``delta: 0``).
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass, field
 from typing import Any, Optional
 
 import torch
 from omegaconf import MISSING
 from torchrl.collectors import BaseCollector
+from torchrl.envs import EnvBase
 from torchrl.trainers.algorithms import configs as torchrl_configs  # registers TorchRL's
 from torchrl.trainers.algorithms.configs.envs import EnvConfig
 from torchrl.trainers.algorithms.configs.trainers import TrainerConfig
 
+from torchrl_em.config.schema import ALGO_CONFIGS, LEMConfig, setting_info
 from torchrl_em.envs.make import ENVS
 from torchrl_em.models import make_actor
-from torchrl_em.objectives.lem import LEMLoss
-from torchrl_em.optimizers.critic import ValueBaseline, make_value_network
 from torchrl_em.trainers.algorithms import CBEMTrainer, LEMTrainer, TRPOTrainer
-from torchrl_em.training.config import PRESETS
 
 __all__ = [
     "CBEMTrainerConfig",
@@ -62,14 +62,15 @@ class EMEnvConfig(EnvConfig):
         name: one of :data:`torchrl_em.envs.ENVS` (``cartpole``, ``lunarlander``,
             ``bipedalwalker``; beyond the paper ``pendulum``, ``lunarlander-continuous``, ...).
         num_envs: copies stepped together in one process.
-        max_steps: ``T``, the episode cap (Table I: 200).
+        max_steps: ``T``, the episode cap; ``null``: the task's limit (``cartpole`` 200,
+            ``lunarlander`` 1000, ``lunarlander-t200`` 200, ...).
         seed: seed of the copies (``None``: unseeded).
     """
 
     name: str = "cartpole"
     num_envs: int = 8
-    max_steps: int = 200
-    seed: int | None = 0
+    max_steps: Optional[int] = None  # noqa: UP045 (OmegaConf)
+    seed: Optional[int] = 0  # noqa: UP045 (OmegaConf)
     _target_: str = "torchrl_em.envs.make_env"
     _partial_: bool = True
 
@@ -83,13 +84,18 @@ class EpisodeTrainerConfig(TrainerConfig):
     """Fields shared by the whole-episode trainers (:class:`~torchrl_em.trainers.EpisodeTrainer`).
 
     Attributes:
-        env: an env factory (``EMEnvConfig``), probed for the policy's input and output sizes.
+        env: a *partial* env config (``EMEnvConfig`` or one of TorchRL's, e.g. ``GymEnv``
+            with ``categorical_action_encoding`` either way), probed for the specs.
         collector: a *partial* TorchRL collector config (it receives ``policy=``).
         total_frames: env steps to collect.
         logger: a TorchRL logger config, or ``None``.
-        hidden: tanh hidden sizes of the softmax policy (Table I: 32x32 CartPole, 150x150).
+        actor_network: a policy module config of your own (a ``ProbabilisticActor``);
+            ``null``: a tanh MLP of ``hidden`` widths built from the env's specs
+            (categorical, or Gaussian for continuous actions).
+        hidden: tanh hidden sizes of the default policy (Table I: 32x32 CartPole, 150x150).
         mu, capacity, max_steps, min_episodes: the repository ``D`` (episodes per update,
-            size, ``T``, episodes before the first update).
+            size, ``T``: ``null`` reads the env's time limit, episodes before the first
+            update).
         progress_bar, seed, log_interval, save_trainer_interval, save_trainer_file,
         checkpoint, frame_skip: as in ``torchrl.trainers.Trainer``.
     """
@@ -98,10 +104,11 @@ class EpisodeTrainerConfig(TrainerConfig):
     collector: Any = MISSING
     total_frames: int = MISSING
     logger: Any = None
+    actor_network: Any = None
     hidden: list[int] = field(default_factory=lambda: [32, 32])
     mu: int = 20
-    capacity: int | None = None
-    max_steps: int = 200
+    capacity: Optional[int] = None  # noqa: UP045 (OmegaConf)
+    max_steps: Optional[int] = None  # noqa: UP045 (OmegaConf)
     min_episodes: int = 2
     progress_bar: bool = True
     seed: int | None = None
@@ -115,182 +122,182 @@ class EpisodeTrainerConfig(TrainerConfig):
         """Nothing to check here: the trainers validate their values."""
 
 
-@dataclass
-class LEMTrainerConfig(EpisodeTrainerConfig):
+def _hydra_field(info):
+    """``(type, field)`` of a schema setting as OmegaConf takes it (lists, not tuples)."""
+    kind = {tuple: list[int]}.get(info.kind, info.kind)
+    if info.optional:
+        kind = Optional[kind]  # noqa: UP045 (OmegaConf needs typing.Optional)
+    default = list(info.default) if isinstance(info.default, tuple) else info.default
+    if isinstance(default, list):
+        return kind, field(default_factory=lambda d=default: list(d))
+    return kind, field(default=default)
+
+
+def _trainer_config(name: str, algo: str, target: str, doc: str, extra=()) -> type:
+    """The Hydra config of one algorithm trainer: :class:`EpisodeTrainerConfig`'s fields,
+    ``gamma``, every field of the algorithm's schema class (same names, same defaults:
+    one declaration) and ``extra`` ``(name, type, field)`` entries."""
+    fields = [("gamma", float, field(default=0.99)), *extra]
+    taken = {name for name, *_ in fields}
+    for info in setting_info(ALGO_CONFIGS[algo]).values():
+        if info.name not in taken:
+            fields.append((info.name, *_hydra_field(info)))
+    fields.append(("_target_", str, field(default=target)))
+    cls = dataclasses.make_dataclass(name, fields, bases=(EpisodeTrainerConfig,))
+    cls.__module__ = __name__
+    cls.__doc__ = doc
+    return cls
+
+
+LEMTrainerConfig = _trainer_config(
+    "LEMTrainerConfig",
+    "lem",
+    "torchrl_em.trainers.configs._make_lem_trainer",
     """Hydra config of :class:`~torchrl_em.trainers.LEMTrainer` (Algorithm 2).
 
-    Defaults: the tuned CartPole step (lr and delta 1e-2; Table I has 1e-3). ``optimizer``
-    may be a partial TorchRL optimizer config (``optimizer: adam``); default Adam(lr).
-    ``return_transform: preset`` takes the env's paper preset (``shift`` on LunarLander and
-    BipedalWalker, whose negative returns eq. 23's Lambert-W target cannot take; none on
-    CartPole); ``null``, ``shift``, ``minmax`` or ``rank`` (beyond the paper) choose one.
-    ``credit``: ``trajectory`` (the paper), or beyond it ``reward_to_go`` or ``gae`` (a
-    learned ``V(s)`` of the policy's widths, with ``gae_lambda`` and the ``value_*`` fields; per-step advantages are signed,
-    so set ``return_transform: shift``). See :class:`~torchrl_em.objectives.LEMLoss`.
-    ``minibatches`` (beyond the paper): optimizer steps per epoch, each on a random part
-    of the samples; ``adapt_lr`` (beyond the paper): the factor of a KL-adaptive learning
-    rate, ``null`` to keep ``lr`` fixed; ``adapt_lambda`` (beyond the paper): carry the
-    lambda search over updates (:class:`~torchrl_em.optimizers.LEM`); ``entropy_coeff``
-    (beyond the paper): the loss's entropy bonus per valid step (0: none); ``psi``: eq. 25's
-    normaliser, ``mean`` (the paper) or ``baseline`` (beyond it, with ``credit: gae``).
-    """
-
-    gamma: float = 0.99
-    return_transform: str | None = "preset"
-    optimizer: Any = None
-    lr: float = 1e-2
-    delta: float = 1e-2
-    epochs: int = 1
-    lambda_init: float = 1.0
-    lambda_factor: float = 10.0
-    max_tries: int = 10
-    on_failure: str = "backtrack"
-    lambda_scale: str = "absolute"
-    minibatches: int = 1
-    adapt_lr: float | None = None
-    adapt_lambda: float | None = None
-    credit: str = "trajectory"
-    gae_lambda: float = 0.95
-    value_lr: float = 1e-3
-    value_epochs: int = 5
-    value_minibatches: int = 16
-    entropy_coeff: float = 0.0
-    psi: str = "mean"
-    _target_: str = "torchrl_em.trainers.configs._make_lem_trainer"
+    The fields of :class:`~torchrl_em.config.schema.LEMConfig` with its defaults (Table
+    I: ``lr`` and ``delta`` 1e-3), plus ``gamma`` and ``loss_module`` (a ``LEMLoss``
+    config of your own; the loss fields are then the loss's). ``optimizer`` is the schema's
+    ``adam`` or ``sgd`` at ``lr``, or a partial optimizer config of your own (``{_target_:
+    torch.optim.RMSprop, _partial_: true, lr: 0.01}``).
+    """,
+    extra=(
+        ("optimizer", Any, field(default=LEMConfig.optimizer)),
+        ("loss_module", Any, field(default=None)),
+    ),
+)
+CBEMTrainerConfig = _trainer_config(
+    "CBEMTrainerConfig",
+    "cbem",
+    "torchrl_em.trainers.configs._make_cbem_trainer",
+    """Hydra config of :class:`~torchrl_em.trainers.CBEMTrainer` (Algorithm 1): the fields
+    of :class:`~torchrl_em.config.schema.CBEMConfig` with its defaults, plus ``gamma`` and
+    ``critic`` (a ``ValueBaseline`` config of your own for ``credit: gae``).""",
+    extra=(("critic", Any, field(default=None)),),
+)
+TRPOTrainerConfig = _trainer_config(
+    "TRPOTrainerConfig",
+    "trpo",
+    "torchrl_em.trainers.configs._make_trpo_trainer",
+    """Hydra config of :class:`~torchrl_em.trainers.TRPOTrainer` (the GAE baseline): the
+    fields of :class:`~torchrl_em.config.schema.TRPOConfig` with its defaults, plus
+    ``gamma`` and ``value_network`` (a ``V(s)`` module config of your own). On-policy: keep
+    ``capacity`` = ``mu`` (the default ``null`` means so).""",
+    extra=(("value_network", Any, field(default=None)),),
+)
 
 
-@dataclass
-class CBEMTrainerConfig(EpisodeTrainerConfig):
-    """Hydra config of :class:`~torchrl_em.trainers.CBEMTrainer` (Algorithm 1).
-
-    Default ``delta`` 1e-2 learns CartPole in a few batches (Table I: 1e-4).
-    ``credit``: ``trajectory`` (the paper) or, beyond it, ``gae`` (the quadrature over
-    segments of ``segment_length`` steps valued by GAE advantages of a learned ``V(s)``,
-    with ``gae_lambda`` and the ``value_*`` fields); ``return_transform``: ``null`` or
-    ``rank`` (beyond the paper). See :class:`~torchrl_em.optimizers.CBEM`.
-    """
-
-    delta: float = 1e-2
-    gamma: float = 0.99
-    kernel: str = "fisher"
-    fisher_damping: float = 1.0
-    noise: float = 1.0
-    cg_iterations: int = 10
-    cg_damping: float = 1e-3
-    backtrack_factor: float = 0.8
-    max_backtracks: int = 15
-    hessian_subsample: int = 1
-    hyperparameters: str = "fixed"
-    credit: str = "trajectory"
-    segment_length: int = 50
-    return_transform: str | None = None
-    gae_lambda: float = 0.95
-    value_lr: float = 1e-3
-    value_epochs: int = 5
-    value_minibatches: int = 16
-    value_hidden: Optional[list[int]] = None  # noqa: UP045 (OmegaConf); None: the policy's
-    gram_precision: str = "float64"
-    _target_: str = "torchrl_em.trainers.configs._make_cbem_trainer"
+def _env_probe(env) -> EnvBase:
+    """An env to read the specs and the time limit from: the ``env`` node's instance (a
+    TorchRL env config such as ``GymEnvConfig``) or a call of its factory (a partial one,
+    as ``EMEnvConfig``); a clear error for anything else."""
+    if isinstance(env, EnvBase):
+        return env
+    probe = env() if callable(env) else None
+    if not isinstance(probe, EnvBase):
+        raise ValueError(
+            "trainer.env must be an env config: a TorchRL one (e.g. GymEnvConfig) or a "
+            f"partial one (`_partial_: true`) that builds a TorchRL env, got {type(env).__name__}"
+        )
+    return probe
 
 
-@dataclass
-class TRPOTrainerConfig(EpisodeTrainerConfig):
-    """Hydra config of :class:`~torchrl_em.trainers.TRPOTrainer` (the GAE baseline).
+def time_limit(env) -> int | None:
+    """The episode limit of a TorchRL env: a ``StepCounter``'s ``max_steps`` or the
+    gymnasium ``TimeLimit`` of a ``GymEnv`` / ``GymWrapper``; ``None`` when neither says."""
+    from torchrl.envs import StepCounter, TransformedEnv
 
-    On-policy: keep ``capacity`` = ``mu`` (the default ``None`` means so).
-    """
-
-    delta: float = 1e-2
-    gamma: float = 0.99
-    gae_lambda: float = 0.97
-    value_lr: float = 1e-3
-    value_epochs: int = 5
-    value_minibatches: int = 16
-    value_hidden: Optional[list[int]] = None  # noqa: UP045 (OmegaConf); None: the policy's
-    cg_iterations: int = 10
-    cg_damping: float = 1e-3
-    backtrack_factor: float = 0.8
-    max_backtracks: int = 15
-    hessian_subsample: int = 1
-    return_transform: str | None = None
-    _target_: str = "torchrl_em.trainers.configs._make_trpo_trainer"
+    while isinstance(env, TransformedEnv):
+        transforms = env.transform if hasattr(env.transform, "__iter__") else [env.transform]
+        for transform in transforms:
+            if isinstance(transform, StepCounter) and transform.max_steps is not None:
+                return int(transform.max_steps)
+        env = env.base_env
+    gym_env = getattr(env, "_env", None)
+    for candidate in (gym_env, *getattr(gym_env, "envs", ())):
+        spec = getattr(candidate, "spec", None)
+        if getattr(spec, "max_episode_steps", None):
+            return int(spec.max_episode_steps)
+    return None
 
 
-def _policy_and_collector(kwargs: dict):
-    """Pop ``env``, ``collector``, ``hidden``; return (actor, collector running it)."""
-    make_env, collector, hidden = kwargs.pop("env"), kwargs.pop("collector"), kwargs.pop("hidden")
-    probe = make_env()
-    actor = make_actor(probe, tuple(hidden))  # categorical, or Gaussian for torques
-    obs_dim = probe.observation_spec["observation"].shape[-1]
-    probe.close()
+def _default_actor(env: EnvBase, hidden: tuple[int, ...]):
+    """A tanh-MLP policy for ``env``'s action spec: categorical over integer actions,
+    one-hot categorical over a one-hot spec (TorchRL's ``GymEnv`` default), Gaussian over
+    continuous ones."""
+    from tensordict.nn import TensorDictModule
+    from torchrl.data import OneHot
+    from torchrl.modules import OneHotCategorical, ProbabilisticActor
+
+    from torchrl_em.models import tanh_mlp
+
+    spec = env.action_spec
+    if isinstance(spec, OneHot):
+        obs_dim = env.observation_spec["observation"].shape[-1]
+        module = TensorDictModule(
+            tanh_mlp(obs_dim, spec.shape[-1], hidden), in_keys=["observation"], out_keys=["logits"]
+        )
+        return ProbabilisticActor(
+            module,
+            in_keys=["logits"],
+            distribution_class=OneHotCategorical,
+            return_log_prob=True,
+            spec=spec,
+        )
+    return make_actor(env, hidden)
+
+
+def _policy_and_collector(kwargs: dict, actor=None):
+    """Pop ``env``, ``collector``, ``hidden``, ``actor_network``; return (actor, collector
+    running it). ``max_steps: null`` becomes the env's time limit."""
+    probe = _env_probe(kwargs.pop("env"))
+    collector, hidden = kwargs.pop("collector"), kwargs.pop("hidden")
+    actor = kwargs.pop("actor_network", None) if actor is None else actor
+    try:
+        if actor is None:
+            actor = _default_actor(probe, tuple(hidden))
+        if kwargs.get("max_steps") is None:
+            kwargs["max_steps"] = time_limit(probe)
+            if kwargs["max_steps"] is None:
+                raise ValueError(
+                    "the env has no episode limit the trainer can read (no StepCounter, no "
+                    "gymnasium TimeLimit): set trainer.max_steps (T)"
+                )
+    finally:
+        probe.close()
     if isinstance(collector, BaseCollector):
         collector.shutdown()
         raise ValueError(
             "the collector config must be partial (collector._partial_=true): the trainer "
             "builds the policy and the collector must run that very module"
         )
-    return actor, collector(policy=actor), obs_dim
-
-
-def _preset_return_transform(make_env) -> str | None:
-    """``return_transform`` of LEM's paper preset for the env ``make_env`` builds."""
-    name = getattr(make_env, "keywords", {}).get("name")
-    preset = PRESETS.get(("lem", name, "paper"))
-    if preset is None:
-        raise ValueError(
-            f"return_transform: preset needs one of torchrl_em's envs {sorted(ENVS)}, got "
-            f"{name!r}; set trainer.return_transform to null, shift or minmax"
-        )
-    return preset.get("lem", {}).get("return_transform")
+    return actor, collector(policy=actor)
 
 
 def _make_lem_trainer(**kwargs) -> LEMTrainer:
-    return_transform = kwargs.pop("return_transform")
-    if return_transform == "preset":
-        return_transform = _preset_return_transform(kwargs["env"])
-    hidden = tuple(kwargs["hidden"])
-    actor, collector, obs_dim = _policy_and_collector(kwargs)
-    gamma, credit = kwargs.pop("gamma"), kwargs.pop("credit")
-    entropy_coeff, psi = kwargs.pop("entropy_coeff"), kwargs.pop("psi")
-    critic_settings = {
-        k: kwargs.pop(k) for k in ("gae_lambda", "value_lr", "value_epochs", "value_minibatches")
-    }
-    critic = None
-    if credit == "gae":
-        critic = ValueBaseline(
-            make_value_network(obs_dim, hidden),
-            gamma=gamma,
-            gae_lambda=critic_settings["gae_lambda"],
-            lr=critic_settings["value_lr"],
-            epochs=critic_settings["value_epochs"],
-            minibatches=critic_settings["value_minibatches"],
-        )
-    loss = LEMLoss(
-        actor,
-        gamma=gamma,
-        return_transform=return_transform,
-        credit="advantage" if credit == "gae" else credit,
-        entropy_coeff=entropy_coeff,
-        psi=psi,
+    loss = kwargs.pop("loss_module")
+    actor, collector = _policy_and_collector(
+        kwargs, actor=loss.actor_network if loss is not None else None
     )
+    if loss is not None:
+        for name in ("credit", "return_transform", "entropy_coeff", "psi"):
+            kwargs.pop(name)  # the loss's own
     optimizer = kwargs.pop("optimizer")
-    if optimizer is not None and not isinstance(optimizer, torch.optim.Optimizer):
-        optimizer = optimizer(loss.parameters())  # a partial optimizer config
-    return LEMTrainer(
-        collector=collector, loss_module=loss, optimizer=optimizer, critic=critic, **kwargs
-    )
+    if optimizer is not None and not isinstance(optimizer, str | torch.optim.Optimizer):
+        params = (loss if loss is not None else actor).parameters()
+        optimizer = optimizer(params)  # a partial optimizer config
+    if loss is None:
+        return LEMTrainer(collector=collector, actor_network=actor, optimizer=optimizer, **kwargs)
+    return LEMTrainer(collector=collector, loss_module=loss, optimizer=optimizer, **kwargs)
 
 
 def _make_cbem_trainer(**kwargs) -> CBEMTrainer:
-    kwargs["value_hidden"] = kwargs["value_hidden"] or kwargs["hidden"]  # None: the policy's
-    actor, collector, _ = _policy_and_collector(kwargs)
+    actor, collector = _policy_and_collector(kwargs)
     return CBEMTrainer(collector=collector, actor_network=actor, **kwargs)
 
 
 def _make_trpo_trainer(**kwargs) -> TRPOTrainer:
-    value_hidden = kwargs["value_hidden"] or kwargs["hidden"]  # None: the policy's widths
-    actor, collector, _ = _policy_and_collector(kwargs)
-    kwargs["value_hidden"] = tuple(value_hidden)
+    actor, collector = _policy_and_collector(kwargs)
     return TRPOTrainer(collector=collector, actor_network=actor, **kwargs)
 
 

@@ -10,6 +10,7 @@ import torch
 from torchrl.envs import EnvBase
 
 from torchrl_em.baselines import DQN, PPO, Reinforce, epsilon_greedy
+from torchrl_em.config.schema import CBEMConfig, LEMConfig, TrainConfig, TRPOConfig
 from torchrl_em.models import (
     make_actor,
     make_qvalue_actor,
@@ -20,39 +21,60 @@ from torchrl_em.optimizers.cbem import CBEM
 from torchrl_em.optimizers.critic import ValueBaseline
 from torchrl_em.optimizers.lem import LEM
 from torchrl_em.optimizers.trpo import TRPO, make_value_network
-from torchrl_em.training.config import TrainConfig
 
 
-def _gae_critic(config: TrainConfig, settings, env: EnvBase) -> ValueBaseline:
-    """The learned ``V(s)`` of LEM's and CBEM's beyond-the-paper ``credit="gae"``."""
-    obs_dim = env.observation_spec["observation"].shape[-1]
-    hidden = settings.value_hidden or config.hidden
+def make_critic(
+    settings, *, gamma: float, hidden: tuple[int, ...], obs_dim: int | None = None
+) -> ValueBaseline:
+    """The learned ``V(s)`` of a section's ``gae_lambda`` / ``value_*`` settings (LEM's
+    and CBEM's beyond-the-paper ``credit="gae"``): built now for ``obs_dim``, or from the
+    first batch's observation size when it is ``None``."""
+    widths = tuple(settings.value_hidden or hidden)
     return ValueBaseline(
-        make_value_network(obs_dim, hidden),
-        gamma=config.gamma,
+        make_value_network(obs_dim, widths) if obs_dim is not None else None,
+        gamma=gamma,
         gae_lambda=settings.gae_lambda,
         lr=settings.value_lr,
         epochs=settings.value_epochs,
         minibatches=settings.value_minibatches,
-        hidden=hidden,
+        hidden=widths,
     )
 
 
-def build_lem(config: TrainConfig, actor, env: EnvBase) -> LEM:
-    settings = config.lem
-    critic = None
-    if settings.credit == "gae":  # beyond the paper: per-step GAE credit, learned V(s)
-        critic = _gae_critic(config, settings, env)
-    loss = LEMLoss(
+def make_lem_loss(settings: LEMConfig, actor, *, gamma: float) -> LEMLoss:
+    """The :class:`LEMLoss` of LEM's settings (eq. 23-25; ``credit="gae"`` is the loss's
+    ``credit="advantage"`` fed by a critic)."""
+    return LEMLoss(
         actor,
-        gamma=config.gamma,
+        gamma=gamma,
         return_transform=settings.return_transform,
         credit="advantage" if settings.credit == "gae" else settings.credit,
         entropy_coeff=settings.entropy_coeff,
         psi=settings.psi,
     )
-    optimizer_class = {"adam": torch.optim.Adam, "sgd": torch.optim.SGD}[settings.optimizer]
-    optimizer = optimizer_class(loss.parameters(), lr=settings.lr)
+
+
+def build_lem_update(
+    settings: LEMConfig,
+    actor=None,
+    *,
+    gamma: float,
+    hidden: tuple[int, ...],
+    obs_dim: int | None = None,
+    loss: LEMLoss | None = None,
+    optimizer: torch.optim.Optimizer | None = None,
+    critic: ValueBaseline | None = None,
+) -> LEM:
+    """LEM (Algorithm 2) from its settings: the loss (or the given ``loss``), the
+    optimizer of ``settings.optimizer`` at ``settings.lr`` (or the given one) and, with
+    ``credit="gae"``, the critic (or the given one)."""
+    if loss is None:
+        loss = make_lem_loss(settings, actor, gamma=gamma)
+    if critic is None and settings.credit == "gae":  # beyond the paper: per-step GAE credit
+        critic = make_critic(settings, gamma=gamma, hidden=hidden, obs_dim=obs_dim)
+    if optimizer is None:
+        optimizer_class = {"adam": torch.optim.Adam, "sgd": torch.optim.SGD}[settings.optimizer]
+        optimizer = optimizer_class(loss.parameters(), lr=settings.lr)
     return LEM(
         loss,
         optimizer,
@@ -70,12 +92,23 @@ def build_lem(config: TrainConfig, actor, env: EnvBase) -> LEM:
     )
 
 
-def build_cbem(config: TrainConfig, actor, env: EnvBase) -> CBEM:
-    settings = config.cbem
+def build_cbem_update(
+    settings: CBEMConfig,
+    actor,
+    *,
+    gamma: float,
+    hidden: tuple[int, ...],
+    obs_dim: int | None = None,
+    critic: ValueBaseline | None = None,
+) -> CBEM:
+    """CBEM (Algorithm 1) from its settings; with ``credit="gae"`` its segments are valued
+    by a critic (the given one, or one built from the ``value_*`` settings)."""
+    if critic is None and settings.credit == "gae":
+        critic = make_critic(settings, gamma=gamma, hidden=hidden, obs_dim=obs_dim)
     return CBEM(
         actor,
         delta=settings.delta,
-        gamma=config.gamma,
+        gamma=gamma,
         kernel=settings.kernel,
         hyperparameters=settings.hyperparameters,
         fisher_damping=settings.fisher_damping,
@@ -89,31 +122,62 @@ def build_cbem(config: TrainConfig, actor, env: EnvBase) -> CBEM:
         credit=settings.credit,
         segment_length=settings.segment_length,
         return_transform=settings.return_transform,
-        # beyond the paper: segments valued by GAE advantages of a learned V(s)
-        critic=_gae_critic(config, settings, env) if settings.credit == "gae" else None,
+        critic=critic,
     )
 
 
-def build_trpo(config: TrainConfig, actor, env: EnvBase) -> TRPO:
-    settings = config.trpo
-    obs_dim = env.observation_spec["observation"].shape[-1]
-    value_network = make_value_network(obs_dim, settings.value_hidden or config.hidden)
+def build_trpo_update(
+    settings: TRPOConfig,
+    actor,
+    *,
+    gamma: float,
+    hidden: tuple[int, ...],
+    obs_dim: int | None = None,
+    value_network=None,
+) -> TRPO:
+    """TRPO+GAE from its settings; the value network is the given one, or a tanh MLP of
+    ``value_hidden`` (default ``hidden``) built now for ``obs_dim`` or on the first batch."""
+    widths = tuple(settings.value_hidden or hidden)
+    if value_network is None and obs_dim is not None:
+        value_network = make_value_network(obs_dim, widths)
     return TRPO(
         actor,
         value_network=value_network,
         delta=settings.delta,
-        gamma=config.gamma,
+        gamma=gamma,
         gae_lambda=settings.gae_lambda,
         value_lr=settings.value_lr,
         value_epochs=settings.value_epochs,
         value_minibatches=settings.value_minibatches,
-        value_hidden=settings.value_hidden or config.hidden,
+        value_hidden=widths,
         cg_iterations=settings.cg_iterations,
         cg_damping=settings.cg_damping,
         backtrack_factor=settings.backtrack_factor,
         max_backtracks=settings.max_backtracks,
         hessian_subsample=settings.hessian_subsample,
         return_transform=settings.return_transform,
+    )
+
+
+def _obs_dim(env: EnvBase) -> int:
+    return env.observation_spec["observation"].shape[-1]
+
+
+def build_lem(config: TrainConfig, actor, env: EnvBase) -> LEM:
+    return build_lem_update(
+        config.lem, actor, gamma=config.gamma, hidden=config.hidden, obs_dim=_obs_dim(env)
+    )
+
+
+def build_cbem(config: TrainConfig, actor, env: EnvBase) -> CBEM:
+    return build_cbem_update(
+        config.cbem, actor, gamma=config.gamma, hidden=config.hidden, obs_dim=_obs_dim(env)
+    )
+
+
+def build_trpo(config: TrainConfig, actor, env: EnvBase) -> TRPO:
+    return build_trpo_update(
+        config.trpo, actor, gamma=config.gamma, hidden=config.hidden, obs_dim=_obs_dim(env)
     )
 
 

@@ -63,10 +63,11 @@ def add_parser(commands) -> argparse.ArgumentParser:
     )
     tune.add_argument(
         "--base-preset",
-        default="paper",
-        help="preset the searched settings override (default paper)",
+        default=None,
+        help="preset the searched settings override (default paper on the paper's tasks, "
+        "else schema: the schema defaults on the task)",
     )
-    tune.add_argument("--max-steps", type=int, help="T: episode cap (default the preset's, 200)")
+    tune.add_argument("--max-steps", type=int, help="T: episode cap (default the task's limit)")
     tune.add_argument(
         "--beyond-paper",
         action="store_true",

@@ -29,12 +29,15 @@ from collections.abc import Sequence
 SCORE_RANGES: dict[str, tuple[float, float]] = {
     "cartpole": (0.0, 195.0),
     "lunarlander": (-200.0, 200.0),
-    "bipedalwalker": (-120.0, 300.0),
+    "lunarlander-t200": (-200.0, 200.0),
+    "bipedalwalker-t200": (-120.0, 300.0),
     # Continuous control (beyond the paper). Pendulum: a random policy ~-1200, solved -200;
     # MuJoCo: ~0 at random, gymnasium's reward thresholds 3800 / 4800 as the top.
     "pendulum": (-1400.0, -200.0),
     "lunarlander-continuous": (-200.0, 200.0),
+    "lunarlander-continuous-t200": (-200.0, 200.0),
     "bipedalwalker-continuous": (-120.0, 300.0),
+    "bipedalwalker-continuous-t200": (-120.0, 300.0),
     "hopper": (0.0, 3800.0),
     "halfcheetah": (-300.0, 4800.0),
 }

@@ -3,11 +3,13 @@
 from __future__ import annotations
 
 import csv
+import dataclasses
 import json
 import math
 from pathlib import Path
 
-from torchrl_em.training.config import RUN_SETTINGS as COMMON_FLAGS
+from torchrl_em.config.schema import ALGO_CONFIGS, setting_info
+from torchrl_em.config.schema import RUN_SETTINGS as COMMON_FLAGS
 
 
 def write_outputs(study, settings, *, plot: bool = True) -> dict[str, Path]:
@@ -58,9 +60,8 @@ def write_trials(study, path: Path) -> Path:
 
 def train_command(algo: str, env: str, base_preset: str, overrides: dict, seed: str = "SEED"):
     """The ``torchrl-em train`` command of ``overrides``, and the settings it cannot express
-    (no such flag), which need a preset in ``config.py``."""
-    from torchrl_em.cli import ALGO_OPTIONS
-
+    (no such flag), which need a preset entry (:func:`torchrl_em.config.presets.preset_entry`)."""
+    flags = {name for name, info in setting_info(ALGO_CONFIGS[algo]).items() if info.flag}
     parts = ["torchrl-em", "train", "--algo", algo, "--env", env, "--preset", base_preset]
     parts += ["--seed", seed]
     missing = []
@@ -70,8 +71,9 @@ def train_command(algo: str, env: str, base_preset: str, overrides: dict, seed: 
             text = ",".join(str(h) for h in value) if key == "hidden" else str(value)
             parts += ["--" + key.replace("_", "-"), text]
     for key, value in overrides.get(algo, {}).items():
-        if key in ALGO_OPTIONS:
-            parts += ["--" + key.replace("_", "-"), str(value)]
+        if key in flags:
+            text = ",".join(str(h) for h in value) if isinstance(value, tuple | list) else value
+            parts += ["--" + key.replace("_", "-"), "none" if text is None else str(text)]
         else:
             missing.append(f"{algo}.{key}={value!r}")
     return " ".join(parts), missing
@@ -120,7 +122,37 @@ def best_summary(study, settings) -> dict | None:
         "preset_overrides": overrides,
         "train_command": command,
         "not_expressible_as_train_flags": missing,
+        "preset_entry": _preset_entry(settings, best, overrides),
     }
+
+
+def _preset_entry(settings, best, overrides) -> str:
+    """The best trial as a presets-file entry (YAML), to paste under the algorithm's file."""
+    from torchrl_em.config.presets import preset, preset_changes, preset_entry
+
+    base = preset_changes(settings.algo, settings.env, settings.base_preset)
+    config = preset(settings.algo, settings.env, settings.base_preset, **overrides)
+    chosen = {**base}
+    for key, value in dataclasses.asdict(config).items():
+        if key == settings.algo:
+            chosen.update(value)
+        elif key not in ALGO_CONFIGS and key not in ("env", "algo", "seed"):
+            chosen[key] = value
+    from torchrl_em.config.schema import TrainConfig
+
+    defaults = TrainConfig(env=settings.env, algo=settings.algo).to_dict()
+    flat_defaults = {**defaults, **defaults[settings.algo]}
+    changed = {k: v for k, v in chosen.items() if flat_defaults.get(k) != v}
+    seeds = ",".join(map(str, settings.seeds))
+    return preset_entry(
+        settings.algo,
+        settings.env,
+        f"trial-{best.number}",
+        changed,
+        description="(describe what it changes)",
+        source=f"best trial ({best.number}) of study {settings.name!r} on tuning seeds {seeds}, "
+        f"{settings.budget} env steps per seed",
+    )
 
 
 def plot_study(study, path: Path) -> Path:

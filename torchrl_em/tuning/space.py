@@ -1,8 +1,8 @@
 """Search spaces of ``torchrl-em tune``: one per algorithm, scaled per environment.
 
-A space turns an Optuna trial into overrides of :func:`torchrl_em.training.config.preset`
-(the same dict shape as a :data:`~torchrl_em.training.config.PRESETS` entry), so the
-best trial pastes into ``config.py`` as a new preset. By default only the paper's
+A space turns an Optuna trial into overrides of :func:`torchrl_em.config.presets.preset`,
+keyed by the field names of :mod:`torchrl_em.config.schema`, so the best trial becomes a
+presets-file entry (``best.json``'s ``preset_entry``). By default only the paper's
 settings are searched; ``beyond_paper=True`` (``torchrl-em tune --beyond-paper``) adds
 the named extensions (LEM's per-step ``credit``, its critic, ``lambda_scale``; CBEM's
 segments valued by GAE and its rank transform; TRPO's rank transform), so a preset that
@@ -57,11 +57,17 @@ SCALES: dict[str, Scale] = {
         mu_per_step=(16, 32, 64),
     ),
 }
-SCALES["bipedalwalker"] = SCALES["lunarlander"]
-# Continuous control (beyond the paper): LunarLander's scale for its continuous twins;
+# LunarLander's scale for its T = 200 version, BipedalWalker and the continuous twins;
 # Pendulum's 200-step episodes like CartPole's; MuJoCo's 1000-step episodes, few per batch.
-SCALES["lunarlander-continuous"] = SCALES["lunarlander"]
-SCALES["bipedalwalker-continuous"] = SCALES["lunarlander"]
+for _task in (
+    "lunarlander-t200",
+    "bipedalwalker-t200",
+    "lunarlander-continuous",
+    "lunarlander-continuous-t200",
+    "bipedalwalker-continuous",
+    "bipedalwalker-continuous-t200",
+):
+    SCALES[_task] = SCALES["lunarlander"]
 # Pendulum's reward is dense and a swing-up pays off within ~20 steps: short horizons
 # (rl-baselines3-zoo's tuned PPO and SAC use gamma 0.9 to 0.98).
 SCALES["pendulum"] = Scale(

@@ -31,6 +31,7 @@ from torchrl_em.envs.make import env_spec
 from torchrl_em.training.config import preset
 from torchrl_em.training.loggers import quiet_torchrl_info
 from torchrl_em.training.loop import train
+from torchrl_em.training.run_dir import check_writable_directory
 from torchrl_em.tuning.objective import curve_area, score_range
 from torchrl_em.tuning.seeds import DEFAULT_TUNING_SEEDS, check_tuning_seeds
 from torchrl_em.tuning.space import SPACES, suggest
@@ -61,7 +62,8 @@ class TuneSettings:
         out: output folder (``trials.csv``, ``best.json``, ``study.png``, ``study.db``).
         storage: Optuna storage URL; ``None`` means ``sqlite:///OUT/study.db``;
             ``"memory"`` keeps a throw-away study in memory.
-        base_preset: the preset the space's overrides apply to (``paper``).
+        base_preset: the preset the space's overrides apply to (default ``paper`` on the
+            paper's tasks, else ``schema``: the schema defaults on the task).
         max_steps: ``T``; ``None`` keeps the preset's (200).
         beyond_paper: search the named extensions beyond the paper too
             (:func:`~torchrl_em.tuning.space.suggest`).
@@ -84,7 +86,7 @@ class TuneSettings:
     seeds: tuple[int, ...] = DEFAULT_TUNING_SEEDS
     out: Path = Path("tune")
     storage: str | None = None
-    base_preset: str = "paper"
+    base_preset: str | None = None
     max_steps: int | None = None
     beyond_paper: bool = False
     study_name: str | None = None
@@ -98,6 +100,10 @@ class TuneSettings:
 
     def __post_init__(self) -> None:
         self.out = Path(self.out)
+        if self.base_preset is None:
+            from torchrl_em.config.presets import tuning_base
+
+            self.base_preset = tuning_base(self.algo, self.env)
         self.validate()
 
     def validate(self) -> None:
@@ -120,6 +126,8 @@ class TuneSettings:
         self.enqueue = tuple(self.enqueue)
         for params in self.enqueue:
             check_in_space(params, self)
+        check_writable_directory(self.out)
+        check_storage(self.storage)
 
     @property
     def name(self) -> str:
@@ -298,6 +306,37 @@ def _objective(settings: TuneSettings, quiet: _QuietAfterInterrupt):
     return objective
 
 
+#: URL schemes of the databases Optuna's RDB storage (SQLAlchemy) opens.
+STORAGE_SCHEMES = ("sqlite", "postgresql", "mysql", "oracle", "mssql")
+
+
+def check_storage(storage: str | None) -> None:
+    """``ValueError`` unless ``storage`` is ``None`` (``OUT/study.db``), ``"memory"`` or
+    an Optuna storage URL of a known database (:data:`STORAGE_SCHEMES`, with an optional
+    ``+driver``); an SQLite file must not be a directory and its folder must exist.
+    Opens nothing."""
+    if storage is None or storage == MEMORY:
+        return
+    scheme, sep, rest = storage.partition("://")
+    if not sep or scheme.split("+")[0] not in STORAGE_SCHEMES:
+        raise ValueError(
+            f"--storage {storage!r} is not an Optuna storage URL: give e.g. "
+            f"sqlite:///path/study.db ({', '.join(STORAGE_SCHEMES)}), or memory"
+        )
+    if scheme.split("+")[0] != "sqlite":
+        return
+    if not rest.startswith("/") or rest == "/":
+        raise ValueError(
+            f"--storage {storage!r}: an SQLite URL names a file, sqlite:///relative/path.db "
+            "or sqlite:////absolute/path.db"
+        )
+    path = Path(rest[1:].split("?")[0])
+    if path.is_dir():
+        raise ValueError(f"--storage {storage!r}: {path} is a directory, not a database file")
+    if not path.parent.is_dir():
+        raise ValueError(f"--storage {storage!r}: the folder {path.parent} does not exist")
+
+
 def interrupted(trial) -> bool:
     """Whether a FAILED trial was stopped from outside (Ctrl-C, a killed process) rather
     than by its own error."""
@@ -310,12 +349,21 @@ def open_study(settings: TuneSettings):
     import optuna
     from optuna.trial import TrialState
 
+    created = not settings.out.exists()
     settings.out.mkdir(parents=True, exist_ok=True)
-    storage = (
-        optuna.storages.InMemoryStorage()
-        if settings.storage == MEMORY
-        else optuna.storages.get_storage(settings.storage_url)
-    )
+    try:
+        storage = (
+            optuna.storages.InMemoryStorage()
+            if settings.storage == MEMORY
+            else optuna.storages.get_storage(settings.storage_url)
+        )
+    except Exception as error:  # SQLAlchemy's errors for a URL it cannot open
+        if created and not any(settings.out.iterdir()):
+            settings.out.rmdir()  # nothing left behind
+        first = str(error).strip().splitlines()[0] if str(error).strip() else ""
+        raise ValueError(
+            f"cannot open --storage {settings.storage_url} ({type(error).__name__}: {first})"
+        ) from None
     pruner = (
         # no pruning in the first third of the first seed: a large batch has had no
         # update yet there, and its area is still 0

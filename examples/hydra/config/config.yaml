@@ -1,9 +1,9 @@
 # LEM / CBEM / TRPO through Hydra, composed with TorchRL's own collector and logger configs.
 #   python examples/hydra/train.py                                  # LEM on CartPole
-#   python examples/hydra/train.py trainer=cbem env=lunarlander     # another trainer, task
+#   python examples/hydra/train.py trainer=cbem env=lunarlander-t200  # another trainer, task
 #   python examples/hydra/train.py trainer.total_frames=8000 logger=tensorboard
 defaults:
-  - env: cartpole          # torchrl_em: cartpole | lunarlander | bipedalwalker
+  - env: cartpole          # torchrl_em's tasks: cartpole | lunarlander | lunarlander-t200 | ...
   - collector: sync        # torchrl: CollectorConfig (torchrl.collectors.Collector)
   - logger: csv            # torchrl: csv | tensorboard | wandb
   - trainer: lem           # torchrl_em: lem | cbem | trpo
@@ -11,8 +11,7 @@ defaults:
 
 env:
   num_envs: 8
-  max_steps: 200
-  seed: 0
+  seed: 0                  # max_steps (T): the task's limit unless set here
 
 collector:
   create_env_fn: ${env}
@@ -29,7 +28,6 @@ trainer:
   env: ${env}
   collector: ${collector}
   logger: ${logger}
-  total_frames: 24000
-  max_steps: ${env.max_steps}
+  total_frames: 24000      # max_steps (T) is read from the env's time limit
   mu: 20                   # episodes per update (Table I: 20 CartPole, 160 otherwise)
   seed: 0

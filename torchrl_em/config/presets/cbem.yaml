@@ -1,0 +1,130 @@
+# CBEM presets, keyed by task: `paper` (Table I, only on the paper's tasks), `default`
+# (the recommended one) and few others. Each has a description and the source of its
+# evidence; every other key is a setting of torchrl_em.config.schema (TrainConfig or
+# CBEMConfig), overriding its default. `base` names a preset of the same task it starts from.
+cartpole:
+  paper:
+    description: 'Table I: b = 800, mu = 20, hidden 32x32, 200 iterations; delta 0.0001'
+    source: the paper, Table I
+  default:
+    description: b = 96 on 4 copies, a 5-episode repository, delta 3.5e-3, fisher_damping 3.2, noise 7.4,
+      undiscounted returns
+    source: 'best trial (26) of `torchrl-em tune --algo cbem --env cartpole --trials 30 --budget 50000
+      --seeds 1000,1001,1002,1003`, then 3/5 further tuning seeds 1004-1008; fresh seeds 300-359: 50/60
+      solved, median 0.754x PPO default''s env steps (benchmarks/results/cartpole/runs.csv)'
+    iterations: 521
+    batch_steps: 96
+    mu: 5
+    capacity: 5
+    gamma: 1.0
+    num_envs: 4
+    delta: 0.0035246790509054736
+    fisher_damping: 3.19345059410383
+    noise: 7.4065655697871176
+lunarlander:
+  default:
+    description: 'beyond the paper: the quadrature over 25-step segments valued by ranked GAE advantages,
+      a 32-episode repository, delta 1e-3, a 64x64 critic, float32 Gram matrix'
+    source: 'chosen by hand on tuning seeds 1000-1005; reporting seeds 0-11: 11/12 solved with sync and
+      11/12 with async collection, medians 391,168 / 434,176 env steps (benchmarks/results/lunarlander/runs.csv)'
+    iterations: 489
+    batch_steps: 2048
+    mu: 32
+    capacity: 32
+    gamma: 0.999
+    hidden: [150, 150]
+    num_envs: 16
+    delta: 0.001
+    fisher_damping: 4.894011343514495
+    noise: 2.7635622528784283
+    hessian_subsample: 4
+    credit: gae
+    segment_length: 25
+    return_transform: rank
+    value_lr: 0.0077
+    value_epochs: 10
+    value_hidden: [64, 64]
+    gram_precision: float32
+lunarlander-t200:
+  paper:
+    description: 'Table I: b = 8000, mu = 160, hidden 150x150, 2000 iterations; delta 0.0001'
+    source: the paper, Table I
+    iterations: 2000
+    batch_steps: 8000
+    mu: 160
+    hidden: [150, 150]
+    num_envs: 64
+  default:
+    description: Table I's settings (no preset tuned for this task)
+    source: the paper, Table I
+    base: paper
+bipedalwalker-t200:
+  paper:
+    description: 'Table I: b = 8000, mu = 160, hidden 150x150, 2000 iterations; delta 0.0001'
+    source: the paper, Table I
+    iterations: 2000
+    batch_steps: 8000
+    mu: 160
+    hidden: [150, 150]
+    num_envs: 64
+  default:
+    description: 'CBEM''s LunarLander recipe: 25-step segments valued by ranked GAE advantages, a 32-episode
+      repository, delta 3e-3, b = 2048 on 16 copies, 2M env steps'
+    source: 'an in-sample probe on tuning seed 1000 (40.8 at 2M, delta 3e-3 of 1e-3 / 3e-3 / 1e-2), not
+      a study; reporting seeds 0-2 at 2M: last 100-episode means 26 / 0 / 29, PPO paper 66 / 71 / 77 (benchmarks/results/bipedalwalker-t200/runs.csv)'
+    iterations: 977
+    batch_steps: 2048
+    mu: 32
+    capacity: 32
+    hidden: [150, 150]
+    num_envs: 16
+    delta: 0.003
+    fisher_damping: 4.894011343514495
+    noise: 2.7635622528784283
+    hessian_subsample: 4
+    credit: gae
+    segment_length: 25
+    return_transform: rank
+    gae_lambda: 0.9
+    value_lr: 0.0077
+    value_epochs: 10
+pendulum:
+  default:
+    description: 'untuned (beyond the paper): Table I''s LunarLander settings on this task'
+    source: not tuned
+    batch_steps: 4000
+    num_envs: 20
+lunarlander-continuous-t200:
+  default:
+    description: 'untuned (beyond the paper): Table I''s LunarLander settings on this task'
+    source: not tuned
+    iterations: 2000
+    batch_steps: 8000
+    mu: 160
+    hidden: [150, 150]
+    num_envs: 64
+bipedalwalker-continuous-t200:
+  default:
+    description: 'untuned (beyond the paper): Table I''s LunarLander settings on this task'
+    source: not tuned
+    iterations: 2000
+    batch_steps: 8000
+    mu: 160
+    hidden: [150, 150]
+    num_envs: 64
+hopper:
+  default:
+    description: 'untuned (beyond the paper): Table I''s LunarLander settings on this task'
+    source: not tuned
+    iterations: 125
+    batch_steps: 8000
+    mu: 8
+    hidden: [64, 64]
+halfcheetah:
+  default:
+    description: 'untuned (beyond the paper): Table I''s LunarLander settings on this task'
+    source: not tuned
+    iterations: 125
+    batch_steps: 8000
+    mu: 8
+    hidden: [64, 64]

@@ -1,0 +1,150 @@
+# LEM presets, keyed by task: `paper` (Table I, only on the paper's tasks), `default`
+# (the recommended one) and few others. Each has a description and the source of its
+# evidence; every other key is a setting of torchrl_em.config.schema (TrainConfig or
+# LEMConfig), overriding its default. `base` names a preset of the same task it starts from.
+cartpole:
+  paper:
+    description: 'Table I: b = 800, mu = 20, hidden 32x32, 200 iterations; delta 0.001, lr 0.001'
+    source: the paper, Table I
+  default:
+    description: b = 104 (more updates per env step), lr = delta = 1e-2, lambda_init 100, undiscounted
+      returns
+    source: 'tuned by hand on seeds 0-4; fresh seeds 300-359: 59/60 solved, median env steps to solve
+      0.66x PPO default''s on the same seeds (benchmarks/results/cartpole/runs.csv)'
+    iterations: 500
+    batch_steps: 104
+    gamma: 1.0
+    delta: 0.01
+    lr: 0.01
+    lambda_init: 100.0
+lunarlander:
+  default:
+    description: 'beyond the paper: per-step GAE credit with ranked advantages, a 32-episode repository,
+      b = 2048 on 16 copies, 4 epochs x 16 minibatches, adaptive lambda start, gamma 0.999'
+    source: chosen by hand on tuning seeds 1000-1002 from variants of the T = 200 study's best trial;
+      reporting seeds in benchmarks/results/lunarlander/runs.csv (seed_role reporting)
+    iterations: 489
+    batch_steps: 2048
+    mu: 32
+    capacity: 32
+    gamma: 0.999
+    hidden: [150, 150]
+    num_envs: 16
+    delta: 0.003415523241485134
+    lr: 0.0008715336856386281
+    epochs: 4
+    minibatches: 16
+    adapt_lambda: 3.0
+    lambda_init: 0.04778381441994374
+    lambda_scale: returns
+    return_transform: rank
+    credit: gae
+    gae_lambda: 0.9
+    value_lr: 0.007712360106768204
+    value_epochs: 10
+lunarlander-t200:
+  paper:
+    description: 'Table I: b = 8000, mu = 160, hidden 150x150, 2000 iterations; delta 0.001, lr 0.001'
+    source: the paper, Table I
+    iterations: 2000
+    batch_steps: 8000
+    mu: 160
+    hidden: [150, 150]
+    num_envs: 64
+    return_transform: shift
+  default:
+    description: Table I's settings (no preset tuned for this task)
+    source: the paper, Table I
+    base: paper
+bipedalwalker-t200:
+  paper:
+    description: 'Table I: b = 8000, mu = 160, hidden 150x150, 2000 iterations; delta 0.001, lr 0.001'
+    source: the paper, Table I
+    iterations: 2000
+    batch_steps: 8000
+    mu: 160
+    hidden: [150, 150]
+    num_envs: 64
+    return_transform: shift
+  default:
+    description: 'LEM''s LunarLander recipe: per-step GAE credit with ranked advantages, a 32-episode
+      repository, b = 2048 on 16 copies, 977 iterations = 2M env steps'
+    source: 'an in-sample probe on tuning seed 1000 (52.6 at 2M), not a study; reporting seeds 0-2 at
+      2M: last 100-episode means 47 / 54 / 49, PPO paper 66 / 71 / 77 (benchmarks/results/bipedalwalker-t200/runs.csv)'
+    iterations: 977
+    batch_steps: 2048
+    mu: 32
+    capacity: 32
+    hidden: [150, 150]
+    num_envs: 16
+    delta: 0.0034
+    lr: 0.00087
+    epochs: 4
+    minibatches: 16
+    adapt_lambda: 3.0
+    lambda_init: 0.048
+    lambda_scale: returns
+    return_transform: rank
+    credit: gae
+    gae_lambda: 0.9
+    value_lr: 0.0077
+    value_epochs: 10
+pendulum:
+  default:
+    description: 'beyond the paper: per-step GAE credit, b = 800 on 4 copies, a 10-episode repository,
+      10 epochs x 16 minibatches, gamma 0.9, 64x64'
+    source: best trial (11) of `torchrl-em tune --algo lem --env pendulum --beyond-paper --trials 30 --budget
+      100000 --seeds 1000,1001` (solved both at 50,400 / 44,000 env steps); reporting runs in benchmarks/results/pendulum/runs.csv
+    iterations: 125
+    mu: 10
+    capacity: 10
+    gamma: 0.9
+    hidden: [64, 64]
+    num_envs: 4
+    delta: 0.02
+    lr: 0.003
+    epochs: 10
+    minibatches: 16
+    lambda_init: 0.048
+    lambda_scale: returns
+    return_transform: shift
+    credit: gae
+    value_epochs: 10
+lunarlander-continuous-t200:
+  default:
+    description: 'untuned (beyond the paper): Table I''s LunarLander settings on this task'
+    source: not tuned
+    iterations: 2000
+    batch_steps: 8000
+    mu: 160
+    hidden: [150, 150]
+    num_envs: 64
+    return_transform: shift
+bipedalwalker-continuous-t200:
+  default:
+    description: 'untuned (beyond the paper): Table I''s LunarLander settings on this task'
+    source: not tuned
+    iterations: 2000
+    batch_steps: 8000
+    mu: 160
+    hidden: [150, 150]
+    num_envs: 64
+    return_transform: shift
+hopper:
+  default:
+    description: 'untuned (beyond the paper): Table I''s LunarLander settings on this task'
+    source: not tuned
+    iterations: 125
+    batch_steps: 8000
+    mu: 8
+    hidden: [64, 64]
+    return_transform: shift
+halfcheetah:
+  default:
+    description: 'untuned (beyond the paper): Table I''s LunarLander settings on this task'
+    source: not tuned
+    iterations: 125
+    batch_steps: 8000
+    mu: 8
+    hidden: [64, 64]
+    return_transform: shift
