@@ -311,3 +311,43 @@ def test_enqueued_points_run_first_and_are_not_enqueued_twice(tmp_path):
     assert len(trials) == 3
     same = [t for t in trials if all(float(t[f"params_{k}"]) == float(v) for k, v in point.items())]
     assert len(same) == 1  # skip_if_exists: the resumed study did not run it again
+
+
+@pytest.mark.parametrize(
+    "storage, out_is_file, message",
+    [
+        ("sqlite:///{tmp}/folder", False, "is a directory, not a database file"),
+        ("sqlite:///{tmp}/missing/study.db", False, "the folder"),
+        ("redis://localhost/0", False, "is not an Optuna storage URL"),
+        ("{tmp}/folder", False, "is not an Optuna storage URL"),
+        (None, True, "is an existing file, not a directory"),
+    ],
+)
+def test_tune_refuses_a_bad_storage_or_out_and_leaves_nothing(
+    tmp_path, capsys, storage, out_is_file, message
+):
+    (tmp_path / "folder").mkdir()
+    out = tmp_path / "study"
+    if out_is_file:
+        out.write_text("a file")
+    extra = [] if storage is None else ["--storage", storage.format(tmp=tmp_path)]
+    before = sorted(tmp_path.rglob("*"))
+    with pytest.raises(SystemExit) as exit_info:
+        main(tune_args(out, "--seeds", "1000", *extra))
+    err = capsys.readouterr().err
+    assert exit_info.value.code == 2
+    assert message in err and "Traceback" not in err
+    assert sorted(tmp_path.rglob("*")) == before  # no empty --out left behind
+
+
+def test_a_storage_that_cannot_be_opened_leaves_no_empty_out(tmp_path, monkeypatch):
+    def refuse(url):
+        raise RuntimeError("(sqlite3.OperationalError) unable to open database file\nmore")
+
+    monkeypatch.setattr(optuna.storages, "get_storage", refuse)
+    settings = TuneSettings(
+        algo="lem", env="cartpole", trials=1, budget=800, seeds=(1000,), out=tmp_path / "s"
+    )
+    with pytest.raises(ValueError, match="cannot open --storage .*unable to open database file"):
+        open_study(settings)
+    assert not (tmp_path / "s").exists()
