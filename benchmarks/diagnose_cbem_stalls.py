@@ -67,6 +67,7 @@ FIELDS = [
 #: ``--variant`` -> extra CBEM keywords (``{}``: the preset as published).
 VARIANTS: dict[str, dict] = {
     "preset": {},
+    "ent0.03": {"entropy_bonus": 0.03},
     "ent0.1": {"entropy_bonus": 0.1},
     "ent0.3": {"entropy_bonus": 0.3},
     "ent0.5-floor0.3": {"entropy_bonus": 0.5, "entropy_floor": 0.3},
@@ -368,6 +369,54 @@ def write_runs_csv(records: list[dict], path: Path) -> None:
             writer.writerow({k: ("" if r.get(k) is None else r.get(k)) for k in RUN_COLUMNS})
 
 
+def median_steps(records: list[dict]) -> float:
+    """Median env steps to solve, an unsolved run counted as the slowest."""
+    return statistics.median(
+        r["env_steps_to_solve"] if r["solved"] else math.inf for r in records
+    )
+
+
+def cmd_table(args) -> None:
+    """Per (algo, variant): solved, median env steps (unsolved = slowest), unsolved seeds,
+    and against ``--reference`` the paired comparison on the seeds both ran."""
+    records = []
+    for folder in args.out:
+        path = Path(folder) / "runs.jsonl"
+        records += [json.loads(x) for x in path.read_text().splitlines()]
+    groups: dict[str, list[dict]] = {}
+    for r in records:
+        groups.setdefault(f"{r['algo']} {r['variant']}", []).append(r)
+    reference = groups.get(args.reference) if args.reference else None
+    ref_median = median_steps(reference) if reference else math.nan
+    print("| algo variant | seeds | solved | median env steps | x reference | unsolved seeds |"
+          " first vs reference (of paired) |")
+    print("|---|---|---|---|---|---|---|")
+    for name, rs in groups.items():
+        rs = sorted(rs, key=lambda r: r["seed"])
+        med = median_steps(rs)
+        unsolved = [r["seed"] for r in rs if not r["solved"]]
+        first = ""
+        if reference and name != args.reference:
+            ref = {r["seed"]: r for r in reference}
+            paired = [(r, ref[r["seed"]]) for r in rs if r["seed"] in ref]
+            steps = [
+                (a["env_steps_to_solve"] if a["solved"] else math.inf,
+                 b["env_steps_to_solve"] if b["solved"] else math.inf)
+                for a, b in paired
+            ]
+            wins = sum(a < b for a, b in steps)
+            losses = sum(a > b for a, b in steps)
+            first = f"{wins} first, {losses} behind, {len(steps) - wins - losses} tied"
+        print(
+            f"| {name} | {len(rs)} | {len(rs) - len(unsolved)}/{len(rs)} | "
+            f"{med:,.0f} | {med / ref_median:.3f} | {', '.join(map(str, unsolved)) or '-'} |"
+            f" {first} |"
+        )
+    if args.runs_csv:
+        write_runs_csv(sorted(records, key=lambda r: (r["algo"], r["variant"], r["seed"])),
+                       Path(args.runs_csv))
+
+
 def main(argv=None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     sub = parser.add_subparsers(dest="command", required=True)
@@ -385,9 +434,13 @@ def main(argv=None) -> None:
     summ.add_argument("--variants", default="preset")
     summ.add_argument("--thin", type=int, default=10)
     summ.add_argument("--runs-csv", default=None)
+    table = sub.add_parser("table", help="solved and median env steps per variant")
+    table.add_argument("--out", nargs="+", required=True, help="run folders (runs.jsonl)")
+    table.add_argument("--reference", default=None, help='e.g. "cbem preset"')
+    table.add_argument("--runs-csv", default=None)
     args = parser.parse_args(argv)
     os.environ.setdefault("OMP_NUM_THREADS", "1")
-    {"run": cmd_run, "summarize": cmd_summarize}[args.command](args)
+    {"run": cmd_run, "summarize": cmd_summarize, "table": cmd_table}[args.command](args)
 
 
 if __name__ == "__main__":
