@@ -138,10 +138,11 @@ def time_paths(config, update, capacity: int, snapshots, repeats: int) -> list[d
                 _restore(update, snap)
                 set_path(path, repository)
                 torch.manual_seed(1000 + r)
-                t0 = time.perf_counter()
+                t0, c0 = time.perf_counter(), time.process_time()
                 out = update.step(repository.sample(config.mu))
                 seconds = time.perf_counter() - t0
-                results[path] = (seconds, _fingerprint(update), out)
+                cpu = time.process_time() - c0
+                results[path] = (seconds, _fingerprint(update), out, cpu)
             same = all(
                 torch.equal(a, b) for a, b in zip(results["old"][1], results["new"][1], strict=True)
             ) and torch.equal(results["old"][2]["kl"], results["new"][2]["kl"])
@@ -156,6 +157,7 @@ def time_paths(config, update, capacity: int, snapshots, repeats: int) -> list[d
                         "repeat": r,
                         "path": path,
                         "update_seconds": results[path][0],
+                        "update_cpu_seconds": results[path][3],
                         "same_result": same,
                     }
                 )
@@ -181,9 +183,10 @@ def solve_times(config_of, seeds: list[int]) -> list[dict]:
             EpisodeRepository.sample = sample
             try:
                 set_path(path)
-                t0 = time.perf_counter()
+                t0, c0 = time.perf_counter(), time.process_time()
                 result = train(config_of(seed), progress=False, stop_when_solved=True)
                 wall = time.perf_counter() - t0
+                cpu = time.process_time() - c0
             finally:
                 EpisodeRepository.sample = original
                 set_path("new")
@@ -197,6 +200,7 @@ def solve_times(config_of, seeds: list[int]) -> list[dict]:
                     "solved": solved,
                     "env_steps": steps,
                     "wall_seconds": wall,
+                    "cpu_seconds": cpu,
                     "update_seconds": sum(r["update_seconds"] for r in result.rows),
                     "collect_seconds": sum(r["collect_seconds"] for r in result.rows),
                     "raw_env_fps": fps,
@@ -228,30 +232,37 @@ def main() -> None:
         algo, env, name, *extra = run.split(":")
         overrides = parse_overrides(extra)
         config = resolve_preset(
-            algo, env, name, iterations=max(states), seed=args.seed, **overrides
+            algo, env, name, **{**overrides, "iterations": max(states), "seed": args.seed}
         )
         update, capacity, snapshots = kept_states(config, states)
         rows = time_paths(config, update, capacity, snapshots, args.repeats)
         print(f"\n### {run} (seed {args.seed}; {args.repeats} timed updates per state and path)")
         print(
-            "| iteration | env steps | valid steps N | T_max | old s | new s | old / new | same result |"
+            "| iteration | env steps | valid steps N | T_max | old s | new s | old / new "
+            "| old CPU s | new CPU s | old / new (CPU) | same result |"
         )
-        print("|---|---|---|---|---|---|---|---|")
+        print("|---" * 11 + "|")
         for it in states:
             here = [r for r in rows if r["iteration"] == it]
             if not here:
                 continue
             old = statistics.median(r["update_seconds"] for r in here if r["path"] == "old")
             new = statistics.median(r["update_seconds"] for r in here if r["path"] == "new")
+            old_cpu = statistics.median(r["update_cpu_seconds"] for r in here if r["path"] == "old")
+            new_cpu = statistics.median(r["update_cpu_seconds"] for r in here if r["path"] == "new")
             same = all(r["same_result"] for r in here)
             h = here[0]
             print(
                 f"| {it} | {h['env_steps']} | {h['valid_steps']} | {h['t_max']} | {old:.3f} | "
-                f"{new:.3f} | {old / new:.2f} | {same} |"
+                f"{new:.3f} | {old / new:.2f} | {old_cpu:.3f} | {new_cpu:.3f} | "
+                f"{old_cpu / new_cpu:.2f} | {same} |"
             )
-        old = statistics.median(r["update_seconds"] for r in rows if r["path"] == "old")
-        new = statistics.median(r["update_seconds"] for r in rows if r["path"] == "new")
-        print(f"median over states: old {old:.3f} s, new {new:.3f} s, old / new {old / new:.2f}")
+        for key in ("update_seconds", "update_cpu_seconds"):
+            old = statistics.median(r[key] for r in rows if r["path"] == "old")
+            new = statistics.median(r[key] for r in rows if r["path"] == "new")
+            print(
+                f"median {key} over states: old {old:.3f}, new {new:.3f}, old / new {old / new:.2f}"
+            )
         for r in rows:
             out_rows.append({"run": run, "kind": "update", "seed": args.seed, **r, **prov})
         sys.stdout.flush()
@@ -261,13 +272,14 @@ def main() -> None:
             solves = solve_times(lambda seed, of=config_of: of(seed=seed), seeds)
             print(f"\n#### {run}: to the solve threshold")
             print(
-                "| seed | path | solved | env steps | wall s | update s | collect s | env-limited s | wall / env-limited |"
+                "| seed | path | solved | env steps | wall s | CPU s | update s | collect s "
+                "| env-limited s | wall / env-limited |"
             )
-            print("|---|---|---|---|---|---|---|---|---|")
+            print("|---" * 10 + "|")
             for s in solves:
                 print(
                     f"| {s['seed']} | {s['path']} | {s['solved']} | {s['env_steps']} | "
-                    f"{s['wall_seconds']:.0f} | {s['update_seconds']:.0f} | "
+                    f"{s['wall_seconds']:.0f} | {s['cpu_seconds']:.0f} | {s['update_seconds']:.0f} | "
                     f"{s['collect_seconds']:.0f} | {s['env_limited_seconds']:.1f} | "
                     f"{s['wall_seconds'] / s['env_limited_seconds']:.1f} |"
                 )
