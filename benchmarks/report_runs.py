@@ -39,6 +39,8 @@ RUN_FIELDS = [
     "task",
     "algo",
     "preset",
+    "preset_file",
+    "former_preset",
     "variant",
     "flags",
     "collection",
@@ -132,21 +134,15 @@ def run_row(run_dir: Path) -> dict:
     return row
 
 
-GYM_LIMIT = {  # gymnasium's own episode limit per env: a task name says T only where it differs
-    "cartpole": 500,
-    "lunarlander": 1000,
-    "lunarlander-continuous": 1000,
-    "bipedalwalker": 1600,
-    "bipedalwalker-continuous": 1600,
-    "pendulum": 200,
-    "hopper": 1000,
-    "halfcheetah": 1000,
-}
-
-
 def task_name(env: str, max_steps: int) -> str:
-    """``("cartpole", 200)`` -> ``"cartpole-t200"``; ``("lunarlander", 1000)`` -> ``"lunarlander"``."""
-    return env if GYM_LIMIT.get(env) == max_steps else f"{env}-t{max_steps}"
+    """The task a run ran: its ``env`` (a task of :data:`torchrl_em.envs.ENVS`, which
+    carries its episode limit), or ``ENV-tT`` where ``--max-steps`` changed the limit."""
+    from torchrl_em.envs import ENVS
+
+    for name in (env, env.removesuffix("-t200")):
+        if name in ENVS and ENVS[name].max_steps == max_steps:
+            return name
+    return f"{env.removesuffix('-t200')}-t{max_steps}"
 
 
 def append_rows(csv_path: Path, run_dirs: list[Path], fields: dict[str, str]) -> list[dict]:

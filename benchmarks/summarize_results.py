@@ -42,7 +42,7 @@ ALGO_NAME = {
     "sb3-ppo": "PPO (stable-baselines3)",
 }
 TASK_ORDER = [
-    "cartpole-t200",
+    "cartpole",
     "lunarlander",
     "lunarlander-t200",
     "bipedalwalker-t200",
@@ -53,7 +53,7 @@ TASK_ORDER = [
     "halfcheetah",
 ]
 TASK_TITLE = {
-    "cartpole-t200": "CartPole-v1, T = 200 (the paper's)",
+    "cartpole": "CartPole-v0, T = 200 (the paper's)",
     "lunarlander": "LunarLander-v3, T = 1000 (gymnasium's limit)",
     "lunarlander-t200": "LunarLander-v3, T = 200 (the paper's)",
     "bipedalwalker-t200": "BipedalWalker-v3, 81 joint actions, T = 200",
@@ -66,46 +66,36 @@ TASK_TITLE = {
 # Per task, the group (preset, variant, collection) of each algorithm that the headline
 # table, the figures and docs/results.md lead with; PPO's is the reference.
 HEADLINE = {
-    "cartpole-t200": {
-        "lem": ("tuned", "", "sync"),
-        "cbem": ("optuna-4seeds", "", "sync"),
+    "cartpole": {
+        "lem": ("default", "", "sync"),
+        "cbem": ("default", "", "sync"),
         "trpo": ("paper", "", "sync"),
-        "ppo": ("tuned", "", "sync"),
+        "ppo": ("default", "", "sync"),
     },
-    "lunarlander": {
-        "lem": ("gae-T1000-rank-fast", "", "sync"),
-        "cbem": ("gae-T1000-rank-fast", "", "sync"),
-        "trpo": ("T1000", "", "sync"),
-        "ppo": ("tuned", "", "sync"),
-    },
+    "lunarlander": {a: ("default", "", "sync") for a in ("lem", "cbem", "trpo", "ppo")},
     "lunarlander-t200": {
-        "lem": ("optuna-gae", "", "sync"),
+        "lem": ("gae", "", "sync"),
         "cbem": ("optuna", "", "sync"),
         "trpo": ("optuna", "", "sync"),
-        "ppo": ("tuned", "", "sync"),
+        "ppo": ("default", "", "sync"),
     },
     "bipedalwalker-t200": {
-        "lem": ("gae-rank", "", "sync"),
-        "cbem": ("gae-rank", "", "sync"),
+        "lem": ("default", "", "sync"),
+        "cbem": ("default", "", "sync"),
         "trpo": ("paper", "", "sync"),
         "ppo": ("paper", "", "sync"),
     },
     "bipedalwalker-continuous-t200": {
-        a: ("paper", "", "sync") for a in ("lem", "cbem", "trpo", "ppo")
+        a: ("default", "", "sync") for a in ("lem", "cbem", "trpo", "ppo")
     },
-    "pendulum": {
-        "lem": ("optuna-gae", "", "sync"),
-        "cbem": ("paper", "", "sync"),
-        "trpo": ("paper", "", "sync"),
-        "ppo": ("tuned", "", "sync"),
-    },
+    "pendulum": {a: ("default", "", "sync") for a in ("lem", "cbem", "trpo", "ppo")},
     "lunarlander-continuous-t200": {
-        "lem": ("paper", "gae", "sync"),
-        "cbem": ("paper", "", "sync"),
-        "trpo": ("paper", "", "sync"),
-        "ppo": ("tuned", "", "sync"),
+        "lem": ("default", "gae", "sync"),
+        "cbem": ("default", "", "sync"),
+        "trpo": ("default", "", "sync"),
+        "ppo": ("default", "", "sync"),
     },
-    "hopper": {"lem": ("paper", "", "sync"), "ppo": ("paper", "", "sync")},
+    "hopper": {"lem": ("default", "", "sync"), "ppo": ("default", "", "sync")},
 }
 
 INT_FIELDS = (

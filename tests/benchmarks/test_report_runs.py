@@ -64,7 +64,9 @@ def test_run_row(rr, tmp_path):
 
 
 def test_task_name(rr):
-    assert rr.task_name("cartpole", 200) == "cartpole-t200"
+    assert rr.task_name("cartpole", 200) == "cartpole"
+    assert rr.task_name("lunarlander", 200) == "lunarlander-t200"
+    assert rr.task_name("lunarlander-t200", 1000) == "lunarlander"
     assert rr.task_name("lunarlander", 1000) == "lunarlander"
     assert rr.task_name("pendulum", 200) == "pendulum"
 
@@ -76,16 +78,16 @@ def test_curve_points_thins_and_keeps_the_last(rr, tmp_path):
 
 
 def test_append_rows(rr, tmp_path):
-    task = tmp_path / "cartpole-t200"
+    task = tmp_path / "cartpole"
     task.mkdir()
     with open(task / "runs.csv", "w", newline="") as f:
         csv.DictWriter(f, rr.RUN_FIELDS).writeheader()
     runs = [_run(tmp_path / "r0", 5, [50.0, 196.0], 1), _run(tmp_path / "r1", 1001, [9.0], None)]
-    rr.append_rows(task / "runs.csv", runs, {"preset": "tuned", "machine_shared": "false"})
+    rr.append_rows(task / "runs.csv", runs, {"preset": "default", "machine_shared": "false"})
     rows = list(csv.DictReader(open(task / "runs.csv")))
     assert [(r["run_id"], r["seed"], r["preset"]) for r in rows] == [
-        ("0", "5", "tuned"),
-        ("1", "1001", "tuned"),
+        ("0", "5", "default"),
+        ("1", "1001", "default"),
     ]
     curves = list(csv.DictReader(open(task / "curves.csv")))
     assert {r["run_id"] for r in curves} == {"0"}  # the tuning-seed run draws no curve
