@@ -62,7 +62,8 @@ class TuneSettings:
         out: output folder (``trials.csv``, ``best.json``, ``study.png``, ``study.db``).
         storage: Optuna storage URL; ``None`` means ``sqlite:///OUT/study.db``;
             ``"memory"`` keeps a throw-away study in memory.
-        base_preset: the preset the space's overrides apply to (``paper``).
+        base_preset: the preset the space's overrides apply to (default ``paper`` on the
+            paper's tasks, else ``schema``: the schema defaults on the task).
         max_steps: ``T``; ``None`` keeps the preset's (200).
         beyond_paper: search the named extensions beyond the paper too
             (:func:`~torchrl_em.tuning.space.suggest`).
@@ -85,7 +86,7 @@ class TuneSettings:
     seeds: tuple[int, ...] = DEFAULT_TUNING_SEEDS
     out: Path = Path("tune")
     storage: str | None = None
-    base_preset: str = "paper"
+    base_preset: str | None = None
     max_steps: int | None = None
     beyond_paper: bool = False
     study_name: str | None = None
@@ -99,6 +100,10 @@ class TuneSettings:
 
     def __post_init__(self) -> None:
         self.out = Path(self.out)
+        if self.base_preset is None:
+            from torchrl_em.config.presets import tuning_base
+
+            self.base_preset = tuning_base(self.algo, self.env)
         self.validate()
 
     def validate(self) -> None:
