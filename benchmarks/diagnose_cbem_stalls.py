@@ -59,6 +59,7 @@ FIELDS = [
     "return_std",
     "bq_weight_spread",
     "entropy_weight",
+    "fresh",
     "age_mean",
     "age_max",
     "seconds",
@@ -67,6 +68,9 @@ FIELDS = [
 #: ``--variant`` -> extra CBEM keywords (``{}``: the preset as published).
 VARIANTS: dict[str, dict] = {
     "preset": {},
+    "reuse1": {"max_reuse": 1},
+    "reuse2": {"max_reuse": 2},
+    "reuse3": {"max_reuse": 3},
     "ent0.03": {"entropy_bonus": 0.03},
     "ent0.1": {"entropy_bonus": 0.1},
     "ent0.3": {"entropy_bonus": 0.3},

@@ -269,3 +269,28 @@ def test_entropy_options_are_validated():
     ):
         with pytest.raises(ValueError):
             CBEM(actor, **kwargs)
+
+
+def test_max_reuse_leaves_used_up_trajectories_out():
+    torch.manual_seed(0)
+    actor = make_actor(hidden=16)
+    td = make_trajectories(mu=6, T=12, seed=7, reward_scale=2.0)
+    cbem = CBEM(actor, delta=1e-3, max_reuse=2)
+    for _ in range(2):  # every trajectory is fresh twice
+        out = cbem.step(td)
+        assert out["fresh"].item() == 6 and not out["stale"] and out["accepted"]
+    before = _snapshot(actor)
+    out = cbem.step(td)  # used up: skipped, parameters untouched
+    assert out["stale"] and out["skipped"] and out["fresh"].item() == 0
+    assert _bitwise_equal(actor, before)
+    mixed = torch.cat([td[:3], make_trajectories(mu=3, T=12, seed=8, reward_scale=2.0)], 0)
+    out = cbem.step(mixed)  # only the 3 new ones enter the update
+    assert out["fresh"].item() == 3 and out["accepted"]
+    state = cbem.state_dict()
+    restored = CBEM(actor, delta=1e-3, max_reuse=2)
+    restored.load_state_dict(state)
+    assert restored.step(td)["stale"]  # the counts survive a checkpoint
+    assert CBEM(actor, delta=1e-3).state_dict() == {}  # the paper's CBEM: no state
+    for bad in (0, 1.5):
+        with pytest.raises(ValueError):
+            CBEM(actor, max_reuse=bad)

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import math
 import time
+from collections import OrderedDict
 from typing import TYPE_CHECKING
 
 import torch
@@ -152,6 +153,15 @@ class CBEM:
         entropy_floor (float, optional): with ``entropy_bonus``, apply it only while the
             mean entropy ``H(theta)`` is below this many nats (``None``: always). For two
             actions ``log 2 = 0.69`` is the uniform policy's entropy.
+        max_reuse (int, optional): beyond the paper (``None``, the paper, by default):
+            a trajectory enters the quadrature (eq. 8-12) and the KL bound (eq. 13) of at
+            most this many updates (>= 1). Algorithm 1 draws ``mu`` trajectories from the
+            repository each iteration, so with a small repository (``capacity = mu``)
+            the same few trajectories steer many successive steps of size ``delta``
+            along nearly the same direction. Trajectories are recognised by their
+            length, return and first and last observations; the ones used up are left
+            out of the batch, and with fewer than 2 left the update is skipped
+            (``skipped=True``, ``stale=True``).
         action_key, mask_key, reward_key: where the batch keeps actions, validity and
             per-step rewards.
     """
@@ -180,6 +190,7 @@ class CBEM:
         return_transform: str | None = None,
         entropy_bonus: float = 0.0,
         entropy_floor: float | None = None,
+        max_reuse: int | None = None,
         action_key: NestedKey = "action",
         mask_key: NestedKey = MASK_KEY,
         reward_key: NestedKey = REWARD_KEY,
@@ -232,6 +243,10 @@ class CBEM:
             math.isfinite(entropy_floor) and entropy_floor > 0
         ):
             raise ValueError(f"entropy_floor must be positive (or None), got {entropy_floor}")
+        if max_reuse is not None and not (isinstance(max_reuse, int) and max_reuse >= 1):
+            raise ValueError(f"max_reuse must be an integer >= 1 (or None), got {max_reuse!r}")
+        self.max_reuse = max_reuse
+        self._uses: OrderedDict[tuple, int] = OrderedDict()  # trajectory -> updates
         self.entropy_bonus = entropy_bonus
         self.entropy_floor = entropy_floor
         self.gram_precision = gram_precision
@@ -261,15 +276,53 @@ class CBEM:
         self._params = [p for p in actor.parameters() if p.requires_grad]
 
     def state_dict(self) -> dict:
-        """The critic's network and optimizer with ``credit="gae"``; otherwise CBEM keeps
-        no state between updates beyond the actor's parameters."""
-        return {} if self.critic is None else self.critic.state_dict()
+        """The critic's network and optimizer with ``credit="gae"``; with ``max_reuse``
+        also the use counts (under ``"reuse"``, the critic's then under ``"critic"``);
+        otherwise CBEM keeps no state between updates beyond the actor's parameters."""
+        critic = {} if self.critic is None else self.critic.state_dict()
+        if self.max_reuse is None:
+            return critic
+        state = {"reuse": list(self._uses.items())}
+        if self.critic is not None:
+            state["critic"] = critic
+        return state
 
     def load_state_dict(self, state: dict) -> None:
+        if self.max_reuse is not None:
+            self._uses = OrderedDict((tuple(k), int(v)) for k, v in state.get("reuse", []))
+            state = state.get("critic", {})
         if self.critic is not None:
             self.critic.load_state_dict(state)
         elif state:
             raise RuntimeError("CBEM.load_state_dict: state for a critic, but credit='trajectory'")
+
+    #: Use counts kept for at most this many trajectories (the oldest are forgotten).
+    REUSE_MEMORY = 100_000
+
+    def _fresh(self, trajectories: TensorDictBase, mask: torch.Tensor):
+        """``max_reuse``: the rows of ``trajectories`` used in fewer than ``max_reuse``
+        updates (a bool ``[mu]``) and their keys, whose counts :meth:`_count_use` raises."""
+        lengths = mask.sum(-1)  # [mu]
+        reward = trajectories.get(self.reward_key)
+        if reward.dim() == mask.dim() + 1:
+            reward = reward.squeeze(-1)
+        totals = torch.where(mask, reward, torch.zeros_like(reward)).sum(-1)
+        obs = trajectories.get("observation").flatten(2)  # [mu, T, d]
+        last = (lengths - 1).clamp_min(0)
+        first_obs = obs[:, 0]
+        last_obs = obs[torch.arange(obs.shape[0]), last]
+        keys = [
+            (int(n), float(r), *map(float, a), *map(float, b))
+            for n, r, a, b in zip(lengths, totals, first_obs, last_obs, strict=True)
+        ]
+        fresh = torch.tensor([self._uses.get(k, 0) < self.max_reuse for k in keys])
+        return fresh, keys
+
+    def _count_use(self, keys) -> None:
+        for key in keys:
+            self._uses[key] = self._uses.pop(key, 0) + 1
+        while len(self._uses) > self.REUSE_MEMORY:
+            self._uses.popitem(last=False)
 
     def returns(self, trajectories: TensorDictBase, mask: torch.Tensor) -> torch.Tensor:
         """``R(xi_i)`` of each trajectory, ``[mu]`` (eq. 1 or ``return_fn``)."""
@@ -295,7 +348,8 @@ class CBEM:
         ``bq_scale``, ``bq_noise``, ``bq_relative_noise``, ``bq_fisher_damping``,
         ``bq_state_scale``, ``bq_log_evidence``, ``bq_weight_spread``); with
         ``entropy_bonus > 0`` also ``entropy_weight`` (the ``w`` applied, 0 above
-        ``entropy_floor``); with
+        ``entropy_floor``); with ``max_reuse`` also ``fresh`` (trajectories not yet used
+        up) and ``stale`` (skipped: fewer than 2 fresh); with
         ``credit="gae"`` also ``segments`` (their number) and ``value_loss`` (the
         critic's mean squared error after its fit).
         """
@@ -310,11 +364,23 @@ class CBEM:
         mask = validate_trajectories(
             trajectories, mask_key=self.mask_key, reward_key=self.reward_key, who="CBEM"
         )  # [mu, T]
+        reuse_stats = {}
+        if self.max_reuse is not None:
+            fresh, keys = self._fresh(trajectories, mask)
+            reuse_stats = {"fresh": fresh.sum().float(), "stale": torch.tensor(False)}
+            if int(fresh.sum()) < 2:
+                out = skipped_diagnostics(torch.tensor(0.0))
+                out.update({**reuse_stats, "stale": torch.tensor(True)})
+                return out
+            if not fresh.all():
+                trajectories, mask = trajectories[fresh], mask[fresh]
+            self._count_use([k for k, f in zip(keys, fresh.tolist(), strict=True) if f])
         returns = self.returns(trajectories, mask).detach()  # [mu]
         stats = {
             "return_mean": returns.float().mean(),
             "return_std": returns.float().std(unbiased=False),
             "scores_seconds": torch.tensor(0.0),
+            **reuse_stats,
         }
         samples, values, initial_observation, value_target = self.quadrature_samples(
             trajectories, mask, returns=returns
