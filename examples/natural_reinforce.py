@@ -78,7 +78,7 @@ if __name__ == "__main__":
     )
     trainer.train()
 
-    returns = [h["episode_return"] for h in episodes.history]  # one mean per batch
+    returns = [h["mean_return"] for h in episodes.history]  # one mean per batch
     for i in range(0, len(returns), 5):
         print(f"batch {i + 1:3d}  mean return {returns[i]:6.1f}")
     print(f"frames {trainer.collected_frames}  batches {len(returns)}")

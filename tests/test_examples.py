@@ -54,7 +54,7 @@ def test_trainer_example_collects_its_budget_and_improves(name, tmp_path):
     first, final = summary(out)
     assert final > first + 20, out
     if extra:  # the CSVLogger got one row per batch
-        (log,) = tmp_path.glob("*/scalars/episode_return.csv")
+        (log,) = tmp_path.glob("*/scalars/mean_return.csv")
         assert len(log.read_text().strip().splitlines()) == 15
 
 
@@ -81,7 +81,7 @@ def test_hydra_example_runs_lem_on_lunarlander(tmp_path):
     assert proc.returncode == 0, proc.stderr[-3000:]
     assert "frames 2400" in proc.stdout, proc.stdout
     scalars = tmp_path / "logs" / "lem-lunarlander" / "scalars"
-    assert (scalars / "episode_return.csv").read_text().strip()
+    assert (scalars / "mean_return.csv").read_text().strip()
 
 
 def test_lem_cartpole_example_reaches_200():

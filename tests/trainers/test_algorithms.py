@@ -87,7 +87,7 @@ def test_progress_bar_run_keeps_torchrl_info_lines_off_the_console(monkeypatch, 
         torchrl_logger.setLevel(before)
     assert not [m for level, m in messages if level < logging.WARNING]
     assert torchrl_logger.isEnabledFor(logging.WARNING)  # warnings still print
-    assert "episode_return" in capsys.readouterr().err  # the bar shows the returns
+    assert "mean_return" in capsys.readouterr().err  # the bar shows the returns
 
 
 def test_unified_checkpoint_restores_policy_repository_and_update(tmp_path):
@@ -138,3 +138,28 @@ def test_trainer_uses_a_given_repository():
     trainer = build("cbem", batches=1, repository=repository)
     assert trainer.repository_hook.repository is repository
     trainer.collector.shutdown()
+
+
+def test_a_trainer_says_when_every_batch_is_skipped():
+    """Episodes of one step all return 1: every CBEM batch is degenerate. The trainer
+    logs skipped=1 (no NaN lambda) and warns as the command line does."""
+    from torchrl_em.training.health import UpdateMonitorWarning
+
+    torch.manual_seed(0)
+    env = make_env("cartpole", num_envs=8, max_steps=1, seed=0)
+    actor = make_categorical_actor(env, hidden=(8,))
+    collector = Collector(
+        env, actor, frames_per_batch=40, total_frames=-1, auto_register_policy_transforms=False
+    )
+    trainer = CBEMTrainer(
+        actor_network=actor, collector=collector, total_frames=40 * 12, mu=4, max_steps=1,
+        progress_bar=False,
+    )
+    logged = []
+    step = trainer.stepper.step
+    trainer.stepper.step = lambda t, batch: logged.append(step(t, batch)) or logged[-1]
+    with pytest.warns(UpdateMonitorWarning, match="no update of this run was accepted"):
+        trainer.train()
+    assert logged and all(d["skipped"].item() == 1.0 for d in logged)
+    assert all(torch.isfinite(v).all() for d in logged for v in d.values())
+    assert trainer.stepper.monitor.counts["skipped_degenerate"] == len(logged)

@@ -67,7 +67,7 @@ def test_each_config_instantiates_to_a_trainer_that_trains(name, cls, tmp_path):
     )
     assert moved  # the updates changed the very policy the collector runs
     logged = {p.stem for p in (tmp_path / "test" / "scalars").glob("*.csv")}
-    assert {"episode_return", "kl"} <= logged  # through TorchRL's CSVLogger config
+    assert {"mean_return", "kl"} <= logged  # through TorchRL's CSVLogger config
 
 
 def test_trpo_rank_transform_through_the_config(tmp_path):

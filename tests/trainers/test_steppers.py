@@ -80,7 +80,7 @@ def test_stock_trainer_improves_cartpole_return(algo, seed):
     ]
     assert not ours, [f"{w.filename}:{w.lineno}: {w.message}" for w in ours]
     assert trainer.collected_frames == 15 * B
-    returns = [h["episode_return"] for h in hook.history]
+    returns = [h["mean_return"] for h in hook.history]
     assert len(returns) == 15  # every batch of 800 CartPole steps completes an episode
     first, last = sum(returns[:3]) / 3, sum(returns[-3:]) / 3
     assert last > first + 25, returns
@@ -92,7 +92,7 @@ def test_trainer_logs_update_diagnostics_and_returns_to_csv(tmp_path):
     trainer, _, _ = _build("lem", iterations=3, logger=logger)
     trainer.train()
     scalars = tmp_path / "run" / "scalars"
-    for name in ["episode_return", "episodes", "kl", "lambda", "accepted", "optim_steps"]:
+    for name in ["mean_return", "episodes", "kl", "lambda", "accepted", "optim_steps"]:
         rows = (scalars / f"{name}.csv").read_text().strip().splitlines()
         assert len(rows) == 3, (name, rows)
     frames = [int(r.split(",")[0]) for r in (scalars / "kl.csv").read_text().splitlines()]

@@ -55,8 +55,8 @@ class EpisodeTrainer(Trainer):
     episodes are stored), ``mu`` whole episodes are drawn from it and the update runs once
     on them (``optim_steps_per_batch=1``: one lambda search or one trust-region step per
     batch, as in Algorithms 1-2), then the collector gets the new policy weights. Logged
-    per batch (and shown on the bar): ``episode_return`` (mean undiscounted return of the
-    episodes the batch completed), ``episode_return_max``, ``episodes``, and the update's
+    per batch (and shown on the bar): ``mean_return`` (mean undiscounted return of the
+    episodes the batch completed), ``max_return``, ``episodes``, and the update's
     diagnostics (``kl``, ``accepted``, ...).
 
     Keyword Args:
@@ -121,13 +121,14 @@ class EpisodeTrainer(Trainer):
             repository = EpisodeRepository(capacity or mu, max_steps)
         if progress_bar:
             quiet_torchrl_info()  # TorchRL's INFO lines would break the bar
+        stepper = EpisodeUpdateStepper(update)
         super().__init__(
             collector=collector,
             total_frames=total_frames,
             frame_skip=frame_skip,
             optim_steps_per_batch=1,  # one whole update (search / line search) per batch
             loss_module=policy,  # only checkpointed: the update owns its loss
-            optimization_stepper=EpisodeUpdateStepper(update),  # the update owns its optimizer
+            optimization_stepper=stepper,  # the update owns its optimizer
             logger=logger,
             progress_bar=progress_bar,
             seed=seed,
@@ -140,6 +141,7 @@ class EpisodeTrainer(Trainer):
         )
         self.update = update
         self.policy = policy
+        self.stepper = stepper
         self.repository_hook = register_episode_repository(
             self, repository, mu=mu, min_episodes=min_episodes
         )
@@ -153,10 +155,17 @@ class EpisodeTrainer(Trainer):
                 "post_steps", UpdateWeights(collector, 1, policy_weights_getter=weights)
             )
 
+    def train(self):
+        """``torchrl.trainers.Trainer.train``, then the run's closing warning (no update
+        accepted), as ``torchrl-em train`` gives it."""
+        result = super().train()
+        self.stepper.monitor.finish()
+        return result
+
     @property
     def returns(self) -> list[float]:
         """Mean return of the episodes each batch completed (batches without one are left out)."""
-        return [h["episode_return"] for h in self.repository_hook.history]
+        return [h["mean_return"] for h in self.repository_hook.history]
 
 
 def _settings(kwargs: dict, config_class):

@@ -32,6 +32,8 @@ from torchrl.trainers import OptimizationStepper, Trainer, TrainerHookBase
 from torchrl_em.data.episodes import MASK_KEY, REWARD_KEY, EpisodeRepository
 from torchrl_em.data.validate import check_collector_actions
 from torchrl_em.functional.returns import undiscounted_returns
+from torchrl_em.training.health import UpdateMonitor
+from torchrl_em.training.metrics import update_status
 
 
 class EpisodeUpdate(Protocol):
@@ -50,9 +52,9 @@ class EpisodeRepositoryHook(TrainerHookBase):
     - ``process_optim_batch`` -> :meth:`sample`: ``mu`` whole episodes ``[mu, T]`` (with
       ``("collector", "mask")``), or ``None`` while the repository holds fewer than
       ``min_episodes``, which makes the Trainer skip that optimization step;
-    - ``pre_steps_log`` -> :meth:`log`: ``episode_return`` (mean undiscounted return of
+    - ``pre_steps_log`` -> :meth:`log`: ``mean_return`` (mean undiscounted return of
       the episodes completed by the latest batch, shown on the progress bar),
-      ``episode_return_max`` and ``episodes``.
+      ``max_return`` and ``episodes``: the names of ``torchrl-em train``'s metrics.csv.
 
     Args:
         repository: the :class:`~torchrl_em.data.EpisodeRepository` to fill and draw from.
@@ -65,7 +67,7 @@ class EpisodeRepositoryHook(TrainerHookBase):
 
     Attributes:
         history (list[dict]): one entry per collected batch that completed an episode:
-            ``{"frames", "episode_return", "episodes"}`` (``frames`` counted by the
+            ``{"frames", "mean_return", "episodes"}`` (``frames`` counted by the
             trainer before the batch).
 
     Examples:
@@ -113,10 +115,10 @@ class EpisodeRepositoryHook(TrainerHookBase):
         returns = undiscounted_returns(episodes.get(REWARD_KEY), episodes.get(MASK_KEY))
         mean = returns.mean().item()
         frames = self._trainer.collected_frames if self._trainer is not None else math.nan
-        self.history.append({"frames": frames, "episode_return": mean, "episodes": len(returns)})
+        self.history.append({"frames": frames, "mean_return": mean, "episodes": len(returns)})
         return {
-            "episode_return": mean,
-            "episode_return_max": returns.max().item(),
+            "mean_return": mean,
+            "max_return": returns.max().item(),
             "episodes": float(len(returns)),
             "log_pbar": True,
         }
@@ -150,7 +152,10 @@ class EpisodeUpdateStepper(OptimizationStepper):
     (or use a collector that yields whole episodes, ``traj_format="padded"``).
 
     The returned diagnostics (``kl``, ``lambda``, ``accepted``, ``applied``, ...; see the
-    update's ``step``) are float32 scalars, so the Trainer can average and log them.
+    update's ``step``) are float32 scalars, so the Trainer can average and log them; a
+    batch skipped as degenerate (e.g. every return equal) logs ``skipped=1`` and no NaN
+    ``lambda`` or loss. :attr:`monitor` counts the statuses and warns (once) on a streak of
+    skipped or rejected updates, as ``torchrl-em train`` does.
 
     Args:
         update: an object with ``step(trajectories [mu, T]) -> TensorDict`` of batch-less
@@ -177,6 +182,9 @@ class EpisodeUpdateStepper(OptimizationStepper):
                 f"{type(update).__name__}"
             )
         self.update = update
+        #: the same update-status counts and warnings as ``torchrl-em train``'s
+        self.monitor = UpdateMonitor(stall=None)
+        self.steps = 0
 
     def step(self, trainer: Trainer, sub_batch: TensorDictBase) -> TensorDictBase:
         """One update on ``sub_batch`` (``[mu, T]`` whole episodes); float diagnostics."""
@@ -187,10 +195,16 @@ class EpisodeUpdateStepper(OptimizationStepper):
                 "EpisodeRepositoryHook(repository, mu=...) on the trainer"
             )
         diagnostics = self.update.step(sub_batch)
-        return TensorDict(
-            {k: torch.as_tensor(v).detach().float() for k, v in diagnostics.items()},
-            batch_size=[],
-        )
+        values = {k: torch.as_tensor(v).detach().float() for k, v in diagnostics.items()}
+        plain = {k: v.item() if v.numel() == 1 else v for k, v in values.items()}
+        self.steps += 1
+        status = update_status(plain)
+        self.monitor.add(self.steps, status)  # warns on a streak of skipped or rejected steps
+        # A skipped (degenerate) batch has no lambda or loss: leave them out rather than
+        # log NaN, and say it was skipped, so accepted=False reads as no bound failure.
+        logged = {k: v for k, v in values.items() if v.numel() != 1 or torch.isfinite(v)}
+        logged["skipped"] = torch.tensor(float(status == "skipped_degenerate"))
+        return TensorDict(logged, batch_size=[])
 
     def state_dict(self) -> dict[str, Any]:
         state = getattr(self.update, "state_dict", None)
