@@ -432,10 +432,10 @@ CLI_CASES = {
     "--on-failure foo": ([*TRAIN, "--on-failure", "foo"], "on_failure must be one of", None),
     "--credit foo": ([*TRAIN, "--credit", "foo"], "credit must be one of", None),
     "--minibatches 0": ([*TRAIN, "--minibatches", "0"], "minibatches must be >= 1", None),
-    "--adapt-lr 1": ([*TRAIN, "--adapt-lr", "1"], "adapt_lr must be a factor > 1", None),
+    "--adapt-lr 1": ([*TRAIN, "--adapt-lr", "1"], "adapt_lr must be > 1", None),
     "--adapt-lambda 0.5": (
         [*TRAIN, "--adapt-lambda", "0.5"],
-        "adapt_lambda must be a factor > 1",
+        "adapt_lambda must be > 1",
         None,
     ),
     "--eval-every -1": ([*TRAIN, "--eval-every", "-1"], "eval_every must be >= 0", None),
@@ -446,7 +446,7 @@ CLI_CASES = {
     ),
     "--entropy-coeff inf": (
         [*TRAIN, "--entropy-coeff", "inf"],
-        "--entropy-coeff must be a finite number",
+        "entropy_coeff must be a finite number",
         None,
     ),
     "--entropy-coeff with cbem": (
@@ -460,7 +460,7 @@ CLI_CASES = {
         None,
     ),
     "--value-hidden 6x": ([*TRAIN, "--value-hidden", "6x"], "--value-hidden takes", None),
-    "--psi foo": ([*TRAIN, "--psi", "foo"], "must be 'mean' or 'baseline'", None),
+    "--psi foo": ([*TRAIN, "--psi", "foo"], "psi must be one of ('mean', 'baseline')", None),
     "--psi baseline without gae": (
         [*TRAIN, "--psi", "baseline"],
         "it needs credit='gae' (--credit gae)",
@@ -473,7 +473,7 @@ CLI_CASES = {
     ),
     "--return-transform shift with cbem": (
         [*TRAIN, "--algo", "cbem", "--return-transform", "shift"],
-        "CBEM's return_transform must be none or 'rank'",
+        "return_transform must be one of (None, 'rank')",
         None,
     ),
     "--credit reward_to_go with cbem": (
@@ -483,12 +483,12 @@ CLI_CASES = {
     ),
     "--segment-length 0": (
         [*TRAIN, "--algo", "cbem", "--credit", "gae", "--segment-length", "0"],
-        "segment_length must be an integer >= 1",
+        "segment_length must be >= 1",
         None,
     ),
     "--gram-precision float16": (
         [*TRAIN, "--algo", "cbem", "--gram-precision", "float16"],
-        "gram_precision must be float64 or float32",
+        "gram_precision must be one of ('float64', 'float32')",
         None,
     ),
     "--gram-precision with lem": (
@@ -498,7 +498,7 @@ CLI_CASES = {
     ),
     "--return-transform shift with trpo": (
         [*TRAIN, "--algo", "trpo", "--return-transform", "shift"],
-        "TRPO's return_transform must be none or 'rank'",
+        "return_transform must be one of (None, 'rank')",
         None,
     ),
     "--segment-length with lem": (
@@ -527,8 +527,8 @@ CLI_CASES = {
         None,
     ),
     "--num-envs 0": ([*TRAIN, "--num-envs", "0"], "num_envs must be >= 1", None),
-    "--seed -1": ([*TRAIN, "--seed", "-1"], "seed must lie in [0, 2**32)", None),
-    "--iterations 1e20": ([*TRAIN, "--iterations", "1e20"], "invalid int value", None),
+    "--seed -1": ([*TRAIN, "--seed", "-1"], "seed must lie in [0, 4294967296)", None),
+    "--iterations 1e20": ([*TRAIN, "--iterations", "1e20"], "--iterations takes an integer, got '1e20'", None),
     "--iterations 10**20": (
         [*TRAIN, "--iterations", str(10**20)],
         "would need about",
@@ -541,8 +541,8 @@ CLI_CASES = {
     ),
     "--batch-steps 8e9": ([*TRAIN, "--batch-steps", str(8 * 10**9)], "would need about", None),
     "--max-steps 1e9": ([*TRAIN, "--max-steps", str(10**9)], "would need about", None),
-    "--delta inf": ([*TRAIN, "--delta", "inf"], "--delta must be a finite number", None),
-    "--lr nan": ([*TRAIN, "--lr", "nan"], "--lr must be a finite number", None),
+    "--delta inf": ([*TRAIN, "--delta", "inf"], "delta must be a finite number, got inf", None),
+    "--lr nan": ([*TRAIN, "--lr", "nan"], "lr must be a finite number, got nan", None),
     "--gamma 0": ([*TRAIN, "--gamma", "0"], "gamma must lie in (0, 1]", None),
     "--hessian-subsample 0 (CBEM)": (
         [*TRAIN, "--algo", "cbem", "--hessian-subsample", "0"],
@@ -644,6 +644,17 @@ CLI_CASES = {
         _checkpoint_edited(
             lambda s: s["tracker"].update(solved_at={"iteration": 9, "env_steps": 1})
         ),
+    ),
+    "--out empty": ([*TRAIN[:-1], ""], "--out is empty: give a directory", None),
+    "--stop-when-solved without a solve threshold": (
+        [*TRAIN, "--env", "bipedalwalker-t200", "--stop-when-solved"],
+        "--stop-when-solved: bipedalwalker-t200 has no solve threshold",
+        None,
+    ),
+    "--hidden too wide for memory": (
+        [*TRAIN, "--hidden", "100000,100000"],
+        "most of it is the networks; lower --hidden",
+        None,
     ),
     "reproduce --preset unknown": (
         [*REPRODUCE, "--preset", "nosuch"],
@@ -789,3 +800,44 @@ def test_reproduce_after_a_settings_mismatch_does_not_suggest_overwrite(tmp_path
     assert f"remove {run} to start that run again" in err
     assert "--overwrite" not in err and "Traceback" not in err
     assert _snapshot(tmp_path) == before
+
+
+def test_a_boundless_delta_warns_from_python_and_once_on_the_command_line(tmp_path, capsys):
+    from torchrl_em.data.validate import BoundlessDeltaWarning
+
+    loss = LEMLoss(make_actor())
+    with pytest.warns(BoundlessDeltaWarning, match="LEM: delta=1e[+]308 bounds nothing"):
+        LEM(loss, torch.optim.Adam(loss.parameters(), lr=1e-3), delta=1e308)
+    with pytest.warns(BoundlessDeltaWarning, match="TRPO: delta=5 bounds nothing"):
+        TRPO(make_actor(), delta=5.0)
+    argv = [a.format(tmp=tmp_path) for a in TRAIN] + ["--iterations", "1", "--delta", "1e308"]
+    assert main(argv) == 0
+    err = capsys.readouterr().err
+    assert err.count("bounds nothing") == 1 and "allows any step at all" in err
+
+
+def test_a_second_interrupt_exits_130_without_a_traceback(tmp_path):
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    out = tmp_path / "out"
+    command = [sys.executable, "-m", "torchrl_em.cli", "train", "--no-progress"]
+    command += ["--iterations", "100000", "--batch-steps", "20000", "--out", str(out)]
+    proc = subprocess.Popen(command, stderr=subprocess.PIPE, text=True)
+    deadline = time.time() + 120
+    while not (out / "metrics.csv").exists() and time.time() < deadline:
+        time.sleep(0.05)
+    proc.send_signal(signal.SIGINT)
+    lines = []
+    while not any("SIGINT received" in line for line in lines):  # the first one was handled
+        lines.append(proc.stderr.readline())
+        assert lines[-1], "the run ended before it handled SIGINT"
+    proc.send_signal(signal.SIGINT)  # within the iteration (of 20,000 steps)
+    _, err = proc.communicate(timeout=120)
+    err = "".join(lines) + err
+    assert proc.returncode == 130, err
+    assert "Traceback" not in err
+    assert "interrupted again: stopped at once" in err
+    assert not (out / ".lock").exists()

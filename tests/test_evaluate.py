@@ -22,7 +22,7 @@ from torchrl_em.training import preset, train
 def run_dir(tmp_path_factory):
     """A short LEM CartPole run (60 iterations of 104 steps, ~3 s)."""
     out = tmp_path_factory.mktemp("run")
-    train(preset("lem", "cartpole", "tuned", iterations=60), out_dir=out, progress=False)
+    train(preset("lem", "cartpole", "default", iterations=60), out_dir=out, progress=False)
     return out
 
 

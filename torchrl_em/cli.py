@@ -290,6 +290,8 @@ def settings_warnings(config) -> list[str]:
             f"--delta {delta:g} bounds nothing (a mean state KL of more than 1 nat; Table I "
             "uses 1e-3 to 1e-4): steps may be huge, or rejected for non-finite KL"
         )
+    if delta is not None and delta > 1e3:
+        found[-1] += f" ({delta:g} allows any step at all)"
     lr = getattr(section, "lr", None)
     if lr is not None and lr > 1.0:
         found.append(f"--lr {lr:g} is far above the usual range (1e-4 to 3e-2)")
@@ -352,11 +354,24 @@ def main(argv: list[str] | None = None) -> int:
         from torchrl_em.training.interrupts import TrainingInterrupted
         from torchrl_em.training.loop import train
 
+        if args.out is not None and not args.out.strip():
+            parser.error("--out is empty: give a directory, or leave --out out for runs/...")
         out = args.out or f"runs/{config.algo}-{config.env}-seed{config.seed}"
+        if args.stop_when_solved:
+            from torchrl_em.envs.make import env_spec
+
+            if env_spec(config.env).solve_threshold is None:
+                parser.error(
+                    f"--stop-when-solved: {config.env} has no solve threshold, so the run "
+                    "would never stop early; leave the flag out"
+                )
         for warning in settings_warnings(config):
             print(f"warning: {warning}", file=sys.stderr)
+        from torchrl_em.data.validate import BoundlessDeltaWarning
+
         try:
-            with console_warnings():
+            with console_warnings(), warnings.catch_warnings():
+                warnings.simplefilter("ignore", BoundlessDeltaWarning)  # said just above
                 result = train(
                     config,
                     out_dir=out,
@@ -381,6 +396,13 @@ def main(argv: list[str] | None = None) -> int:
                 file=sys.stderr,
             )
             return stop.exit_code
+        except KeyboardInterrupt:  # a second Ctrl-C / SIGTERM: stopped at once
+            print(
+                "interrupted again: stopped at once; --resume continues from the last "
+                f"checkpoint in {out} (written every --checkpoint-every iterations)",
+                file=sys.stderr,
+            )
+            return 130
         except OSError as error:
             print(f"torchrl-em train: error: cannot write {out}: {error}", file=sys.stderr)
             return 1
@@ -415,6 +437,13 @@ def main(argv: list[str] | None = None) -> int:
         except TrainingInterrupted as stop:
             print(f"{stop}: saved; rerun the same command to resume", file=sys.stderr)
             return stop.exit_code
+        except KeyboardInterrupt:  # a second Ctrl-C: stopped at once
+            print(
+                "interrupted again: stopped at once; rerun the same command to resume from "
+                "the last checkpoints",
+                file=sys.stderr,
+            )
+            return 130
         except RunsFailed as error:
             print(f"torchrl-em reproduce: error: {error}", file=sys.stderr)
             return 1

@@ -1,6 +1,7 @@
 """The reproduction harness, end to end on a tiny budget (as CI runs it)."""
 
 import json
+import math
 import subprocess
 import sys
 
@@ -52,7 +53,10 @@ def _partial_preset():
 
 def test_budget_scales_iterations_and_a_missing_preset_is_an_error():
     assert run_config("lem", "cartpole", 0, budget=0.5).iterations == 100
-    assert run_config("lem", "lunarlander", 0, budget=0.001).iterations == 2
+    full = run_config("lem", "lunarlander-t200", 0).iterations
+    assert run_config("lem", "lunarlander-t200", 0, budget=0.001).iterations == math.ceil(
+        full * 0.001
+    )
     name, env, having, lacking = _partial_preset()
     assert run_config(having, env, 0, preset_name=name).algo == having
     with pytest.raises(
@@ -98,7 +102,7 @@ def test_default_algos_are_those_with_a_preset_for_the_env():
     assert _reproduce_algos(parse(["reproduce", "--env", "cartpole"])) == [
         "cbem", "lem", "trpo", "dqn", "reinforce", "ppo"
     ]  # fmt: skip
-    assert _reproduce_algos(parse(["reproduce", "--env", "pendulum"])) == [
+    assert _reproduce_algos(parse(["reproduce", "--env", "pendulum", "--preset", "default"])) == [
         "cbem",
         "lem",
         "trpo",

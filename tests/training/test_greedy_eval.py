@@ -13,7 +13,7 @@ TIMING = {"seconds", "collect_seconds", "update_seconds", "greedy_mean"}
 
 
 def _config():
-    return preset("lem", "cartpole", "tuned", seed=3, iterations=7)
+    return preset("lem", "cartpole", "default", seed=3, iterations=7)
 
 
 def test_greedy_evaluations_are_logged_and_leave_the_run_unchanged(tmp_path):

@@ -13,7 +13,7 @@ from torchrl_em.cli import main
 from torchrl_em.training import preset, train
 from torchrl_em.training.loggers import LOGGERS, RowLogger, make_logger, row_logger
 
-TRAIN = ["train", "--algo", "lem", "--preset", "tuned", "--iterations", "4", "--no-progress"]
+TRAIN = ["train", "--algo", "lem", "--preset", "default", "--iterations", "4", "--no-progress"]
 
 
 def metrics(out):
@@ -117,11 +117,11 @@ def torchrl_records(monkeypatch):
 
 
 def test_progress_bar_run_emits_no_torchrl_info_line(torchrl_records):
-    train(preset("lem", "cartpole", "tuned", iterations=3), progress=False)
+    train(preset("lem", "cartpole", "default", iterations=3), progress=False)
     storage = [m for level, m in torchrl_records.messages if "LazyTensorStorage" in m]
     assert storage and logging.INFO in {lvl for lvl, _ in torchrl_records.messages}  # as before
     torchrl_records.messages.clear()
-    train(preset("lem", "cartpole", "tuned", iterations=3), progress=True)
+    train(preset("lem", "cartpole", "default", iterations=3), progress=True)
     assert not [m for level, m in torchrl_records.messages if level < logging.WARNING]
     assert logging.getLogger("torchrl").isEnabledFor(logging.WARNING)  # warnings still print
 
@@ -132,7 +132,7 @@ def test_rl_logging_level_still_wins(monkeypatch):
     before = torchrl_logger.level
     torchrl_logger.setLevel(logging.DEBUG)
     try:
-        train(preset("lem", "cartpole", "tuned", iterations=1), progress=True)
+        train(preset("lem", "cartpole", "default", iterations=1), progress=True)
         assert torchrl_logger.level == logging.DEBUG
     finally:
         torchrl_logger.setLevel(before)

@@ -23,7 +23,7 @@ def test_lem_paper_settings_solve_cartpole_within_200_iterations():
 
 
 def test_training_improves_and_logs_every_iteration(tmp_path):
-    config = preset("lem", "cartpole", "tuned", seed=1, iterations=80)
+    config = preset("lem", "cartpole", "default", seed=1, iterations=80)
     result = train(config, out_dir=tmp_path, progress=False)
     assert [r["iteration"] for r in result.rows] == list(range(1, 81))
     assert result.rows[-1]["env_steps"] == 80 * config.batch_steps

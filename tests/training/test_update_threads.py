@@ -29,7 +29,7 @@ def test_update_runs_on_the_requested_threads_and_collection_on_one(monkeypatch,
         return step(self, trajectories)
 
     monkeypatch.setattr(LEM, "step", recording_step)
-    config = preset("lem", "cartpole", "tuned", seed=3, iterations=5)
+    config = preset("lem", "cartpole", "default", seed=3, iterations=5)
     callback = lambda row: seen_after.append(torch.get_num_threads())  # noqa: E731
     result = train(config, out_dir=tmp_path, progress=False, update_threads=2, callback=callback)
     assert len(seen_update) >= 4 and set(seen_update) == {2}  # the updates ran, on 2
@@ -41,6 +41,6 @@ def test_update_runs_on_the_requested_threads_and_collection_on_one(monkeypatch,
 
 @pytest.mark.parametrize("bad", [0, -1, 1.5])
 def test_bad_update_threads_raise(bad):
-    config = preset("lem", "cartpole", "tuned", seed=3, iterations=2)
+    config = preset("lem", "cartpole", "default", seed=3, iterations=2)
     with pytest.raises(ValueError, match="update_threads must be an integer >= 1"):
         train(config, progress=False, update_threads=bad)

@@ -44,14 +44,14 @@ def test_two_workers_give_whole_episodes_and_lose_no_step(workers, async_collect
 
 
 def test_training_with_two_workers_pushes_weights_and_learns():
-    config = preset("lem", "cartpole", "tuned", seed=0, batch_steps=208, iterations=40)
+    config = preset("lem", "cartpole", "default", seed=0, batch_steps=208, iterations=40)
     result = train(config, progress=False, workers=2)
     first = [r["mean_return"] for r in result.rows[:5] if r["mean_return"] == r["mean_return"]]
     assert result.rows[-1]["avg100"] > sum(first) / len(first) + 15
 
 
 def test_async_collection_overlaps_the_update_and_learns():
-    config = preset("lem", "cartpole", "tuned", seed=0, batch_steps=208, iterations=40)
+    config = preset("lem", "cartpole", "default", seed=0, batch_steps=208, iterations=40)
     result = train(config, progress=False, async_collection=True)
     first = [r["mean_return"] for r in result.rows[:5] if r["mean_return"] == r["mean_return"]]
     assert result.rows[-1]["avg100"] > sum(first) / len(first) + 15  # weights reach the worker

@@ -121,6 +121,24 @@ def _next_entry(trajectories: TensorDictBase, key: NestedKey):
     return following.get(key, None)
 
 
+class BoundlessDeltaWarning(UserWarning):
+    """A KL bound ``delta`` so large that it bounds nothing."""
+
+
+def warn_boundless_delta(delta: float, who: str) -> None:
+    """Warn (:class:`BoundlessDeltaWarning`) when ``delta`` > 1 nat: a mean state KL that
+    large lets a step move the policy anywhere (Table I uses 1e-3 to 1e-4)."""
+    if delta > 1.0:
+        import warnings
+
+        warnings.warn(
+            f"{who}: delta={delta:g} bounds nothing (a mean state KL of more than 1 nat; "
+            "Table I uses 1e-3 to 1e-4): steps may be huge, or rejected for non-finite KL",
+            BoundlessDeltaWarning,
+            stacklevel=3,
+        )
+
+
 def _one_hot_distribution(distribution_class) -> bool:
     from torchrl.modules import MaskedOneHotCategorical, OneHotCategorical
 
@@ -247,12 +265,24 @@ def check_memory(parts: dict[str, int], *, fraction: float = 0.5, limit: int | N
         limit = int(physical * fraction)
     if total > limit:
         detail = ", ".join(f"{name} {_gib(size)}" for name, size in parts.items() if size)
+        largest = max(parts, key=parts.get)
+        fix = MEMORY_HINTS.get(largest, "--capacity, --max-steps, --batch-steps or --iterations")
         raise ValueError(
             f"this run would need about {_gib(total)} of memory ({detail}), more than the "
-            f"{_gib(limit)} allowed ({fraction:.0%} of this machine's memory): lower "
-            "--capacity, --max-steps, --batch-steps or --iterations"
+            f"{_gib(limit)} allowed ({fraction:.0%} of this machine's memory): most of it "
+            f"is the {largest}; lower {fix}"
         )
     return total
+
+
+#: The settings that size each part of :func:`run_memory_bytes` (and the networks).
+MEMORY_HINTS = {
+    "repository": "--capacity or --max-steps",
+    "batch": "--batch-steps or --max-steps",
+    "replay buffer": "DQN's buffer_size",
+    "metrics rows": "--iterations",
+    "networks": "--hidden (the widths of the hidden layers; --value-hidden for the critic)",
+}
 
 
 def _gib(size: int) -> str:

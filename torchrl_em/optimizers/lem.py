@@ -10,7 +10,7 @@ from typing import Literal
 import torch
 from tensordict import TensorDict, TensorDictBase
 
-from torchrl_em.data.validate import validate_update_batch
+from torchrl_em.data.validate import validate_update_batch, warn_boundless_delta
 from torchrl_em.functional.policy import (
     detached_distribution,
     mean_state_kl,
@@ -173,6 +173,7 @@ class LEM:
     ) -> None:
         if not (delta > 0 and math.isfinite(delta)):
             raise ValueError(f"delta must be positive and finite, got {delta}")
+        warn_boundless_delta(delta, "LEM")
         if epochs < 1:
             raise ValueError(f"epochs must be >= 1, got {epochs}")
         if not (lambda_init > 0 and math.isfinite(lambda_init)):

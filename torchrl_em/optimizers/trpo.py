@@ -11,7 +11,7 @@ from tensordict.nn import TensorDictModule
 from torch import nn
 
 from torchrl_em.data.episodes import MASK_KEY, REWARD_KEY
-from torchrl_em.data.validate import validate_update_batch
+from torchrl_em.data.validate import validate_update_batch, warn_boundless_delta
 from torchrl_em.functional.policy import (
     detached_distribution,
     policy_distribution,
@@ -104,6 +104,7 @@ class TRPO:
     ) -> None:
         if not (delta > 0 and math.isfinite(delta)):
             raise ValueError(f"delta must be positive and finite, got {delta}")
+        warn_boundless_delta(delta, "TRPO")
         if return_transform not in TRPO_RETURN_TRANSFORMS:
             raise ValueError(
                 f"return_transform must be one of {TRPO_RETURN_TRANSFORMS}, got {return_transform!r}"
