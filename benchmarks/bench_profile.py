@@ -56,6 +56,7 @@ from torchrl.objectives.value import GAE
 sys.path.insert(0, str(Path(__file__).parent))
 from common import parse_overrides  # noqa: E402
 
+import torchrl_em.functional.policy as policy_module
 import torchrl_em.optimizers.cbem as cbem_module
 import torchrl_em.optimizers.lem as lem_module
 import torchrl_em.optimizers.trpo as trpo_module
@@ -592,8 +593,8 @@ def main() -> None:
         "--path",
         choices=("new", "old"),
         default="new",
-        help="old: the padded [mu, T] batch and the padded trust-region KL (the code path "
-        "bench_update_cost.py compares against)",
+        help="old: the padded [mu, T] batch, the padded trust-region KL, TorchRL's get_dist "
+        "(the code path bench_update_cost.py compares against)",
     )
     args = parser.parse_args()
     if args.render is not None:
@@ -601,6 +602,7 @@ def main() -> None:
         return
     if args.path == "old":
         trust_region.PACKED_STATES = False
+        policy_module.LEAN_ACTORS = False
         original_sample = EpisodeRepository.sample
 
         def untrimmed(self, mu):

@@ -10,10 +10,13 @@ exact, end at the same parameters (checked and printed: ``same result``).
 
 Code paths (switches the library keeps for this comparison):
 
-* ``old``: the ``[mu, T]`` batch as stored (``EpisodeRepository(trim=False)``) and the
-  trust-region KL on the padded batch (``trust_region.PACKED_STATES = False``);
-* ``new``: the batch cut to its longest episode (``trim=True``, the default) and the KL
-  on the packed valid states (the default).
+* ``old``: the ``[mu, T]`` batch as stored (``EpisodeRepository(trim=False)``), the
+  trust-region KL on the padded batch (``trust_region.PACKED_STATES = False``) and the
+  actor evaluated through TorchRL's ``get_dist`` with the LEM loss swapping its
+  parameters in on every call (``policy.LEAN_ACTORS = False``);
+* ``new``: the batch cut to its longest episode (``trim=True``, the default), the KL on
+  the packed valid states and the standard categorical actor's network called directly
+  (the defaults).
 
 With ``--solve-seeds`` it then trains each preset to its solve threshold on those seeds
 with each path (``--stop-when-solved``) and prints wall seconds, env steps to solve and
@@ -42,6 +45,7 @@ sys.path.insert(0, str(Path(__file__).parent))
 from bench_profile import provenance, resolve_preset  # noqa: E402
 from common import parse_overrides, raw_vector_env_fps  # noqa: E402
 
+import torchrl_em.functional.policy as policy_module
 import torchrl_em.optimizers.trust_region as trust_region
 from torchrl_em.data.episodes import EpisodeRepository
 from torchrl_em.optimizers.cbem import CBEM
@@ -51,12 +55,16 @@ from torchrl_em.training import train
 
 DEFAULT_RUNS = "lem:lunarlander:default,cbem:lunarlander:default"
 #: the switches of each code path
-PATHS = {"old": dict(trim=False, packed=False), "new": dict(trim=True, packed=True)}
+PATHS = {
+    "old": dict(trim=False, packed=False, lean=False),
+    "new": dict(trim=True, packed=True, lean=True),
+}
 
 
 def set_path(path: str, repository: EpisodeRepository | None = None) -> None:
     switches = PATHS[path]
     trust_region.PACKED_STATES = switches["packed"]
+    policy_module.LEAN_ACTORS = switches["lean"]
     if repository is not None:
         repository.trim = switches["trim"]
 

@@ -8,6 +8,9 @@ continuous actions, beyond the paper); :func:`check_supported_policy` rejects th
 
 from __future__ import annotations
 
+import contextlib
+import weakref
+
 import torch
 from tensordict import NestedKey, TensorDictBase
 from torch import distributions as D
@@ -86,7 +89,57 @@ def pack_distribution(dist: D.Distribution, mask: torch.Tensor) -> D.Distributio
     return _gaussian_like(dist, base.loc[mask], base.scale[mask])
 
 
+#: Categorical actors of the standard structure are evaluated by calling their network on
+#: the input tensor (:func:`_lean_categorical`); ``False`` always goes through TorchRL's
+#: ``get_dist`` (the reference path kept for benchmarks and tests).
+LEAN_ACTORS = True
+_LEAN: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
+
+
+def _lean_categorical(actor):
+    """``(network, input key)`` when ``actor.get_dist(td)`` is exactly
+    ``Categorical(logits=network(td[input key]))``: a ``ProbabilisticActor`` of one
+    ``TensorDictModule`` (one input, one output) and a ``SafeProbabilisticModule`` building a
+    plain ``torch.distributions.Categorical`` from that output, with no other argument
+    (what :func:`torchrl_em.models.make_actor` builds for discrete actions); else ``None``.
+    TorchRL's ``get_dist`` then does the same computation through its TensorDict machinery
+    (copies, key lookups), a third of the cost of a loss minibatch's forward."""
+    if not LEAN_ACTORS:
+        return None
+    try:
+        return _LEAN[actor]
+    except (KeyError, TypeError):
+        pass
+    lean = None
+    from tensordict.nn import TensorDictModule
+    from torchrl.modules import ProbabilisticActor, SafeProbabilisticModule
+
+    modules = getattr(actor, "module", None)
+    if type(actor) is ProbabilisticActor and isinstance(modules, torch.nn.ModuleList):
+        if len(modules) == 2:
+            net, head = modules
+            if (
+                type(net) is TensorDictModule
+                and type(head) is SafeProbabilisticModule
+                and len(net.in_keys) == 1
+                and len(net.out_keys) == 1
+                and head.distribution_class is D.Categorical
+                and not head.distribution_kwargs
+                and list(head.dist_keys) == ["logits"]
+                and list(head.in_keys) == list(net.out_keys)
+                and isinstance(net.module, torch.nn.Module)
+            ):
+                lean = (net.module, net.in_keys[0])
+    with contextlib.suppress(TypeError):
+        _LEAN[actor] = lean
+    return lean
+
+
 def _distribution(actor, td: TensorDictBase, logits_key: NestedKey) -> D.Distribution:
+    lean = _lean_categorical(actor)
+    if lean is not None:
+        network, in_key = lean
+        return D.Categorical(logits=network(td.get(in_key)))
     if hasattr(actor, "get_dist"):
         return _per_state(actor.get_dist(td.copy()), td.batch_dims)
     out = actor(td.copy())

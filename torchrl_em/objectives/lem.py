@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import math
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -12,6 +13,7 @@ from tensordict.nn import TensorDictModule
 from torchrl.objectives import LossModule
 
 from torchrl_em.data.validate import validate_trajectories
+from torchrl_em.functional import policy as policy_module
 from torchrl_em.functional.lambertw import lambertw
 from torchrl_em.functional.policy import (
     check_supported_policy,
@@ -411,7 +413,7 @@ class LEMLoss(LossModule):
             tensordict, mask_key=keys.mask, reward_key=keys.reward, who="LEMLoss"
         )
 
-        with self.actor_network_params.to_module(self.actor_network):
+        with self._actor_params():
             dist = policy_distribution(self.actor_network, tensordict, logits_key=keys.logits)
         check_supported_policy(dist)  # categorical (the paper) or Gaussian
         action = _require(tensordict, keys.action, "action")
@@ -429,6 +431,46 @@ class LEMLoss(LossModule):
         self._check_baseline(baseline)
         out = self._loss(log_prob_new, log_prob_ref, returns, lmbda, baseline)
         return self._add_entropy(out, dist, mask)
+
+    def _actor_params(self):
+        """``actor_network_params.to_module(actor_network)``, or nothing to do when the
+        actor already holds exactly those parameter tensors (the usual case: the loss
+        shares the actor's parameters), which leaves the computation unchanged and saves
+        the swap in and out on every minibatch."""
+        params = self.actor_network_params
+        slots = self.__dict__.get("_param_slots")
+        if slots is None:
+            slots = self.__dict__["_param_slots"] = self._find_param_slots()
+        if (
+            policy_module.LEAN_ACTORS
+            and slots
+            and all(owner._parameters.get(attr) is params.get(key) for owner, attr, key in slots)
+        ):
+            return contextlib.nullcontext()
+        return params.to_module(self.actor_network)
+
+    def _find_param_slots(self) -> list | bool:
+        """``(module, attribute, key)`` of every parameter of ``actor_network_params`` in
+        the actor; ``False`` (always swap) when the actor holds buffers or parameters the
+        loss does not list."""
+        keys = list(self.actor_network_params.keys(True, True))
+        if list(self.actor_network.buffers()):
+            return False
+        if len(keys) != len(list(self.actor_network.parameters())):
+            return False
+        slots = []
+        for key in keys:
+            key = key if isinstance(key, tuple) else (key,)
+            owner = self.actor_network
+            try:
+                for name in key[:-1]:
+                    owner = getattr(owner, name)
+            except AttributeError:
+                return False
+            if not isinstance(owner, torch.nn.Module):
+                return False
+            slots.append((owner, key[-1], key))
+        return slots
 
     def _check_baseline(self, baseline: torch.Tensor | None) -> None:
         if self.psi == "baseline" and baseline is None:
@@ -451,7 +493,7 @@ class LEMLoss(LossModule):
         self._check_baseline(baseline)
         if steps.shape[0] < 2:
             raise ValueError("LEMLoss: a flat batch needs at least 2 steps (eq. 25's mean)")
-        with self.actor_network_params.to_module(self.actor_network):
+        with self._actor_params():
             dist = policy_distribution(self.actor_network, steps, logits_key=keys.logits)
         check_supported_policy(dist)
         action = _require(steps, keys.action, "action")
