@@ -562,7 +562,61 @@ def render_readme(csv_path: Path, readme: Path, commands: list[str]) -> None:
             for name in size:
                 cells = [f"{size[name][p]:.3g}" if p in size[name] else "" for p in paths]
                 lines.append(f"| {name} | " + " | ".join(cells) + " |")
+    lines += _update_cost_section(csv_path.parent / "update_cost.csv")
     readme.write_text("\n".join(lines) + "\n")
+
+
+def _update_cost_section(path: Path) -> list[str]:
+    """The old/new table of ``benchmarks/bench_update_cost.py``'s CSV, if there is one."""
+    if not path.exists():
+        return []
+    with path.open() as f:
+        rows = list(csv.DictReader(f))
+    lines = [
+        "",
+        "## Update seconds per iteration, old path against new (`bench_update_cost.py`)",
+        "",
+        "Each kept training state restored and updated on each path with the same seed, "
+        "alternating which path goes first; medians over the repeats. CPU seconds are "
+        "this process's (wall seconds on a shared machine wait for a core). `same` says "
+        "whether both paths ended at the same parameters and KL, bit for bit.",
+        "",
+        "| run | iteration | valid steps N | T_max | old CPU s | new CPU s | old / new "
+        "| old wall s | new wall s | same |",
+        "|---" * 10 + "|",
+    ]
+    updates = [r for r in rows if r["kind"] == "update"]
+    keys = sorted({(r["run"], int(r["iteration"])) for r in updates}, key=lambda k: k)
+    for run, iteration in keys:
+        here = [r for r in updates if r["run"] == run and int(r["iteration"]) == iteration]
+
+        def med(path, key, here=here):
+            return statistics.median(float(r[key]) for r in here if r["path"] == path)
+
+        old, new = med("old", "update_cpu_seconds"), med("new", "update_cpu_seconds")
+        same = all(r["same_result"] == "True" for r in here)
+        lines.append(
+            f"| {run} | {iteration} | {here[0]['valid_steps']} | {here[0]['t_max']} | "
+            f"{old:.3f} | {new:.3f} | {old / new:.2f} | {med('old', 'update_seconds'):.3f} | "
+            f"{med('new', 'update_seconds'):.3f} | {same} |"
+        )
+    solves = [r for r in rows if r["kind"] == "solve"]
+    if solves:
+        lines += [
+            "",
+            "| run | seed | path | solved | env steps | wall s | CPU s | update s | collect s "
+            "| env-limited s | wall / env-limited |",
+            "|---" * 11 + "|",
+        ]
+        for r in solves:
+            wall, limit = float(r["wall_seconds"]), float(r["env_limited_seconds"])
+            lines.append(
+                f"| {r['run']} | {r['seed']} | {r['path']} | {r['solved']} | {r['env_steps']} "
+                f"| {wall:.0f} | {float(r['cpu_seconds']):.0f} | "
+                f"{float(r['update_seconds']):.0f} | {float(r['collect_seconds']):.0f} | "
+                f"{limit:.1f} | {wall / limit:.1f} |"
+            )
+    return lines
 
 
 def main() -> None:

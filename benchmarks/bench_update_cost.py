@@ -173,14 +173,14 @@ def time_paths(config, update, capacity: int, snapshots, repeats: int) -> list[d
     return rows
 
 
-def solve_times(config_of, seeds: list[int]) -> list[dict]:
+def solve_times(config_of, seeds: list[int], paths=tuple(PATHS)) -> list[dict]:
     """Train ``config_of(seed)`` to the solve threshold on each seed with each path; wall
     seconds, env steps, update and collection seconds, and the env-limited time."""
     config = config_of(seeds[0])
     fps = raw_vector_env_fps(config.env, config.num_envs, config.max_steps)
     rows = []
     for seed in seeds:
-        for path in PATHS:
+        for path in paths:
             original = EpisodeRepository.sample
 
             @functools.wraps(original)
@@ -218,6 +218,44 @@ def solve_times(config_of, seeds: list[int]) -> list[dict]:
     return rows
 
 
+def update_table(run, algo, env, name, overrides, states, args, prov) -> list[dict]:
+    """Train, keep the states, time both paths on each; print the table; the CSV rows."""
+    out_rows = []
+    config = resolve_preset(
+        algo, env, name, **{**overrides, "iterations": max(states), "seed": args.seed}
+    )
+    update, capacity, snapshots = kept_states(config, states)
+    rows = time_paths(config, update, capacity, snapshots, args.repeats)
+    print(f"\n### {run} (seed {args.seed}; {args.repeats} timed updates per state and path)")
+    print(
+        "| iteration | env steps | valid steps N | T_max | old s | new s | old / new "
+        "| old CPU s | new CPU s | old / new (CPU) | same result |"
+    )
+    print("|---" * 11 + "|")
+    for it in states:
+        here = [r for r in rows if r["iteration"] == it]
+        if not here:
+            continue
+        old = statistics.median(r["update_seconds"] for r in here if r["path"] == "old")
+        new = statistics.median(r["update_seconds"] for r in here if r["path"] == "new")
+        old_cpu = statistics.median(r["update_cpu_seconds"] for r in here if r["path"] == "old")
+        new_cpu = statistics.median(r["update_cpu_seconds"] for r in here if r["path"] == "new")
+        same = all(r["same_result"] for r in here)
+        h = here[0]
+        print(
+            f"| {it} | {h['env_steps']} | {h['valid_steps']} | {h['t_max']} | {old:.3f} | "
+            f"{new:.3f} | {old / new:.2f} | {old_cpu:.3f} | {new_cpu:.3f} | "
+            f"{old_cpu / new_cpu:.2f} | {same} |"
+        )
+    for key in ("update_seconds", "update_cpu_seconds"):
+        old = statistics.median(r[key] for r in rows if r["path"] == "old")
+        new = statistics.median(r[key] for r in rows if r["path"] == "new")
+        print(f"median {key} over states: old {old:.3f}, new {new:.3f}, old / new {old / new:.2f}")
+    for r in rows:
+        out_rows.append({"run": run, "kind": "update", "seed": args.seed, **r, **prov})
+    return out_rows
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(
         description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
@@ -229,6 +267,14 @@ def main() -> None:
     parser.add_argument("--repeats", type=int, default=3, help="timed updates per state/path")
     parser.add_argument("--seed", type=int, default=0, help="seed of the training run")
     parser.add_argument("--solve-seeds", default="", help="seeds to train to the solve (slow)")
+    parser.add_argument(
+        "--solve-paths",
+        default="old,new",
+        help="paths of the solve runs (run one per process to time them side by side)",
+    )
+    parser.add_argument(
+        "--no-update-timing", action="store_true", help="only the solve runs (--solve-seeds)"
+    )
     parser.add_argument("--csv", type=Path, default=None, help="write the rows to this CSV")
     parser.add_argument("--note", default="", help="provenance note for the CSV")
     args = parser.parse_args()
@@ -239,45 +285,15 @@ def main() -> None:
     for run in args.runs.split(","):
         algo, env, name, *extra = run.split(":")
         overrides = parse_overrides(extra)
-        config = resolve_preset(
-            algo, env, name, **{**overrides, "iterations": max(states), "seed": args.seed}
-        )
-        update, capacity, snapshots = kept_states(config, states)
-        rows = time_paths(config, update, capacity, snapshots, args.repeats)
-        print(f"\n### {run} (seed {args.seed}; {args.repeats} timed updates per state and path)")
-        print(
-            "| iteration | env steps | valid steps N | T_max | old s | new s | old / new "
-            "| old CPU s | new CPU s | old / new (CPU) | same result |"
-        )
-        print("|---" * 11 + "|")
-        for it in states:
-            here = [r for r in rows if r["iteration"] == it]
-            if not here:
-                continue
-            old = statistics.median(r["update_seconds"] for r in here if r["path"] == "old")
-            new = statistics.median(r["update_seconds"] for r in here if r["path"] == "new")
-            old_cpu = statistics.median(r["update_cpu_seconds"] for r in here if r["path"] == "old")
-            new_cpu = statistics.median(r["update_cpu_seconds"] for r in here if r["path"] == "new")
-            same = all(r["same_result"] for r in here)
-            h = here[0]
-            print(
-                f"| {it} | {h['env_steps']} | {h['valid_steps']} | {h['t_max']} | {old:.3f} | "
-                f"{new:.3f} | {old / new:.2f} | {old_cpu:.3f} | {new_cpu:.3f} | "
-                f"{old_cpu / new_cpu:.2f} | {same} |"
-            )
-        for key in ("update_seconds", "update_cpu_seconds"):
-            old = statistics.median(r[key] for r in rows if r["path"] == "old")
-            new = statistics.median(r[key] for r in rows if r["path"] == "new")
-            print(
-                f"median {key} over states: old {old:.3f}, new {new:.3f}, old / new {old / new:.2f}"
-            )
-        for r in rows:
-            out_rows.append({"run": run, "kind": "update", "seed": args.seed, **r, **prov})
+        if not args.no_update_timing:
+            out_rows += update_table(run, algo, env, name, overrides, states, args, prov)
         sys.stdout.flush()
         if args.solve_seeds:
             seeds = [int(s) for s in args.solve_seeds.split(",")]
             config_of = functools.partial(resolve_preset, algo, env, name, **overrides)
-            solves = solve_times(lambda seed, of=config_of: of(seed=seed), seeds)
+            solves = solve_times(
+                lambda seed, of=config_of: of(seed=seed), seeds, args.solve_paths.split(",")
+            )
             print(f"\n#### {run}: to the solve threshold")
             print(
                 "| seed | path | solved | env steps | wall s | CPU s | update s | collect s "
