@@ -528,7 +528,11 @@ CLI_CASES = {
     ),
     "--num-envs 0": ([*TRAIN, "--num-envs", "0"], "num_envs must be >= 1", None),
     "--seed -1": ([*TRAIN, "--seed", "-1"], "seed must lie in [0, 4294967296)", None),
-    "--iterations 1e20": ([*TRAIN, "--iterations", "1e20"], "--iterations takes an integer, got '1e20'", None),
+    "--iterations 1e20": (
+        [*TRAIN, "--iterations", "1e20"],
+        "--iterations takes an integer, got '1e20'",
+        None,
+    ),
     "--iterations 10**20": (
         [*TRAIN, "--iterations", str(10**20)],
         "would need about",

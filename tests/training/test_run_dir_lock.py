@@ -146,9 +146,7 @@ def _scalars(run, kind):
 
 
 @pytest.mark.parametrize("kind", ["csv", "tensorboard"])
-def test_resume_rewrites_logger_outputs_to_equal_an_uninterrupted_run(
-    tmp_path, monkeypatch, kind
-):
+def test_resume_rewrites_logger_outputs_to_equal_an_uninterrupted_run(tmp_path, monkeypatch, kind):
     if kind == "tensorboard":
         pytest.importorskip("tensorboard")
     config = preset("lem", "cartpole", seed=1, iterations=6, batch_steps=400)
