@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Literal
@@ -75,21 +76,18 @@ def build_lem_update(
     if optimizer is None:
         optimizer_class = {"adam": torch.optim.Adam, "sgd": torch.optim.SGD}[settings.optimizer]
         optimizer = optimizer_class(loss.parameters(), lr=settings.lr)
-    return LEM(
-        loss,
-        optimizer,
-        delta=settings.delta,
-        epochs=settings.epochs,
-        lambda_init=settings.lambda_init,
-        lambda_factor=settings.lambda_factor,
-        max_tries=settings.max_tries,
-        on_failure=settings.on_failure,
-        lambda_scale=settings.lambda_scale,
-        minibatches=settings.minibatches,
-        adapt_lr=settings.adapt_lr,
-        adapt_lambda=settings.adapt_lambda,
-        critic=critic,
-    )
+    search = {  # the lambda search's own settings: the rest are the loss's, critic's, optimizer's
+        k: v
+        for k, v in dataclasses.asdict(settings).items()
+        if k not in LEM_LOSS_SETTINGS + CRITIC_SETTINGS + ("optimizer", "lr")
+    }
+    return LEM(loss, optimizer, critic=critic, **search)
+
+
+#: ``LEMConfig`` fields that configure :class:`LEMLoss` (see :func:`make_lem_loss`).
+LEM_LOSS_SETTINGS = ("return_transform", "credit", "entropy_coeff", "psi")
+#: Fields of the learned ``V(s)`` (:func:`make_critic`), shared by LEM's and CBEM's configs.
+CRITIC_SETTINGS = ("gae_lambda", "value_lr", "value_epochs", "value_minibatches", "value_hidden")
 
 
 def build_cbem_update(
@@ -105,25 +103,8 @@ def build_cbem_update(
     by a critic (the given one, or one built from the ``value_*`` settings)."""
     if critic is None and settings.credit == "gae":
         critic = make_critic(settings, gamma=gamma, hidden=hidden, obs_dim=obs_dim)
-    return CBEM(
-        actor,
-        delta=settings.delta,
-        gamma=gamma,
-        kernel=settings.kernel,
-        hyperparameters=settings.hyperparameters,
-        fisher_damping=settings.fisher_damping,
-        noise=settings.noise,
-        cg_iterations=settings.cg_iterations,
-        cg_damping=settings.cg_damping,
-        backtrack_factor=settings.backtrack_factor,
-        max_backtracks=settings.max_backtracks,
-        hessian_subsample=settings.hessian_subsample,
-        gram_precision=settings.gram_precision,
-        credit=settings.credit,
-        segment_length=settings.segment_length,
-        return_transform=settings.return_transform,
-        critic=critic,
-    )
+    quadrature = {k: v for k, v in dataclasses.asdict(settings).items() if k not in CRITIC_SETTINGS}
+    return CBEM(actor, gamma=gamma, critic=critic, **quadrature)
 
 
 def build_trpo_update(
@@ -140,23 +121,8 @@ def build_trpo_update(
     widths = tuple(settings.value_hidden or hidden)
     if value_network is None and obs_dim is not None:
         value_network = make_value_network(obs_dim, widths)
-    return TRPO(
-        actor,
-        value_network=value_network,
-        delta=settings.delta,
-        gamma=gamma,
-        gae_lambda=settings.gae_lambda,
-        value_lr=settings.value_lr,
-        value_epochs=settings.value_epochs,
-        value_minibatches=settings.value_minibatches,
-        value_hidden=widths,
-        cg_iterations=settings.cg_iterations,
-        cg_damping=settings.cg_damping,
-        backtrack_factor=settings.backtrack_factor,
-        max_backtracks=settings.max_backtracks,
-        hessian_subsample=settings.hessian_subsample,
-        return_transform=settings.return_transform,
-    )
+    fields = {**dataclasses.asdict(settings), "value_hidden": widths}
+    return TRPO(actor, value_network=value_network, gamma=gamma, **fields)
 
 
 def _obs_dim(env: EnvBase) -> int:
