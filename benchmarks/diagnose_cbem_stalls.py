@@ -77,6 +77,8 @@ VARIANTS: dict[str, dict] = {
     "ent0.5-floor0.3": {"entropy_bonus": 0.5, "entropy_floor": 0.3},
     "ent1-floor0.3": {"entropy_bonus": 1.0, "entropy_floor": 0.3},
     "ent1-floor0.2": {"entropy_bonus": 1.0, "entropy_floor": 0.2},
+    "ent1-floor0.15": {"entropy_bonus": 1.0, "entropy_floor": 0.15},
+    "ent0.3-floor0.15": {"entropy_bonus": 0.3, "entropy_floor": 0.15},
 }
 
 
@@ -227,7 +229,7 @@ def read_run(path: Path) -> list[dict]:
     return rows
 
 
-def stall_summary(rows: list[dict], delta: float, *, last: int = 200) -> dict:
+def stall_summary(rows: list[dict], delta: float, *, last: int = 200, mu: int = 5) -> dict:
     """Means over the last ``last`` iterations of a run (the plateau of a stalled run; a
     solved run's last iterations before its solve), and the entropy (mean over 25
     iterations) at 10k, 20k and 30k env steps."""
@@ -253,6 +255,8 @@ def stall_summary(rows: list[dict], delta: float, *, last: int = 200) -> dict:
         "return_std": mean("return_std"),
         "skipped_share": sum(r["status"] == "skipped_degenerate" for r in tail) / len(tail),
         "age_mean": mean("age_mean"),
+        # each update uses mu stored episodes: updates steered by one episode, on average
+        "uses_per_episode": mu * len(updates) / max(1.0, sum(r["episodes"] for r in tail)),
         "expected_improvement": mean("expected_improvement", updates),
         **{f"entropy_{k}k": _entropy_at(rows, 1000 * k) for k in (10, 20, 30)},
     }
@@ -275,25 +279,26 @@ def cmd_summarize(args) -> None:
     dest.mkdir(parents=True, exist_ok=True)
     records = [json.loads(x) for x in (src / "runs.jsonl").read_text().splitlines()]
     records = [r for r in records if r["variant"] in args.variants.split(",")]
-    delta = make_config("cbem", args.preset).cbem.delta
+    config = make_config("cbem", args.preset)
+    delta = config.cbem.delta
     thinned = []
     print("| variant | seed | solved | iterations | final avg100 | entropy | KL/delta | "
           "step fraction | backtracks | CG residual | spread of C | return std | skipped | "
-          "age | entropy at 10k / 20k / 30k steps |")
-    print("|" + "---|" * 15)
+          "age | uses per episode | entropy at 10k / 20k / 30k steps |")
+    print("|" + "---|" * 16)
     runs = []
     for r in records:
         if r["algo"] != "cbem":
             continue
         rows = read_run(src / f"{r['variant']}-seed{r['seed']}.csv")
         runs.append((r, rows))
-        s = stall_summary(rows, delta)
+        s = stall_summary(rows, delta, mu=config.mu)
         print(
             f"| {r['variant']} | {r['seed']} | {'yes' if r['solved'] else 'no'} | "
             f"{s['iterations']} | {s['final_avg100']:.1f} | {s['entropy']:.3f} | "
             f"{s['kl_over_delta']:.2f} | {s['step_fraction']:.2f} | {s['backtracks']:.2f} | "
             f"{s['cg_residual']:.2g} | {s['weight_spread']:.3g} | {s['return_std']:.1f} | "
-            f"{s['skipped_share']:.2f} | {s['age_mean']:.1f} | "
+            f"{s['skipped_share']:.2f} | {s['age_mean']:.1f} | {s['uses_per_episode']:.1f} | "
             + " / ".join(_num(s[f"entropy_{k}k"]) for k in (10, 20, 30)) + " |"
         )
         for row in rows[:: args.thin]:
@@ -341,7 +346,7 @@ def cmd_summarize(args) -> None:
         f"CBEM {args.preset} on CartPole: stalled runs (red) vs solved (blue); "
         f"rolling mean over {window} iterations", fontsize=11)
     fig.tight_layout()
-    fig.savefig(dest / "diagnosis.png", dpi=90)
+    fig.savefig(dest / "diagnosis.png", dpi=72)
     if args.runs_csv:
         write_runs_csv(records, Path(args.runs_csv))
 
