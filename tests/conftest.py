@@ -12,9 +12,9 @@ from torchrl.modules import ProbabilisticActor
 
 @pytest.fixture(autouse=True, scope="session")
 def _one_torch_thread():
-    """Tiny networks and collection loops run fastest on one thread (TORCHRL_NOTES); with
-    torch's default of one thread per core, 2-core machines oversubscribe (up to ~10x
-    slower when anything else runs)."""
+    """Tiny networks and collection loops run fastest on one thread: torch's default of one
+    thread per core oversubscribes small machines (up to ~10x slower when anything else
+    runs)."""
     previous = torch.get_num_threads()
     torch.set_num_threads(1)
     yield

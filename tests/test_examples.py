@@ -98,7 +98,7 @@ def test_ray_collection_example_runs_on_a_local_ray_instance():
     )
     # TorchRL's Ray weight sync waits a fixed 60 s (torchrl/weight_update/_ray.py,
     # _DIST_TIMEOUT) for the actors to join its Gloo group; on 2 cores loaded by other jobs
-    # they can start later than that (seen in session 15), so that one timeout is retried.
+    # they can start later than that, so that one timeout is retried.
     out = run_example(
         "ray_collection.py",
         "--iterations",
