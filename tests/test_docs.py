@@ -169,3 +169,36 @@ def test_readme_trainer_snippet_runs():
     small = snippet.replace("total_frames=24_000", "total_frames=1_600")
     exec(compile(small, "README trainer", "exec"), namespace)
     assert namespace["trainer"].collected_frames == 1_600
+
+
+def resolve(dotted: str):
+    """The object a dotted ``torchrl_em....`` name refers to (a module, or an attribute of
+    the longest importable module prefix)."""
+    import importlib
+
+    parts = dotted.split(".")
+    for cut in range(len(parts), 0, -1):
+        try:
+            obj = importlib.import_module(".".join(parts[:cut]))
+        except ImportError:
+            continue
+        for name in parts[cut:]:
+            obj = getattr(obj, name)
+        return obj
+    raise ImportError(dotted)
+
+
+def test_named_functions_and_modules_exist():
+    """Every ``torchrl_em.<...>`` name the pages show in inline code is a real object."""
+    names = set()
+    for page in PAGES:
+        for code in re.findall(r"`([^`\n]+)`", FENCE.sub("", page.read_text())):
+            names.update(re.findall(r"\btorchrl_em(?:\.\w+)+", code))
+    assert len(names) >= 15, names
+    missing = []
+    for name in sorted(names):
+        try:
+            resolve(name)
+        except (ImportError, AttributeError):
+            missing.append(name)
+    assert not missing, missing
