@@ -202,3 +202,23 @@ def test_named_functions_and_modules_exist():
         except (ImportError, AttributeError):
             missing.append(name)
     assert not missing, missing
+
+
+def test_readme_layout_matches_the_tree():
+    """Every folder and file the README's Layout block names exists, and every package
+    folder of ``torchrl_em`` is named there."""
+    (layout,) = [b for b in code_blocks((ROOT / "README.md").read_text(), "") if "torchrl_em/" in b]
+    named, parent = [], ROOT
+    for line in layout.splitlines():
+        entry = line.split()[0] if line.strip() else ""
+        if not entry:
+            continue
+        if not line.startswith(" "):
+            parent = ROOT if entry != "torchrl_em/" else ROOT / "torchrl_em"
+            named.append(ROOT / entry.rstrip("/"))
+        else:
+            named.append(parent / entry.rstrip("/"))
+    missing = [rel(p) for p in named if not p.exists()]
+    assert not missing, missing
+    packages = {p for p in (ROOT / "torchrl_em").iterdir() if (p / "__init__.py").exists()}
+    assert packages <= set(named), sorted(rel(p) for p in packages - set(named))
