@@ -18,7 +18,7 @@ def make_critic(obs_dim: int = 4) -> TensorDictModule:
 def test_preset_follows_table_1():
     config = preset("reinforce", "cartpole")
     assert (config.reinforce.lr, config.batch_steps, config.hidden) == (1e-3, 800, (32, 32))
-    assert preset("reinforce", "lunarlander").hidden == (150, 150)
+    assert preset("reinforce", "lunarlander-t200").hidden == (150, 150)
 
 
 def test_advantage_is_monte_carlo_return_minus_baseline():

@@ -56,7 +56,8 @@ def test_adapt_lr_moves_the_learning_rate_and_logs_it():
 def test_cli_writes_metrics_curve_and_weights(tmp_path):
     out = tmp_path / "run"
     cmd = [sys.executable, "-m", "torchrl_em.cli", "train", "--algo", "lem", "--env", "cartpole"]
-    cmd += ["--seed", "0", "--iterations", "3", "--out", str(out), "--no-progress"]
+    cmd += ["--preset", "paper", "--seed", "0", "--iterations", "3", "--out", str(out)]
+    cmd += ["--no-progress"]
     proc = subprocess.run(cmd, capture_output=True, text=True, timeout=120)
     assert proc.returncode == 0, proc.stderr
     assert "env steps" in proc.stdout

@@ -292,7 +292,7 @@ def test_beyond_paper_study_on_a_continuous_env_round_trips_its_best_command(tmp
     best = json.loads((out / "best.json").read_text())
     assert "credit" in best["preset_overrides"]["lem"]  # the extension was searched
     args = build_parser().parse_args(best["train_command"].replace("SEED", "1000").split()[1:])
-    ran = preset("lem", "pendulum", "paper", seed=1000, **best["preset_overrides"])
+    ran = preset("lem", "pendulum", "schema", seed=1000, **best["preset_overrides"])
     assert config_from_args(args) == ran and best["not_expressible_as_train_flags"] == []
 
 
