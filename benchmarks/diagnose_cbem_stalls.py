@@ -179,8 +179,9 @@ def run_one(algo: str, preset_name: str, variant: str, seed: int, out: Path) -> 
         "solved": solved is not None,
         "env_steps_to_solve": solved["env_steps"] if solved else None,
         "seconds_to_solve": round(solve_row["seconds"], 2) if solve_row else None,
-        "best_avg100": round(max((r["avg100"] for r in rows if r["avg100"] == r["avg100"]),
-                                 default=math.nan), 2),
+        "best_avg100": round(
+            max((r["avg100"] for r in rows if r["avg100"] == r["avg100"]), default=math.nan), 2
+        ),
         "iterations": len(rows),
         "env_steps": rows[-1]["env_steps"] if rows else 0,
         "wall_seconds": round(wall, 1),
@@ -249,7 +250,11 @@ def stall_summary(rows: list[dict], delta: float, *, last: int = 200, mu: int = 
         "backtracks": mean("backtracks", updates),
         "cg_residual": mean("cg_residual", updates),
         "weight_spread": statistics.median(
-            [r["bq_weight_spread"] for r in updates if r["bq_weight_spread"] == r["bq_weight_spread"]]
+            [
+                r["bq_weight_spread"]
+                for r in updates
+                if r["bq_weight_spread"] == r["bq_weight_spread"]
+            ]
             or [math.nan]
         ),
         "return_std": mean("return_std"),
@@ -282,9 +287,11 @@ def cmd_summarize(args) -> None:
     config = make_config("cbem", args.preset)
     delta = config.cbem.delta
     thinned = []
-    print("| variant | seed | solved | iterations | final avg100 | entropy | KL/delta | "
-          "step fraction | backtracks | CG residual | spread of C | return std | skipped | "
-          "age | uses per episode | entropy at 10k / 20k / 30k steps |")
+    print(
+        "| variant | seed | solved | iterations | final avg100 | entropy | KL/delta | "
+        "step fraction | backtracks | CG residual | spread of C | return std | skipped | "
+        "age | uses per episode | entropy at 10k / 20k / 30k steps |"
+    )
     print("|" + "---|" * 16)
     runs = []
     for r in records:
@@ -299,11 +306,27 @@ def cmd_summarize(args) -> None:
             f"{s['kl_over_delta']:.2f} | {s['step_fraction']:.2f} | {s['backtracks']:.2f} | "
             f"{s['cg_residual']:.2g} | {s['weight_spread']:.3g} | {s['return_std']:.1f} | "
             f"{s['skipped_share']:.2f} | {s['age_mean']:.1f} | {s['uses_per_episode']:.1f} | "
-            + " / ".join(_num(s[f"entropy_{k}k"]) for k in (10, 20, 30)) + " |"
+            + " / ".join(_num(s[f"entropy_{k}k"]) for k in (10, 20, 30))
+            + " |"
         )
         for row in rows[:: args.thin]:
-            thinned.append({"variant": r["variant"], "seed": r["seed"],
-                            "solved": int(r["solved"]), **row})
+            thinned.append(
+                {"variant": r["variant"], "seed": r["seed"], "solved": int(r["solved"]), **row}
+            )
+    split = args.entropy_split
+    for low in (True, False):
+        group = [
+            (r, rows)
+            for r, rows in runs
+            if (_entropy_at(rows, 15000) <= split) == low
+            and _entropy_at(rows, 15000) == _entropy_at(rows, 15000)
+        ]
+        solved = [r["env_steps_to_solve"] for r, _ in group if r["solved"]]
+        print(
+            f"entropy at 15k steps {'<=' if low else '>'} {split}: {len(group)} runs, "
+            f"{len(group) - len(solved)} unsolved, median env steps of the solved "
+            f"{statistics.median(solved) if solved else math.nan:,.0f}"
+        )
     fields = ["variant", "seed", "solved", *FIELDS]
     with (dest / "diagnostics.csv").open("w", newline="") as f:
         writer = csv.DictWriter(f, fieldnames=fields)
@@ -333,8 +356,10 @@ def cmd_summarize(args) -> None:
             else:
                 y = [row[key] / (delta if key == "kl" else 1.0) for row in rows]
             if key in ("kl", "step_fraction", "backtracks", "cg_residual", "bq_weight_spread"):
-                y = [v if row["status"] == "accepted" else math.nan
-                     for v, row in zip(y, rows, strict=True)]
+                y = [
+                    v if row["status"] == "accepted" else math.nan
+                    for v, row in zip(y, rows, strict=True)
+                ]
             y = _rolling(y, 1 if key == "avg100" else window)
             ax.plot(x, y, color="tab:blue" if r["solved"] else "tab:red", lw=1, alpha=0.8)
         ax.set_title(title, fontsize=10)
@@ -344,7 +369,9 @@ def cmd_summarize(args) -> None:
         ax.set_xlabel("env steps")
     fig.suptitle(
         f"CBEM {args.preset} on CartPole: stalled runs (red) vs solved (blue); "
-        f"rolling mean over {window} iterations", fontsize=11)
+        f"rolling mean over {window} iterations",
+        fontsize=11,
+    )
     fig.tight_layout()
     fig.savefig(dest / "diagnosis.png", dpi=72)
     if args.runs_csv:
@@ -365,9 +392,20 @@ def _rolling(values: list[float], n: int) -> list[float]:
     return out
 
 
-RUN_COLUMNS = ["algo", "preset", "variant", "seed", "seed_role", "solved",
-               "env_steps_to_solve", "seconds_to_solve", "best_avg100", "commit", "cpu",
-               "machine_shared"]
+RUN_COLUMNS = [
+    "algo",
+    "preset",
+    "variant",
+    "seed",
+    "seed_role",
+    "solved",
+    "env_steps_to_solve",
+    "seconds_to_solve",
+    "best_avg100",
+    "commit",
+    "cpu",
+    "machine_shared",
+]
 
 
 def write_runs_csv(records: list[dict], path: Path) -> None:
@@ -380,9 +418,7 @@ def write_runs_csv(records: list[dict], path: Path) -> None:
 
 def median_steps(records: list[dict]) -> float:
     """Median env steps to solve, an unsolved run counted as the slowest."""
-    return statistics.median(
-        r["env_steps_to_solve"] if r["solved"] else math.inf for r in records
-    )
+    return statistics.median(r["env_steps_to_solve"] if r["solved"] else math.inf for r in records)
 
 
 def cmd_table(args) -> None:
@@ -397,8 +433,10 @@ def cmd_table(args) -> None:
         groups.setdefault(f"{r['algo']} {r['variant']}", []).append(r)
     reference = groups.get(args.reference) if args.reference else None
     ref_median = median_steps(reference) if reference else math.nan
-    print("| algo variant | seeds | solved | median env steps | x reference | unsolved seeds |"
-          " first vs reference (of paired) |")
+    print(
+        "| algo variant | seeds | solved | median env steps | x reference | unsolved seeds |"
+        " first vs reference (of paired) |"
+    )
     print("|---|---|---|---|---|---|---|")
     for name, rs in groups.items():
         rs = sorted(rs, key=lambda r: r["seed"])
@@ -409,8 +447,10 @@ def cmd_table(args) -> None:
             ref = {r["seed"]: r for r in reference}
             paired = [(r, ref[r["seed"]]) for r in rs if r["seed"] in ref]
             steps = [
-                (a["env_steps_to_solve"] if a["solved"] else math.inf,
-                 b["env_steps_to_solve"] if b["solved"] else math.inf)
+                (
+                    a["env_steps_to_solve"] if a["solved"] else math.inf,
+                    b["env_steps_to_solve"] if b["solved"] else math.inf,
+                )
                 for a, b in paired
             ]
             wins = sum(a < b for a, b in steps)
@@ -422,8 +462,9 @@ def cmd_table(args) -> None:
             f" {first} |"
         )
     if args.runs_csv:
-        write_runs_csv(sorted(records, key=lambda r: (r["algo"], r["variant"], r["seed"])),
-                       Path(args.runs_csv))
+        write_runs_csv(
+            sorted(records, key=lambda r: (r["algo"], r["variant"], r["seed"])), Path(args.runs_csv)
+        )
 
 
 def main(argv=None) -> None:
@@ -443,6 +484,7 @@ def main(argv=None) -> None:
     summ.add_argument("--variants", default="preset")
     summ.add_argument("--thin", type=int, default=10)
     summ.add_argument("--runs-csv", default=None)
+    summ.add_argument("--entropy-split", type=float, default=0.3)
     table = sub.add_parser("table", help="solved and median env steps per variant")
     table.add_argument("--out", nargs="+", required=True, help="run folders (runs.jsonl)")
     table.add_argument("--reference", default=None, help='e.g. "cbem preset"')
