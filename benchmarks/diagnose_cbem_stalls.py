@@ -467,6 +467,30 @@ def cmd_table(args) -> None:
         )
 
 
+def cmd_stalls(args) -> None:
+    """Replay each run's rows through :class:`~torchrl_em.training.health.StallDetector`
+    (default settings): when the run would have warned, and with which cause."""
+    from torchrl_em.training.health import StallDetector
+
+    src = Path(args.out)
+    print("| variant | seed | solved (env steps) | warned at iteration (env steps) | cause |")
+    print("|---|---|---|---|---|")
+    for line in (src / "runs.jsonl").read_text().splitlines():
+        r = json.loads(line)
+        if r["algo"] != "cbem":
+            continue
+        rows = read_run(src / f"{r['variant']}-seed{r['seed']}.csv")
+        detector, warned = StallDetector(), []
+        for row in rows:
+            row["solved"] = bool(r["solved"] and row["env_steps"] >= r["env_steps_to_solve"])
+            if detector.add(row) is not None:
+                warned.append((int(row["iteration"]), int(row["env_steps"])))
+        solved = f"yes ({r['env_steps_to_solve']:,})" if r["solved"] else "no"
+        when = ", ".join(f"{i} ({e:,})" for i, e in warned) or "-"
+        cause = "; ".join(", ".join(st["causes"]) or "not identified" for st in detector.stalls)
+        print(f"| {r['variant']} | {r['seed']} | {solved} | {when} | {cause or '-'} |")
+
+
 def main(argv=None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     sub = parser.add_subparsers(dest="command", required=True)
@@ -489,9 +513,13 @@ def main(argv=None) -> None:
     table.add_argument("--out", nargs="+", required=True, help="run folders (runs.jsonl)")
     table.add_argument("--reference", default=None, help='e.g. "cbem preset"')
     table.add_argument("--runs-csv", default=None)
+    stalls = sub.add_parser("stalls", help="when the stall detector would have warned")
+    stalls.add_argument("--out", required=True, help="the run command's --out")
     args = parser.parse_args(argv)
     os.environ.setdefault("OMP_NUM_THREADS", "1")
-    {"run": cmd_run, "summarize": cmd_summarize, "table": cmd_table}[args.command](args)
+    commands = {"run": cmd_run, "summarize": cmd_summarize, "table": cmd_table}
+    commands["stalls"] = cmd_stalls
+    commands[args.command](args)
 
 
 if __name__ == "__main__":
