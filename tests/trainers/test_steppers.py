@@ -157,7 +157,9 @@ def test_hook_skips_the_update_until_the_repository_holds_two_episodes():
     # One environment, one whole 7-step episode per batch, as a Collector yields it.
     batches = [make_trajectories(mu=1, T=7, seed=s).exclude(("collector", "mask")) for s in (0, 1)]
     assert hook.extend(batches[0]) is batches[0]
-    assert len(repository) == 1 and hook.sample(batches[0]) is None  # -> the Trainer skips
+    assert len(repository) == 1
+    with pytest.raises(StopIteration):  # -> the Trainer skips the optimization step
+        hook.sample(batches[0])
     hook.extend(batches[1])
     sample = hook.sample(batches[1])
     assert sample.shape == (2, 7) and sample.get(("collector", "mask")).all()

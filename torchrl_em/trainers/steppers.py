@@ -50,8 +50,8 @@ class EpisodeRepositoryHook(TrainerHookBase):
     - ``batch_process`` -> :meth:`extend`: ``repository.extend(batch)``; the batch itself
       is passed on unchanged (so the Trainer still counts its frames);
     - ``process_optim_batch`` -> :meth:`sample`: ``mu`` whole episodes ``[mu, T]`` (with
-      ``("collector", "mask")``), or ``None`` while the repository holds fewer than
-      ``min_episodes``, which makes the Trainer skip that optimization step;
+      ``("collector", "mask")``); while the repository holds fewer than ``min_episodes``
+      the Trainer skips that optimization step;
     - ``pre_steps_log`` -> :meth:`log`: ``mean_return`` (mean undiscounted return of
       the episodes completed by the latest batch, shown on the progress bar),
       ``max_return`` and ``episodes``: the names of ``torchrl-em train``'s metrics.csv.
@@ -101,10 +101,12 @@ class EpisodeRepositoryHook(TrainerHookBase):
         self._latest = self.repository.extend(batch)
         return batch
 
-    def sample(self, batch: TensorDictBase) -> TensorDictBase | None:
-        """``process_optim_batch``: ``mu`` whole episodes ``[mu, T]``, or ``None`` (skip)."""
+    def sample(self, batch: TensorDictBase) -> TensorDictBase:
+        """``process_optim_batch``: ``mu`` whole episodes ``[mu, T]``; while the repository
+        holds fewer than ``min_episodes``, ``StopIteration``, which makes the Trainer skip
+        the optimization step (a ``None`` would hand the stepper the raw batch)."""
         if len(self.repository) < self.min_episodes:
-            return None
+            raise StopIteration
         return self.repository.sample(self.mu)
 
     def log(self, batch: TensorDictBase) -> dict[str, Any] | None:
