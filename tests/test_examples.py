@@ -59,8 +59,10 @@ def test_trainer_example_collects_its_budget_and_improves(name, tmp_path):
 
 
 def test_hydra_example_runs_lem_on_lunarlander(tmp_path):
-    """The README's Hydra command, with a tiny budget: TorchRL's collector and CSV logger
-    configs composed with ours; the logs are named after the chosen trainer and env."""
+    """The Hydra command of docs/torchrl.md, with a tiny budget: TorchRL's collector and CSV
+    logger configs composed with ours; the logs are named after the chosen trainer and env.
+    LunarLander's returns are negative, so LEM's eq. 23 needs a return transform (the
+    trainer configs take the schema's defaults, which are the paper's: none)."""
     pytest.importorskip("hydra", reason='needs the extra: pip install "torchrl-em[hydra]"')
     proc = subprocess.run(
         [
@@ -68,6 +70,7 @@ def test_hydra_example_runs_lem_on_lunarlander(tmp_path):
             str(EXAMPLES / "hydra" / "train.py"),
             "trainer=lem",
             "env=lunarlander",
+            "trainer.return_transform=shift",
             "trainer.total_frames=2400",
             "trainer.progress_bar=false",
             f"hydra.run.dir={tmp_path / 'hydra'}",
