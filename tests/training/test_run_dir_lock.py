@@ -193,3 +193,34 @@ def test_overwrite_clears_the_logger_outputs(tmp_path, capsys):
     assert main([*args, "--out", str(run), "--logger", "csv", "--overwrite"]) == 0
     assert not stale.parent.exists()
     assert len((run / "csv" / "scalars" / "avg100.csv").read_text().splitlines()) == 2
+
+
+def test_sigkill_then_resume_logs_each_iteration_once(tmp_path):
+    """The real case: ``--logger csv``, SIGKILL after the checkpoint, ``--resume``."""
+    import csv
+
+    run = tmp_path / "run"
+    command = [*TRAIN[:-1], "12", "--batch-steps", "200", "--checkpoint-every", "3"]
+    command += ["--logger", "csv", "--seed", "4", "--out", str(run)]
+    proc = subprocess.Popen(command, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    log = run / "csv" / "scalars" / "avg100.csv"
+    deadline = time.time() + 180
+    while time.time() < deadline and proc.poll() is None:
+        if (run / "checkpoint.pt").exists() and log.exists():
+            if len(log.read_text().splitlines()) >= 5:  # iterations logged past the checkpoint
+                break
+        time.sleep(0.02)
+    proc.send_signal(signal.SIGKILL)
+    proc.wait()
+    logged = len(log.read_text().splitlines())
+    import torch
+
+    saved = torch.load(run / "checkpoint.pt", weights_only=True)["iteration"]
+    assert logged > saved  # rows past the checkpoint: the resumed run logs them again
+    resumed = subprocess.run([*command, "--resume"], capture_output=True, text=True, timeout=300)
+    assert resumed.returncode == 0, resumed.stderr
+    with (run / "metrics.csv").open() as f:
+        steps = [row["env_steps"] for row in csv.DictReader(f)]
+    lines = log.read_text().splitlines()
+    assert len(steps) == 12 and len(lines) == 12, (logged, lines)
+    assert [line.split(",")[0] for line in lines] == steps  # once each, in order
