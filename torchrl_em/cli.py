@@ -8,7 +8,13 @@ import sys
 import warnings
 
 from torchrl_em.config.presets import DEFAULT_PRESET, PRESETS
-from torchrl_em.config.schema import ALGO_CONFIGS, RUN_SETTINGS, TrainConfig, setting_info
+from torchrl_em.config.schema import (
+    ALGO_CONFIGS,
+    RUN_SETTINGS,
+    TrainConfig,
+    format_value,
+    setting_info,
+)
 from torchrl_em.envs.make import ENVS
 from torchrl_em.experiments.evaluate import add_parser as add_evaluate_parser
 from torchrl_em.training.loggers import LOGGERS, row_logger
@@ -51,18 +57,10 @@ def algorithm_flags() -> dict[str, dict[str, object]]:
 def _flag_help(per_algo: dict) -> str:
     parts = []
     for algo, info in per_algo.items():
-        default = "none" if info.default is None else _text(info.default)
+        default = "none" if info.default is None else format_value(info.default)
         extra = ", beyond the paper" if info.beyond_paper else ""
         parts.append(f"{algo.upper()}{extra}: {info.doc} (schema default {default})")
     return "; ".join(parts).replace("%", "%%")
-
-
-def _text(value) -> str:
-    if isinstance(value, tuple | list):
-        return ",".join(str(v) for v in value)
-    if isinstance(value, float):
-        return f"{value:g}"
-    return str(value)
 
 
 def _algos() -> list[str]:
@@ -230,7 +228,7 @@ def build_parser() -> argparse.ArgumentParser:
     for name, info in setting_info(TrainConfig).items():
         if info.flag:
             flag = "--" + name.replace("_", "-")
-            default = "the task's limit" if name == "max_steps" else _text(info.default)
+            default = "the task's limit" if name == "max_steps" else format_value(info.default)
             common.add_argument(
                 flag,
                 dest=name,

@@ -30,11 +30,7 @@ from pathlib import Path
 
 import yaml
 
-from torchrl_em.config.schema import (
-    ALGO_CONFIGS,
-    TrainConfig,
-    setting_info,
-)
+from torchrl_em.config.schema import ALGO_CONFIGS, TrainConfig, format_value, setting_info
 
 __all__ = [
     "DEFAULT_PRESET",
@@ -244,14 +240,6 @@ def preset_changes(algo: str, env: str, name: str, preset_file=None) -> dict[str
     return dict(sorted(changes.items(), key=lambda kv: order.index(kv[0])))
 
 
-def _text(value) -> str:
-    if isinstance(value, float):
-        return f"{value:.4g}"
-    if isinstance(value, tuple | list):
-        return ",".join(str(v) for v in value)
-    return str(value)
-
-
 def presets_table(
     algo: str | None = None,
     env: str | None = None,
@@ -286,7 +274,11 @@ def presets_table(
         row = f"| {key[1]} | {T} | {key[0]} | {name} | {entry.description} | {entry.source} |"
         if settings:
             changes = preset_changes(*key, preset_file=preset_file)
-            row += " " + (", ".join(f"{k}={_text(v)}" for k, v in changes.items()) or "-") + " |"
+            row += (
+                " "
+                + (", ".join(f"{k}={format_value(v)}" for k, v in changes.items()) or "-")
+                + " |"
+            )
         lines.append(row)
     return "\n".join(lines)
 

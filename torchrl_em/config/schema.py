@@ -103,16 +103,16 @@ class SettingInfo:
     def range_text(self) -> str:
         """The range as a reader writes it: ``(0, 1)``, ``>= 1``, ``one of a, b``."""
         if self.choices is not None:
-            return "one of " + ", ".join(_text(c) for c in self.choices)
+            return "one of " + ", ".join(format_value(c) for c in self.choices)
         if self.low is not None and self.high is not None:
             left, right = "(" if self.low_open else "[", ")" if self.high_open else "]"
-            return f"{left}{_text(self.low)}, {_text(self.high)}{right}"
+            return f"{left}{format_value(self.low)}, {format_value(self.high)}{right}"
         if self.low is not None:
             if self.low == 0 and self.low_open:
                 return "> 0"
-            return f"{'>' if self.low_open else '>='} {_text(self.low)}"
+            return f"{'>' if self.low_open else '>='} {format_value(self.low)}"
         if self.high is not None:
-            return f"{'<' if self.high_open else '<='} {_text(self.high)}"
+            return f"{'<' if self.high_open else '<='} {format_value(self.high)}"
         return ""
 
 
@@ -167,7 +167,10 @@ def setting_info(config_class) -> dict[str, SettingInfo]:
 _INFO_CACHE: dict[type, dict[str, SettingInfo]] = {}
 
 
-def _text(value) -> str:
+def format_value(value) -> str:
+    """A setting's value as a flag or a table shows it: ``0.001``, ``64,64``, ``none``."""
+    if value is None:
+        return "none"
     if isinstance(value, float):
         return f"{value:g}"
     if isinstance(value, tuple | list):
@@ -188,8 +191,10 @@ def check_setting(info: SettingInfo, value: Any) -> Any:
             raise ValueError(f"{name} must be true or false, got {value!r}")
         return value
     if info.kind is tuple:
-        if isinstance(value, str | bytes) or not isinstance(value, Sequence) or not all(
-            isinstance(v, int) and not isinstance(v, bool) for v in value
+        if (
+            isinstance(value, str | bytes)
+            or not isinstance(value, Sequence)
+            or not all(isinstance(v, int) and not isinstance(v, bool) for v in value)
         ):
             raise ValueError(f"{name} must be a list of integers, got {value!r}")
         value = tuple(value)
@@ -226,10 +231,10 @@ def check_setting(info: SettingInfo, value: Any) -> Any:
         if too_low or too_high:
             what = info.range_text()
             if info.low == 0 and info.low_open and info.high is None:
-                raise ValueError(f"{name} must be positive, got {_text(value)}")
+                raise ValueError(f"{name} must be positive, got {format_value(value)}")
             if info.high is None:
-                raise ValueError(f"{name} must be {what}, got {_text(value)}")
-            raise ValueError(f"{name} must lie in {what}, got {_text(value)}")
+                raise ValueError(f"{name} must be {what}, got {format_value(value)}")
+            raise ValueError(f"{name} must lie in {what}, got {format_value(value)}")
     return value
 
 
@@ -247,6 +252,32 @@ class _Section:
 
     def check_together(self) -> None:
         """Checks that tie two or more fields together (none by default)."""
+
+
+def _gae_critic(name: str):
+    """A setting of the learned ``V(s)`` behind the beyond-the-paper ``credit="gae"`` of
+    LEM and CBEM (the same declaration for both)."""
+    declared = {
+        "gae_lambda": (0.95, "GAE lambda of credit gae's critic, 0.9 to 1", dict(low=0, high=1)),
+        "value_lr": (
+            1e-3,
+            "Adam learning rate of credit gae's V(s), 1e-4 to 1e-2",
+            dict(low=0, low_open=True),
+        ),
+        "value_epochs": (5, "passes of credit gae's V(s) fit per update, 0 to ~20", dict(low=0)),
+        "value_minibatches": (
+            16,
+            "Adam steps per V(s) pass, each on 1/n of the states, 1 to ~64",
+            dict(low=1),
+        ),
+        "value_hidden": (
+            None,
+            "widths of credit gae's V(s), e.g. 64,64; none: the policy's hidden",
+            dict(low=1),
+        ),
+    }
+    default, doc, bounds = declared[name]
+    return setting(default, doc, beyond_paper=True, **bounds)
 
 
 # --------------------------------------------------------------------------------------
@@ -340,31 +371,11 @@ class LEMConfig(_Section):
         "beyond it, reward_to_go or gae (per-step GAE advantages of a learned V(s))",
         choices=LEM_CREDITS,
     )
-    gae_lambda: float = setting(
-        0.95, "GAE lambda of credit gae's critic, 0.9 to 1", low=0, high=1, beyond_paper=True
-    )
-    value_lr: float = setting(
-        1e-3,
-        "Adam learning rate of credit gae's V(s), 1e-4 to 1e-2",
-        low=0,
-        low_open=True,
-        beyond_paper=True,
-    )
-    value_epochs: int = setting(
-        5, "passes of credit gae's V(s) fit per update, 0 to ~20", low=0, beyond_paper=True
-    )
-    value_minibatches: int = setting(
-        16,
-        "Adam steps per V(s) pass, each on 1/n of the states, 1 to ~64",
-        low=1,
-        beyond_paper=True,
-    )
-    value_hidden: tuple[int, ...] | None = setting(
-        None,
-        "widths of credit gae's V(s), e.g. 64,64; none: the policy's hidden",
-        low=1,
-        beyond_paper=True,
-    )
+    gae_lambda: float = _gae_critic("gae_lambda")
+    value_lr: float = _gae_critic("value_lr")
+    value_epochs: int = _gae_critic("value_epochs")
+    value_minibatches: int = _gae_critic("value_minibatches")
+    value_hidden: tuple[int, ...] | None = _gae_critic("value_hidden")
     entropy_coeff: float = setting(
         0.0,
         "entropy bonus per valid step against eq. 26's modified rewards (0: the paper; e.g. "
@@ -487,31 +498,11 @@ class CBEMConfig(_Section):
         "in the batch, in [0, 1])",
         choices=(None, "rank"),
     )
-    gae_lambda: float = setting(
-        0.95, "GAE lambda of credit gae's critic, 0.9 to 1", low=0, high=1, beyond_paper=True
-    )
-    value_lr: float = setting(
-        1e-3,
-        "Adam learning rate of credit gae's V(s), 1e-4 to 1e-2",
-        low=0,
-        low_open=True,
-        beyond_paper=True,
-    )
-    value_epochs: int = setting(
-        5, "passes of credit gae's V(s) fit per update, 0 to ~20", low=0, beyond_paper=True
-    )
-    value_minibatches: int = setting(
-        16,
-        "Adam steps per V(s) pass, each on 1/n of the states, 1 to ~64",
-        low=1,
-        beyond_paper=True,
-    )
-    value_hidden: tuple[int, ...] | None = setting(
-        None,
-        "widths of credit gae's V(s), e.g. 64,64; none: the policy's hidden",
-        low=1,
-        beyond_paper=True,
-    )
+    gae_lambda: float = _gae_critic("gae_lambda")
+    value_lr: float = _gae_critic("value_lr")
+    value_epochs: int = _gae_critic("value_epochs")
+    value_minibatches: int = _gae_critic("value_minibatches")
+    value_hidden: tuple[int, ...] | None = _gae_critic("value_hidden")
     gram_precision: str = setting(
         "float64",
         "dtype of eq. 9-12's Gram matrix: float64 or float32 (faster with many segments)",
