@@ -40,3 +40,36 @@ def test_the_trainer_and_the_command_line_learn_the_same(algo, name, overrides):
 def test_make_trainer_names_what_it_cannot_build():
     with pytest.raises(ValueError, match="whole-episode trainers"):
         make_trainer(preset("ppo", "cartpole"))
+
+
+@pytest.mark.parametrize("algo", ["lem", "cbem", "trpo"])
+def test_a_trainer_built_without_settings_has_the_schema_defaults(algo):
+    """Every schema field the update keeps under its own name has the schema default when
+    the trainer is given no settings (the trainers declare none of their own)."""
+    import dataclasses
+
+    from torchrl.collectors import Collector
+
+    from torchrl_em.config.schema import ALGO_CONFIGS
+    from torchrl_em.envs import make_env
+    from torchrl_em.models import make_categorical_actor
+    from torchrl_em.trainers.build import TRAINERS
+
+    env = make_env("cartpole", num_envs=2, seed=0)
+    actor = make_categorical_actor(env)
+    collector = Collector(
+        env, actor, frames_per_batch=40, total_frames=-1, auto_register_policy_transforms=False
+    )
+    trainer = TRAINERS[algo](
+        collector=collector, total_frames=40, mu=4, max_steps=200, actor_network=actor,
+        progress_bar=False,
+    )
+    collector.shutdown()
+    defaults = dataclasses.asdict(ALGO_CONFIGS[algo]())
+    kept = {k: getattr(trainer.update, k) for k in defaults if hasattr(trainer.update, k)}
+    if algo == "lem":  # the built optimizer, at the schema's learning rate
+        assert type(kept.pop("optimizer")).__name__ == "Adam"
+        assert trainer.update.optimizer.param_groups[0]["lr"] == defaults["lr"]
+    assert len(kept) >= 5, kept
+    for name, value in kept.items():
+        assert value == defaults[name] or (value is None and defaults[name] is None), name
