@@ -224,3 +224,18 @@ def test_sigkill_then_resume_logs_each_iteration_once(tmp_path):
     lines = log.read_text().splitlines()
     assert len(steps) == 12 and len(lines) == 12, (logged, lines)
     assert [line.split(",")[0] for line in lines] == steps  # once each, in order
+
+
+def test_a_filesystem_without_locks_warns_and_runs(tmp_path, monkeypatch, capsys):
+    import errno
+
+    import torchrl_em.training.run_dir as run_dir
+
+    def no_locks(fd, operation):
+        raise OSError(errno.ENOLCK, "No locks available")
+
+    monkeypatch.setattr(run_dir.fcntl, "lockf", no_locks)
+    with run_directory_lock(tmp_path / "run") as out:
+        assert (out / LOCK_FILE).exists()
+    assert "cannot lock" in capsys.readouterr().err
+    assert not (tmp_path / "run").exists()

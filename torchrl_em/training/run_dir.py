@@ -19,6 +19,7 @@ message; a second live process is refused with :class:`RunDirectoryLocked`.
 from __future__ import annotations
 
 import contextlib
+import errno
 import fcntl
 import json
 import os
@@ -193,7 +194,13 @@ def _locked_file(out: Path, say) -> Iterator[Path]:
         owner = ""
         try:
             fcntl.lockf(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
-        except OSError:
+        except OSError as error:
+            if error.errno not in (errno.EACCES, errno.EAGAIN):  # e.g. no locks on this FS
+                say(
+                    f"warning: cannot lock {path} ({error.strerror}): nothing keeps a second "
+                    f"run out of {out}"
+                )
+                break
             with contextlib.suppress(OSError):
                 owner = os.pread(fd, 4096, 0).decode(errors="replace")
             os.close(fd)
