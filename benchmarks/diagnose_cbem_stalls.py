@@ -432,20 +432,23 @@ def cmd_table(args) -> None:
     for r in records:
         groups.setdefault(f"{r['algo']} {r['variant']}", []).append(r)
     reference = groups.get(args.reference) if args.reference else None
-    ref_median = median_steps(reference) if reference else math.nan
     print(
-        "| algo variant | seeds | solved | median env steps | x reference | unsolved seeds |"
-        " first vs reference (of paired) |"
+        "| algo variant | seeds | solved | median env steps | reference on these seeds: "
+        "solved, median | x reference | unsolved seeds | first vs reference |"
     )
-    print("|---|---|---|---|---|---|---|")
+    print("|---|---|---|---|---|---|---|---|")
     for name, rs in groups.items():
         rs = sorted(rs, key=lambda r: r["seed"])
         med = median_steps(rs)
         unsolved = [r["seed"] for r in rs if not r["solved"]]
-        first = ""
+        first, ref_text, ref_median = "", "", math.nan
         if reference and name != args.reference:
             ref = {r["seed"]: r for r in reference}
             paired = [(r, ref[r["seed"]]) for r in rs if r["seed"] in ref]
+            if paired:
+                ref_median = median_steps([b for _, b in paired])
+                ref_solved = sum(b["solved"] for _, b in paired)
+                ref_text = f"{ref_solved}/{len(paired)}, {ref_median:,.0f}"
             steps = [
                 (
                     a["env_steps_to_solve"] if a["solved"] else math.inf,
@@ -458,8 +461,8 @@ def cmd_table(args) -> None:
             first = f"{wins} first, {losses} behind, {len(steps) - wins - losses} tied"
         print(
             f"| {name} | {len(rs)} | {len(rs) - len(unsolved)}/{len(rs)} | "
-            f"{med:,.0f} | {med / ref_median:.3f} | {', '.join(map(str, unsolved)) or '-'} |"
-            f" {first} |"
+            f"{med:,.0f} | {ref_text} | {med / ref_median:.3f} | "
+            f"{', '.join(map(str, unsolved)) or '-'} | {first} |"
         )
     if args.runs_csv:
         write_runs_csv(

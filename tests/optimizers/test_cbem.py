@@ -183,12 +183,12 @@ def test_preset_builds_cbem_with_the_paper_delta():
     from torchrl_em.envs import make_env
     from torchrl_em.training.algorithms import build_algorithm
 
-    config = preset("cbem", "cartpole")
+    config = preset("cbem", "cartpole", "paper")
     assert config.cbem.delta == 1e-4 and config.mu == 20
     algo = build_algorithm(config, make_env("cartpole", num_envs=1))
     assert isinstance(algo.update, CBEM) and algo.update.delta == 1e-4
     assert algo.update.hyperparameters == "fixed" and algo.update.kernel == "fisher"
-    fitted = preset("cbem", "cartpole", "tuned", cbem=dict(hyperparameters="fitted"))
+    fitted = preset("cbem", "cartpole", "paper", cbem=dict(hyperparameters="fitted", delta=3e-3))
     algo = build_algorithm(fitted, make_env("cartpole", num_envs=1))
     assert algo.update.hyperparameters == "fitted" and algo.update.delta == 3e-3
 
@@ -196,7 +196,7 @@ def test_preset_builds_cbem_with_the_paper_delta():
 @pytest.mark.learning
 def test_cbem_solves_cartpole_with_the_paper_settings():
     """Table I (delta 1e-4, mu 20, b 800, 32x32): avg100 >= 195 within 200 iterations."""
-    config = preset("cbem", "cartpole", seed=0)
+    config = preset("cbem", "cartpole", "paper", seed=0)
     assert config.iterations == 200
     result = train(config, progress=False, stop_when_solved=True)
     assert result.solved_at is not None
