@@ -258,3 +258,9 @@ def test_a_users_own_actor_network(tmp_path):
     trainer = instantiate(cfg.trainer, actor_network=actor)
     assert trainer.policy is actor
     trainer.train()
+
+
+def test_lem_on_a_task_with_negative_returns_needs_a_transform_at_build_time(tmp_path):
+    cfg = config("env=lunarlander-t200", "trainer.total_frames=800", log_dir=tmp_path)
+    with pytest.raises(Exception, match="set trainer.return_transform"):
+        instantiate(cfg.trainer)

@@ -181,10 +181,6 @@ def test_hook_rejects_bad_mu(kwargs, message):
         EpisodeRepositoryHook(EpisodeRepository(20, 200), **kwargs)
 
 
-@pytest.mark.skipif(
-    not hasattr(EpisodeRepository, "state_dict"),
-    reason="EpisodeRepository.state_dict (issue 5, checkpoints) is not in this tree yet",
-)
 @pytest.mark.parametrize("algo", ["lem", "cbem"])
 def test_trainer_state_dict_carries_the_repository_and_the_update(algo):
     """``Trainer.state_dict()`` (its checkpoint content) restores policy and repository."""

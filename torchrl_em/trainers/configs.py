@@ -274,8 +274,29 @@ def _policy_and_collector(kwargs: dict, actor=None):
     return actor, collector(policy=actor)
 
 
+def _check_return_transform(env, kwargs: dict) -> None:
+    """LEM on one of torchrl_em's tasks with negative returns (its presets transform them)
+    and no ``return_transform``: said when the trainer is built, not at the first update
+    (eq. 23's target is undefined below -lambda/e^2)."""
+    from torchrl_em.config.presets import PRESETS
+
+    task = getattr(env, "keywords", {}).get("name")
+    needed = {
+        p.settings.get("return_transform")
+        for (algo, name, _), p in PRESETS.items()
+        if (algo, name) == ("lem", task)
+    } - {None}
+    if needed and kwargs.get("return_transform") is None and kwargs.get("credit") == "trajectory":
+        raise ValueError(
+            f"{task}'s returns can be negative, which eq. 23's Lambert-W target cannot take: "
+            f"set trainer.return_transform (its presets use {sorted(needed)}; e.g. shift)"
+        )
+
+
 def _make_lem_trainer(**kwargs) -> LEMTrainer:
     loss = kwargs.pop("loss_module")
+    if loss is None:
+        _check_return_transform(kwargs["env"], kwargs)
     actor, collector = _policy_and_collector(
         kwargs, actor=loss.actor_network if loss is not None else None
     )

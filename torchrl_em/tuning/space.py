@@ -125,7 +125,7 @@ def lem_space(trial, env: str, beyond_paper: bool = False) -> dict:
             lambda_scale=trial.suggest_categorical("lambda_scale", ("absolute", "returns")),
             lambda_init=trial.suggest_float("lambda_init", 1e-3, 1e2, log=True),
         )
-        # Added in session 4: trials of older studies lack it (= 1, the full batch).
+        # Trials of studies from before this parameter lack it (= 1, the full batch).
         lem["minibatches"] = trial.suggest_categorical("minibatches", (1, 4, 16))
         if credit != "trajectory":  # per-step credits (advantages) are signed
             lem["return_transform"] = "shift"
