@@ -8,13 +8,8 @@ import sys
 import warnings
 
 from torchrl_em.config.presets import DEFAULT_PRESET, PRESETS
-from torchrl_em.config.schema import (
-    ALGO_CONFIGS,
-    RUN_SETTINGS,
-    TrainConfig,
-    format_value,
-    setting_info,
-)
+from torchrl_em.config.schema import ALGO_CONFIGS, RUN_SETTINGS, TrainConfig
+from torchrl_em.config.settings import format_value, setting_info
 from torchrl_em.envs.make import ENVS
 from torchrl_em.experiments.evaluate import add_parser as add_evaluate_parser
 from torchrl_em.training.loggers import LOGGERS, row_logger

@@ -6,14 +6,8 @@ import math
 import pytest
 
 from torchrl_em.cli import algorithm_flags, build_parser, config_from_args
-from torchrl_em.config.schema import (
-    ALGO_CONFIGS,
-    RUN_SETTINGS,
-    LEMConfig,
-    TrainConfig,
-    check_setting,
-    setting_info,
-)
+from torchrl_em.config.schema import ALGO_CONFIGS, RUN_SETTINGS, LEMConfig, TrainConfig
+from torchrl_em.config.settings import check_setting, setting_info
 
 
 def test_every_setting_has_a_doc_and_a_valid_default():

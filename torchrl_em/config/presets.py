@@ -30,7 +30,8 @@ from pathlib import Path
 
 import yaml
 
-from torchrl_em.config.schema import ALGO_CONFIGS, TrainConfig, format_value, setting_info
+from torchrl_em.config.schema import ALGO_CONFIGS, TrainConfig
+from torchrl_em.config.settings import format_value, setting_info
 
 __all__ = [
     "DEFAULT_PRESET",
