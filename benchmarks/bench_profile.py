@@ -521,11 +521,14 @@ def render_readme(csv_path: Path, readme: Path, commands: list[str]) -> None:
         "Median milliseconds per iteration of each part of collection and of the update "
         "(medians over the measured iterations after the warm-up; the `mean` column of "
         "`update_profile.csv` has the means), on the *old* code path (the stored `[mu, T]` "
-        "batch, the trust-region KL on the padded batch) and the *new* one (the batch cut "
-        "to its longest episode, the KL on the packed valid states). Both paths compute "
-        "the same floats, so a preset trains identically on either and the two columns "
-        "time the same iterations. Parts marked *inside* are contained in the part above "
-        "them. `other` is what the named update parts leave out.",
+        "batch, the trust-region KL on the padded batch, the actor through TorchRL's "
+        "`get_dist` with the LEM loss swapping its parameters in on every call) and the "
+        "*new* one (the batch cut to its longest episode, the KL on the packed valid "
+        "states, the categorical actor's network called directly). Both paths compute the "
+        "same floats, so a preset trains identically on either and the two columns time "
+        "the same iterations. Parts marked *inside* are contained in the part above them; "
+        "`other` is what the named update parts leave out. A shared machine makes single "
+        "numbers noisy (tens of percent); the old and new columns ran at the same time.",
         "",
         f"Machine: {first.get('cpu', '?')}, {first.get('cores', '?')} cores, torch "
         f"{first.get('torch', '?')}, commit {first.get('commit', '?')}, clock "
@@ -535,8 +538,11 @@ def render_readme(csv_path: Path, readme: Path, commands: list[str]) -> None:
         "",
         *[f"    {c}" for c in commands],
         "",
-        "Sizes: `valid_steps_per_update` N; `T_max_mean` the longest episode of the batch; "
-        "`batch_padded_fraction` = 1 - N / (mu T) with the stored T; "
+        "Sizes: `valid_steps_per_update` N; `T` the time axis the update got (the stored "
+        "T on the old path, the longest episode of the batch on the new); `T_max_mean` the "
+        "longest episode of the batch; `batch_padded_fraction` = 1 - N / (mu T), what a "
+        "pass over the `[mu, T]` batch (GAE, the KL terms, the scatter of the policy's "
+        "outputs) spends on padding; "
         "`actor_rows_per_valid_step` / `critic_rows_per_valid_step`: rows fed through the "
         "first layer of the actor / critic per valid step (passes over the valid steps; "
         "`actor_padded_fraction` of them padding: only the last segment of each episode in "
@@ -557,7 +563,7 @@ def render_readme(csv_path: Path, readme: Path, commands: list[str]) -> None:
         for name in sorted(ms, key=order):
             cells = [f"{ms[name][p]:.1f}" if p in ms[name] else "" for p in paths]
             lines.append(f"| {name} | " + " | ".join(cells) + " |")
-        if size:
+        if size and any(v for v in size.get("valid_steps_per_update", {}).values()):
             lines += ["", "| size | " + " | ".join(paths) + " |", "|---" * (len(paths) + 1) + "|"]
             for name in size:
                 cells = [f"{size[name][p]:.3g}" if p in size[name] else "" for p in paths]
