@@ -294,3 +294,29 @@ def test_max_reuse_leaves_used_up_trajectories_out():
     for bad in (0, 1.5):
         with pytest.raises(ValueError):
             CBEM(actor, max_reuse=bad)
+
+
+def test_entropy_gate_closes_when_most_samples_share_the_best_return():
+    td = make_trajectories(mu=6, T=12, seed=9, reward_scale=2.0)
+    actor = _sharp_actor(4)
+    floor = 2 * _mean_entropy(actor, td)
+    lengths = td[MASK].sum(-1)
+    cbem = CBEM(
+        actor, delta=1e-3, entropy_bonus=1.0, entropy_floor=floor, entropy_gate="below_best"
+    )
+    returns = cbem.returns(td, td[MASK])
+    assert (returns == returns.max()).sum() < 3  # distinct returns: the gate is open
+    assert cbem.step(td)["entropy_weight"].item() == 1.0
+    tied = CBEM(
+        _sharp_actor(4),
+        delta=1e-3,
+        entropy_bonus=1.0,
+        entropy_floor=floor,
+        entropy_gate="below_best",
+        return_fn=lambda r, m: (m.sum(-1) >= lengths.min() + 1).float(),  # most tie at 1
+    )
+    values = (lengths >= lengths.min() + 1).float()
+    assert 2 * (values == values.max()).sum() >= values.numel() and values.min() < 1
+    assert tied.step(td)["entropy_weight"].item() == 0.0
+    with pytest.raises(ValueError):
+        CBEM(actor, entropy_gate="sometimes")

@@ -44,6 +44,8 @@ CBEM_CREDITS = ("trajectory", "gae")
 #: ``CBEM(return_transform=...)``: ``None`` (the paper) or, beyond it, ``"rank"`` (each
 #: sample's value replaced by its rank in the batch, in [0, 1]).
 CBEM_RETURN_TRANSFORMS = (None, "rank")
+#: ``CBEM(entropy_gate=...)``: when the entropy bonus applies (beyond the paper).
+ENTROPY_GATES = (None, "below_best")
 
 
 def mean_policy_entropy(dist: torch.distributions.Distribution, mask: torch.Tensor):
@@ -153,6 +155,11 @@ class CBEM:
         entropy_floor (float, optional): with ``entropy_bonus``, apply it only while the
             mean entropy ``H(theta)`` is below this many nats (``None``: always). For two
             actions ``log 2 = 0.69`` is the uniform policy's entropy.
+        entropy_gate (str, optional): with ``entropy_bonus``, ``None`` (apply it as
+            above) or ``"below_best"``: apply it only while fewer than half of the batch's
+            samples share its best value ``R`` (eq. 1), i.e. not once most episodes
+            reach the best return (CartPole's time limit), where a bonus only adds
+            failures to a nearly solved policy.
         max_reuse (int, optional): beyond the paper (``None``, the paper, by default):
             a trajectory enters the quadrature (eq. 8-12) and the KL bound (eq. 13) of at
             most this many updates (>= 1). Algorithm 1 draws ``mu`` trajectories from the
@@ -190,6 +197,7 @@ class CBEM:
         return_transform: str | None = None,
         entropy_bonus: float = 0.0,
         entropy_floor: float | None = None,
+        entropy_gate: str | None = None,
         max_reuse: int | None = None,
         action_key: NestedKey = "action",
         mask_key: NestedKey = MASK_KEY,
@@ -247,6 +255,9 @@ class CBEM:
             raise ValueError(f"max_reuse must be an integer >= 1 (or None), got {max_reuse!r}")
         self.max_reuse = max_reuse
         self._uses: OrderedDict[tuple, int] = OrderedDict()  # trajectory -> updates
+        if entropy_gate not in ENTROPY_GATES:
+            raise ValueError(f"entropy_gate must be one of {ENTROPY_GATES}, got {entropy_gate!r}")
+        self.entropy_gate = entropy_gate
         self.entropy_bonus = entropy_bonus
         self.entropy_floor = entropy_floor
         self.gram_precision = gram_precision
@@ -437,14 +448,20 @@ class CBEM:
         trajectories: TensorDictBase,
         mask: torch.Tensor,
         entropy: torch.Tensor,
+        values: torch.Tensor,
     ) -> tuple[torch.Tensor, torch.Tensor]:
         """``(g + w |g| / |h| h, w)`` of ``entropy_bonus``; ``w = 0`` (``g`` unchanged)
-        above ``entropy_floor`` or where ``h`` is zero or not finite."""
+        above ``entropy_floor``, where ``entropy_gate`` closes, or where ``h`` is zero or
+        not finite."""
         zero = torch.tensor(0.0)
         if not torch.isfinite(entropy) or (
             self.entropy_floor is not None and float(entropy) >= self.entropy_floor
         ):
             return g, zero
+        if self.entropy_gate == "below_best":
+            at_best = (values >= values.max() - 1e-6 * values.abs().max().clamp_min(1.0)).sum()
+            if 2 * int(at_best) >= values.numel():
+                return g, zero
         with torch.enable_grad():
             h_mean = mean_policy_entropy(policy_distribution(self.actor, trajectories), mask)
             grads = torch.autograd.grad(h_mean, self._params, allow_unused=True)
@@ -507,7 +524,7 @@ class CBEM:
             stats.update(estimate.diagnostics())
         if self.entropy_bonus > 0:
             g, stats["entropy_weight"] = self._with_entropy_bonus(
-                g, trajectories, mask, stats["entropy"]
+                g, trajectories, mask, stats["entropy"], values
             )
 
         kl_fn, curvature_kl_fn = policy_kl_functions(
