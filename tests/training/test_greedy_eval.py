@@ -5,7 +5,7 @@ import math
 import pytest
 from torchrl.envs.utils import ExplorationType
 
-from torchrl_em.experiments.evaluate import run_episodes
+from torchrl_em.envs.rollout import run_episodes
 from torchrl_em.training import preset, train
 from torchrl_em.training.metrics import read_metrics
 

@@ -16,7 +16,6 @@ from __future__ import annotations
 import dataclasses
 import importlib.util
 import json
-import math
 import os
 import sys
 from dataclasses import dataclass
@@ -24,18 +23,20 @@ from pathlib import Path
 
 import gymnasium as gym
 import torch
-from tensordict import TensorDictBase
 from torchrl.envs.utils import ExplorationType, set_exploration_type
-from tqdm.auto import tqdm
 
 from torchrl_em.envs.make import check_requirements, env_spec, make_env, wrap_gym_env
+from torchrl_em.envs.rollout import EVAL_SEED, ReturnStats, first_episode_returns, run_episodes
 from torchrl_em.training.algorithms import build_algorithm
 from torchrl_em.training.config import ALGO_CONFIGS, TrainConfig
 from torchrl_em.training.loggers import quiet_torchrl_info
 
 __all__ = [
+    "EVAL_SEED",
     "EvaluationResult",
     "ReturnStats",
+    "first_episode_returns",
+    "run_episodes",
     "check_video_path",
     "evaluate_run",
     "load_run",
@@ -44,39 +45,7 @@ __all__ = [
     "write_video",
 ]
 
-#: Environment seeds of the evaluation episodes start here (training uses small seeds).
-EVAL_SEED = 10_000
 VIDEO_SUFFIXES = (".gif", ".mp4")
-
-
-@dataclass
-class ReturnStats:
-    """Undiscounted returns of the evaluation episodes."""
-
-    returns: list[float]
-
-    @property
-    def mean(self) -> float:
-        return sum(self.returns) / len(self.returns)
-
-    @property
-    def std(self) -> float:
-        mean = self.mean
-        return math.sqrt(sum((r - mean) ** 2 for r in self.returns) / len(self.returns))
-
-    @property
-    def min(self) -> float:
-        return min(self.returns)
-
-    @property
-    def max(self) -> float:
-        return max(self.returns)
-
-    def line(self, name: str) -> str:
-        return (
-            f"{name:<9} {len(self.returns)} episodes  mean {self.mean:8.2f}  std {self.std:7.2f}"
-            f"  min {self.min:8.2f}  max {self.max:8.2f}"
-        )
 
 
 @dataclass
@@ -175,45 +144,6 @@ def read_policy_weights(path: str | Path) -> dict:
         if value.is_floating_point() and not torch.isfinite(value).all():
             raise ValueError(f"{path}: weight {name!r} holds NaN or infinite values")
     return state
-
-
-def first_episode_returns(rollout: TensorDictBase) -> torch.Tensor:
-    """Undiscounted return of each row's first episode in a rollout ``[n, steps]``."""
-    done = rollout.get(("next", "done")).squeeze(-1)  # [n, steps]
-    reward = rollout.get(("next", "reward")).squeeze(-1)
-    before_first_end = (done.long().cumsum(-1) - done.long()) == 0  # up to the first done
-    if not done.any(-1).all():
-        raise RuntimeError("an evaluation episode did not finish within max_steps")
-    return (reward * before_first_end).sum(-1)
-
-
-def run_episodes(
-    config: TrainConfig,
-    policy,
-    episodes: int,
-    exploration: ExplorationType,
-    *,
-    chunk: int = 16,
-    seed: int = EVAL_SEED,
-    progress: bool = True,
-    desc: str = "",
-) -> ReturnStats:
-    """``episodes`` episodes of ``policy`` in copies of the run's env, ``chunk`` at a time."""
-    returns: list[float] = []
-    with tqdm(total=episodes, desc=desc, disable=not progress) as bar:
-        while len(returns) < episodes:
-            n = min(chunk, episodes - len(returns))
-            env = make_env(
-                config.env, num_envs=n, max_steps=config.max_steps, seed=seed + len(returns)
-            )
-            with torch.no_grad(), set_exploration_type(exploration):
-                rollout = env.rollout(
-                    config.max_steps, policy, break_when_any_done=False, auto_reset=True
-                )
-            env.close()
-            returns.extend(first_episode_returns(rollout).tolist())
-            bar.update(n)
-    return ReturnStats(returns)
 
 
 def record_frames(config: TrainConfig, policy, *, seed: int = EVAL_SEED) -> torch.Tensor:

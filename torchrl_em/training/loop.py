@@ -26,6 +26,7 @@ from torchrl_em.data.plain import td_from_plain, td_to_plain
 from torchrl_em.data.validate import check_memory, run_memory_bytes
 from torchrl_em.envs.collection import COLLECTOR_OPTIONS, collection_policy
 from torchrl_em.envs.make import env_factory, env_spec, make_env, restore_env, snapshot_env
+from torchrl_em.envs.rollout import run_episodes
 from torchrl_em.functional.returns import undiscounted_returns
 from torchrl_em.training.algorithms import Algorithm, build_algorithm
 from torchrl_em.training.checkpoint import (
@@ -478,8 +479,6 @@ def greedy_return(config: TrainConfig, actor, episodes: int) -> float:
     """Mean undiscounted return of ``episodes`` greedy episodes of ``actor`` on the
     evaluation seeds of ``torchrl-em evaluate``, the torch RNG left as it was."""
     from torchrl.envs.utils import ExplorationType
-
-    from torchrl_em.experiments.evaluate import run_episodes  # imports training: not at the top
 
     with torch.random.fork_rng():
         stats = run_episodes(config, actor, episodes, ExplorationType.DETERMINISTIC, progress=False)
