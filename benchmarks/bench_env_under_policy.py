@@ -1,6 +1,6 @@
-"""The raw env's own rate under a trained policy, against random actions (issue 10).
+"""The raw env's own rate under a trained policy, against random actions.
 
-Issue 10's ratios divide the whole loop's rate by the raw rate of the same vector env
+The loop-to-raw ratios of ``bench_throughput.py`` divide the whole loop's rate by the raw rate of the same vector env
 stepping **random** actions. On LunarLander random actions crash within ~100 steps; a
 policy that lands keeps its legs on the ground for hundreds of steps, and every step with
 a contact runs Box2D's solver for its 180 velocity / 60 position iterations. This script

@@ -1,10 +1,10 @@
-"""The wall-time reference of issues 9 and 10, measured on this machine: a mature PPO
+"""The wall-time reference of LunarLander, measured on this machine: a mature PPO
 (stable-baselines3 with rl-baselines3-zoo's LunarLander-v3 hyperparameters) until it
 solves LunarLander-v3 (1000-step limit; a mean of 200 over the last 100 training
 episodes, the criterion of ``torchrl-em train --stop-when-solved``).
 
-The issues' "134-156 s, 771k-893k env steps" was measured on the project's first
-machine; wall seconds only compare on one machine, so this script reruns it here.
+Wall seconds only compare on one machine (an earlier machine measured 134-156 s and
+771k-893k env steps), so this script reruns the reference where the others run.
 stable-baselines3 is not a dependency of torchrl-em (it is the reference, not the
 library); install it in a separate environment beside the CPU torch wheel::
 

@@ -29,7 +29,7 @@ def test_training_improves_and_logs_every_iteration(tmp_path):
     assert result.rows[-1]["env_steps"] == 80 * config.batch_steps
     first = [r["mean_return"] for r in result.rows[:10] if r["mean_return"] == r["mean_return"]]
     assert result.rows[-1]["avg100"] > sum(first) / len(first) + 40
-    # the status column of a real run: every applied update met the bound (issue 8)
+    # the status column of a real run: every applied update met the bound
     statuses = [r["status"] for r in result.rows]
     assert set(statuses) <= {"accepted", "rejected", "skipped_degenerate", "waiting"}, statuses
     accepted = [r for r in result.rows if r["status"] == "accepted"]

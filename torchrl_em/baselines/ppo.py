@@ -15,7 +15,7 @@ Per iteration, on the collector's batch ``[n_envs, L]`` (on-policy, each step's
 
    with ``A_t`` standardised per minibatch.
 
-``ClipPPOLoss``'s defaults differ from that (see ``shared/TORCHRL_NOTES.md``): smooth-L1
+``ClipPPOLoss``'s defaults differ from that (``docs/algorithms.md``, the baselines): smooth-L1
 value loss with coefficient 1, no advantage normalisation, entropy bonus 0.01. Here
 ``loss_critic_type="l2"``, ``critic_coeff``, ``normalize_advantage=True`` and the entropy
 coefficient are passed deliberately.

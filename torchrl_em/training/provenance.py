@@ -3,9 +3,9 @@
 A run is bit-reproducible on one machine, and a resumed run equals an uninterrupted one.
 Across machines it is not. A different CPU instruction set (``cpu_capability``) or library
 build changes float rounding, and a learning curve is chaotic enough to amplify that.
-Session 7 reran session 6's LunarLander run of ``gae-T1000`` seed 0 on a new machine, with
-the same torch and no record of what else differed. The two runs first differed at
-iteration 7, and at iteration 257 their 100-episode means were 202 and 140. Each start and each resume appends one entry
+A LunarLander run of LEM (per-step GAE credit, seed 0) rerun on another machine with the
+same torch first differed at iteration 7; at iteration 257 the 100-episode means were 202
+and 140. Each start and each resume appends one entry
 here: the iteration it began at, the library versions, the CPU and the thread count. A
 difference between two runs can then be traced to the machine that produced it.
 """
