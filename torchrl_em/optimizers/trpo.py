@@ -48,7 +48,8 @@ class TRPO:
     whose capacity equals ``mu`` (see the ``trpo`` presets).
 
     Args:
-        actor: a TensorDict actor over a categorical distribution, updated in place.
+        actor: a TensorDict actor (categorical, one-hot categorical, Gaussian or TanhNormal),
+            updated in place.
         value_network: a TensorDict module writing ``"state_value"``; ``None`` builds a
             tanh MLP of ``value_hidden`` units on the first :meth:`step`.
 
