@@ -78,6 +78,11 @@ VARIANTS: dict[str, dict] = {
     "ent1-floor0.3": {"entropy_bonus": 1.0, "entropy_floor": 0.3},
     "ent1-floor0.2": {"entropy_bonus": 1.0, "entropy_floor": 0.2},
     "ent1-floor0.15": {"entropy_bonus": 1.0, "entropy_floor": 0.15},
+    "ent1-floor0.3-stall50": {
+        "entropy_bonus": 1.0,
+        "entropy_floor": 0.3,
+        "entropy_patience": 50,
+    },
     "ent1-floor0.3-gated": {
         "entropy_bonus": 1.0,
         "entropy_floor": 0.3,

@@ -160,6 +160,10 @@ class CBEM:
             samples share its best value ``R`` (eq. 1), i.e. not once most episodes
             reach the best return (CartPole's time limit), where a bonus only adds
             failures to a nearly solved policy.
+        entropy_patience (int, optional): with ``entropy_bonus``, apply it only once this
+            many updates in a row (>= 1) set no new best of the running mean of the
+            batches' mean return ``R`` (eq. 1; exponential, weight 0.05 per update): a
+            stall. ``None``: whatever the returns do.
         max_reuse (int, optional): beyond the paper (``None``, the paper, by default):
             a trajectory enters the quadrature (eq. 8-12) and the KL bound (eq. 13) of at
             most this many updates (>= 1). Algorithm 1 draws ``mu`` trajectories from the
@@ -198,6 +202,7 @@ class CBEM:
         entropy_bonus: float = 0.0,
         entropy_floor: float | None = None,
         entropy_gate: str | None = None,
+        entropy_patience: int | None = None,
         max_reuse: int | None = None,
         action_key: NestedKey = "action",
         mask_key: NestedKey = MASK_KEY,
@@ -258,6 +263,14 @@ class CBEM:
         if entropy_gate not in ENTROPY_GATES:
             raise ValueError(f"entropy_gate must be one of {ENTROPY_GATES}, got {entropy_gate!r}")
         self.entropy_gate = entropy_gate
+        if entropy_patience is not None and not (
+            isinstance(entropy_patience, int) and entropy_patience >= 1
+        ):
+            raise ValueError(
+                f"entropy_patience must be an integer >= 1 (or None), got {entropy_patience!r}"
+            )
+        self.entropy_patience = entropy_patience
+        self._progress = [math.nan, -math.inf, 0]  # running mean, its best, updates since
         self.entropy_bonus = entropy_bonus
         self.entropy_floor = entropy_floor
         self.gram_precision = gram_precision
@@ -291,16 +304,17 @@ class CBEM:
         also the use counts (under ``"reuse"``, the critic's then under ``"critic"``);
         otherwise CBEM keeps no state between updates beyond the actor's parameters."""
         critic = {} if self.critic is None else self.critic.state_dict()
-        if self.max_reuse is None:
+        if self.max_reuse is None and self.entropy_patience is None:
             return critic
-        state = {"reuse": list(self._uses.items())}
+        state = {"reuse": list(self._uses.items()), "progress": list(self._progress)}
         if self.critic is not None:
             state["critic"] = critic
         return state
 
     def load_state_dict(self, state: dict) -> None:
-        if self.max_reuse is not None:
+        if self.max_reuse is not None or self.entropy_patience is not None:
             self._uses = OrderedDict((tuple(k), int(v)) for k, v in state.get("reuse", []))
+            self._progress = list(state.get("progress", [math.nan, -math.inf, 0]))
             state = state.get("critic", {})
         if self.critic is not None:
             self.critic.load_state_dict(state)
@@ -387,6 +401,8 @@ class CBEM:
                 trajectories, mask = trajectories[fresh], mask[fresh]
             self._count_use([k for k, f in zip(keys, fresh.tolist(), strict=True) if f])
         returns = self.returns(trajectories, mask).detach()  # [mu]
+        if self.entropy_patience is not None:
+            self._track_progress(float(returns.float().mean()))
         stats = {
             "return_mean": returns.float().mean(),
             "return_std": returns.float().std(unbiased=False),
@@ -442,6 +458,17 @@ class CBEM:
             values = scaled_ranks(values)
         return samples, values, initial_observation, value_target
 
+    def _track_progress(self, batch_mean: float) -> None:
+        """``entropy_patience``: the running mean of the batch means, its best, and the
+        updates since that best."""
+        running, best, since = self._progress
+        running = batch_mean if math.isnan(running) else 0.95 * running + 0.05 * batch_mean
+        if running > best:
+            best, since = running, 0
+        else:
+            since += 1
+        self._progress = [running, best, since]
+
     def _with_entropy_bonus(
         self,
         g: torch.Tensor,
@@ -457,6 +484,8 @@ class CBEM:
         if not torch.isfinite(entropy) or (
             self.entropy_floor is not None and float(entropy) >= self.entropy_floor
         ):
+            return g, zero
+        if self.entropy_patience is not None and self._progress[2] < self.entropy_patience:
             return g, zero
         if self.entropy_gate == "below_best":
             at_best = (values >= values.max() - 1e-6 * values.abs().max().clamp_min(1.0)).sum()
