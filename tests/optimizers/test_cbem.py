@@ -320,3 +320,22 @@ def test_entropy_gate_closes_when_most_samples_share_the_best_return():
     assert tied.step(td)["entropy_weight"].item() == 0.0
     with pytest.raises(ValueError):
         CBEM(actor, entropy_gate="sometimes")
+
+
+def test_entropy_patience_waits_for_a_stall_of_the_running_return():
+    td = make_trajectories(mu=6, T=12, seed=11, reward_scale=2.0)
+    actor = _sharp_actor(5)
+    floor = 2 * _mean_entropy(actor, td)
+    cbem = CBEM(actor, delta=1e-4, entropy_bonus=1.0, entropy_floor=floor, entropy_patience=2)
+    # the same batch again and again: its mean return sets no new best after the first
+    weights = [cbem.step(td)["entropy_weight"].item() for _ in range(4)]
+    assert weights == [0.0, 0.0, 1.0, 1.0]
+    better = td.clone()
+    better["next", "reward"] = better["next", "reward"] + 10.0  # a new best: the bonus waits
+    assert cbem.step(better)["entropy_weight"].item() == 0.0
+    restored = CBEM(actor, delta=1e-4, entropy_bonus=1.0, entropy_floor=floor, entropy_patience=2)
+    restored.load_state_dict(cbem.state_dict())
+    assert restored._progress == cbem._progress
+    for bad in (0, 2.0):
+        with pytest.raises(ValueError):
+            CBEM(actor, entropy_patience=bad)
