@@ -293,6 +293,42 @@ class CBEMConfig(Section):
         "dtype of eq. 9-12's Gram matrix: float64 or float32 (faster with many segments)",
         choices=("float64", "float32"),
     )
+    entropy_bonus: float = setting(
+        0.0,
+        "weight w of the entropy ascent added to eq. 8's direction (g + w |g|/|h| h); 0: the "
+        "paper; under study against entropy collapse, 0 to ~1",
+        low=0,
+        beyond_paper=True,
+    )
+    entropy_floor: float | None = setting(
+        None,
+        "with entropy_bonus: apply it only while the mean policy entropy is below this many "
+        "nats; none: always",
+        low=0,
+        low_open=True,
+        beyond_paper=True,
+    )
+    entropy_gate: str | None = setting(
+        None,
+        "with entropy_bonus: below_best keeps it off while half the batch shares its best "
+        "return; none: no gate",
+        choices=(None, "below_best"),
+        beyond_paper=True,
+    )
+    entropy_patience: int | None = setting(
+        None,
+        "with entropy_bonus: apply it only after this many updates without a new best running "
+        "mean return; none: always",
+        low=1,
+        beyond_paper=True,
+    )
+    max_reuse: int | None = setting(
+        None,
+        "a trajectory enters at most this many updates (fewer than 2 fresh: the update is "
+        "skipped as stale); none: the paper",
+        low=1,
+        beyond_paper=True,
+    )
 
 
 @dataclass

@@ -344,7 +344,7 @@ def _train(
                         f"checkpoint {out / CHECKPOINT_FILE} does not fit this run "
                         f"({type(error).__name__}: {error})"
                     ) from None
-                monitor.load(row.get("status") for row in result.rows)
+                monitor.load((row.get("status") for row in result.rows), result.rows)
 
             if out is not None:
                 if overwrite:
@@ -422,7 +422,7 @@ def _train(
                     loggers.log(row)
                 if callback is not None:
                     callback(row)
-                monitor.add(iteration, row["status"])  # warns once on a rejected streak
+                monitor.add(iteration, row["status"], row)  # a rejected streak, a stall
                 if returns.numel():  # iterations where no episode ended keep the last value
                     bar.set_postfix(
                         ret=f"{row['mean_return']:.1f}", avg100=f"{tracker.average:.1f}"

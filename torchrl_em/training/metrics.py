@@ -27,6 +27,8 @@ COLUMNS = [
     "loss",
     "value_loss",
     "lr",
+    # CBEM: mean policy entropy of the batch's valid states (nats), the stall diagnostic
+    "entropy",
     "seconds",
     "collect_seconds",
     "update_seconds",
