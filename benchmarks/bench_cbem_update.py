@@ -1,6 +1,6 @@
 """Cost of one CBEM update against one TRPO+GAE update at the paper's LunarLander size.
 
-Issue 3, benchmarks (a)-(c), on synthetic data of the paper's LunarLander shape: a
+Benchmarks (a)-(c) of the update's cost, on synthetic data of the paper's LunarLander shape: a
 policy with 8 inputs, 150x150 tanh hidden units and 4 actions (P = 24,604), mu = 160
 whole trajectories of T = 200 steps (32,000 states). Prints
 
@@ -153,8 +153,8 @@ def fvp_costs(actor, batch, repeats: int) -> None:
 
 
 def _plain_fixed_bq(U, R, fisher_damping, noise, precision):
-    """Eq. 8-12 at fixed settings as :func:`bayesian_quadrature` computed it before
-    session 14: the full product ``U @ U.T`` and ``eigh(M)`` (the reference of (f))."""
+    """Eq. 8-12 at fixed settings as :func:`bayesian_quadrature` first computed it:
+    the full product ``U @ U.T`` and ``eigh(M)`` (the reference of (f))."""
     mu, P = U.shape
     U_gram = U.to(getattr(torch, precision))
     M = (U_gram @ U_gram.T).double()

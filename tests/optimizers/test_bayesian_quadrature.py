@@ -124,7 +124,7 @@ def test_bayesian_gradient_limits_and_identity_kernel():
     Y = R - R.mean()
     mc = U.T @ Y  # Monte-Carlo gradient with a mean baseline
     torch.testing.assert_close(bayesian_quadrature_gradient(U, R, kernel="identity"), mc)
-    # eps -> 0: K -> mu I, g -> U^T Y / (mu + sigma) (ALGORITHMS.md).
+    # eps -> 0: K -> mu I, g -> U^T Y / (mu + sigma) (docs/algorithms.md, CBEM's kernel hyperparameters).
     g0 = bayesian_quadrature_gradient(U, R, fisher_damping=1e-9, noise=0.5)
     torch.testing.assert_close(g0, mc / (12 + 0.5 * 12), rtol=1e-6, atol=0)
     # Large noise: C ~ I / sigma, the same direction as Monte Carlo.
@@ -423,7 +423,7 @@ def test_fitted_gradient_is_scale_free_float32_and_finite_on_degenerate_returns(
 
 
 def test_fixed_defaults_make_c_nearly_a_multiple_of_the_identity():
-    """The structural reason of ALGORITHMS.md: mu < P, (1, 1) -> C's spread <= 2."""
+    """The structural reason (docs/algorithms.md): mu < P, (1, 1) -> C's spread <= 2."""
     g = torch.Generator().manual_seed(2)
     U = (
         torch.randn(20, 1282, generator=g, dtype=torch.float64)

@@ -450,7 +450,7 @@ def bayesian_quadrature(
     ``m_j`` are all of the order of ``trace(M) / mu = P x unit``; with ``eps = unit``,
     ``k_j = mu m_j / (m_j + mu eps)`` lies close to ``mu`` in every direction (``K`` is
     close to ``mu`` times a projection) and ``C``'s eigenvalues ``1 / (k_j + mu)`` lie
-    within a factor 2 of each other (ALGORITHMS.md, "Measured since": 0.753 vs 0.753
+    within a factor 2 of each other (docs/algorithms.md: 0.753 vs 0.753
     mean cosine to the reference gradient on CartPole).
 
     **How ``hyperparameters="fitted"`` chooses them.** Per call, by maximising the
