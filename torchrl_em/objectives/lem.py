@@ -107,9 +107,10 @@ class LEMLoss(LossModule):
     log-probs, detached, stand in (the loss is then evaluated at ``theta' = theta``).
 
     Args:
-        actor_network: a TensorDict actor over a categorical distribution: a TorchRL
-            ``ProbabilisticActor``, or a plain ``TensorDictModule`` that writes logits
-            (``tensor_keys.logits``).
+        actor_network: a TensorDict actor: a TorchRL ``ProbabilisticActor`` over a
+            categorical (the paper), one-hot categorical, Gaussian (``Normal``,
+            ``IndependentNormal``) or ``TanhNormal`` distribution, or a plain
+            ``TensorDictModule`` that writes logits (``tensor_keys.logits``).
 
     Keyword Args:
         lmbda (float): the Lagrange multiplier ``lambda`` (> 0); the lambda search of

@@ -87,9 +87,9 @@ class CBEM:
     left untouched.
 
     Args:
-        actor: a TensorDict actor over a categorical distribution (a TorchRL
-            ``ProbabilisticActor`` or a module writing ``"logits"``); its parameters are
-            updated in place.
+        actor: a TensorDict actor (a TorchRL ``ProbabilisticActor`` over a categorical,
+            one-hot categorical, Gaussian or ``TanhNormal`` distribution, or a module
+            writing ``"logits"``); its parameters are updated in place.
 
     Keyword Args:
         delta (float): trust-region size on ``D1`` (eq. 15). Table I: 1e-4; 1e-4 to 1e-2
