@@ -38,8 +38,9 @@ class EnvSpec:
 
 
 ENVS: dict[str, EnvSpec] = {
-    # The paper's CartPole: gymnasium's CartPole-v0 (200 steps, solved at 195).
-    "cartpole": EnvSpec("CartPole-v0", 195.0, 200, paper=True),
+    # The paper's CartPole: gymnasium's CartPole-v0 task (200 steps, solved at 195), built
+    # from CartPole-v1's registration (the same dynamics; v0's warns that it is outdated).
+    "cartpole": EnvSpec("CartPole-v1", 195.0, 200, paper=True),
     "lunarlander": EnvSpec("LunarLander-v3", 200.0, 1000),
     # The paper's LunarLander: episodes cut at T = 200 (gymnasium's limit is 1000).
     "lunarlander-t200": EnvSpec("LunarLander-v3", 200.0, 200, paper=True),
