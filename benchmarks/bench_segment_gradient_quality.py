@@ -52,7 +52,7 @@ from torchrl_em.optimizers.trust_region import PolicyStateKL, conjugate_gradient
 from torchrl_em.training import preset, train
 from torchrl_em.training.algorithms import build_algorithm
 from torchrl_em.training.checkpoint import load_checkpoint
-from torchrl_em.training.loop import _make_collector
+from torchrl_em.training.loop import make_collector
 from torchrl_em.training.run_dir import CHECKPOINT_FILE
 
 WORK = Path("benchmarks/_work")
@@ -92,7 +92,7 @@ def collect_episodes(config, actor, episodes: int, seed: int, num_envs: int):
     episodes in the order they end; unfinished ones are dropped)."""
     config = dataclasses.replace(config, num_envs=num_envs, batch_steps=num_envs * 64, seed=seed)
     torch.manual_seed(seed)  # the collector samples actions from the global generator
-    env, collector = _make_collector(config, actor, workers=1)
+    env, collector = make_collector(config, actor, workers=1)
     assembler = EpisodeAssembler(config.max_steps)
     parts, count = [], 0
     try:

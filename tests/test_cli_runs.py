@@ -84,7 +84,7 @@ def test_a_finished_one_worker_run_resumes_without_building_a_collector(tmp_path
     def no_collector(*args, **kwargs):
         raise AssertionError("a finished run must not start a collector")
 
-    monkeypatch.setattr(loop, "_make_collector", no_collector)
+    monkeypatch.setattr(loop, "make_collector", no_collector)
     assert main([*base, "--checkpoint-every", "2", "--resume"]) == 0
     assert (run / "metrics.csv").read_text() == before
     again = torch.load(run / "policy.pt", weights_only=True)

@@ -186,3 +186,12 @@ def test_experimental_presets_load_with_the_same_schema():
     assert files
     for path in files:
         assert load_preset_file(path)
+
+
+def test_train_refuses_a_bad_preset_file_before_writing(tmp_path, capsys):
+    bad = _write(tmp_path, "cartpole:\n  x:\n    description: d\n    source: s\n    mu: 1\n")
+    out = tmp_path / "run"
+    with pytest.raises(SystemExit) as stop:
+        main(["train", "--preset-file", str(bad), "--preset", "x", "--out", str(out)])
+    assert stop.value.code == 2 and not out.exists()
+    assert "mu must be >= 2" in capsys.readouterr().err

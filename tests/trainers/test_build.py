@@ -30,6 +30,7 @@ def test_the_trainer_and_the_command_line_learn_the_same(algo, name, overrides):
     assert isinstance(trainer, {"lem": LEMTrainer, "cbem": CBEMTrainer, "trpo": TRPOTrainer}[algo])
     trainer.train()
     cli_returns = [r["mean_return"] for r in result.rows if not math.isnan(r["mean_return"])]
+    assert len(cli_returns) >= 3 and sum(r["status"] == "accepted" for r in result.rows) >= 2
     assert trainer.returns == pytest.approx(cli_returns, rel=0, abs=0)
     state = trainer.policy.state_dict()
     assert state.keys() == cli_policy.keys()

@@ -8,14 +8,14 @@ from torchrl_em.data import MASK_KEY, EpisodeRepository
 from torchrl_em.envs import make_env
 from torchrl_em.training import preset, train
 from torchrl_em.training.algorithms import build_algorithm
-from torchrl_em.training.loop import _make_collector, shutdown_collector
+from torchrl_em.training.loop import make_collector, shutdown_collector
 
 
 @pytest.mark.parametrize("workers, async_collection", [(2, False), (1, True)])
 def test_two_workers_give_whole_episodes_and_lose_no_step(workers, async_collection):
     config = preset("lem", "cartpole", batch_steps=240 // (3 - workers), num_envs=4, max_steps=60)
     algorithm = build_algorithm(config, make_env("cartpole", num_envs=1))
-    _, collector = _make_collector(config, algorithm.policy, workers, async_collection)
+    _, collector = make_collector(config, algorithm.policy, workers, async_collection)
     repository = EpisodeRepository(capacity=10_000, max_steps=60)
     collected = stored = 0
     batches = iter(collector)

@@ -24,6 +24,11 @@ import dataclasses
 from dataclasses import dataclass, field
 
 from torchrl_em.config.settings import Section, setting, setting_info
+from torchrl_em.objectives.lem import PSI_MODES, RETURN_TRANSFORMS
+from torchrl_em.optimizers.bayesian_quadrature import GRAM_PRECISIONS, HYPERPARAMETERS, KERNELS
+from torchrl_em.optimizers.cbem import CBEM_CREDITS, CBEM_RETURN_TRANSFORMS, ENTROPY_GATES
+from torchrl_em.optimizers.lem import LAMBDA_SCALES, ON_FAILURE
+from torchrl_em.optimizers.trpo import TRPO_RETURN_TRANSFORMS
 
 __all__ = [
     "ALGO_CONFIGS",
@@ -71,8 +76,6 @@ def _gae_critic(name: str):
 
 #: ``LEMConfig.credit`` values (``"gae"`` is ``LEMLoss(credit="advantage")`` + a critic).
 LEM_CREDITS = ("trajectory", "reward_to_go", "gae")
-#: ``CBEMConfig.credit`` values (:data:`torchrl_em.optimizers.cbem.CBEM_CREDITS`).
-CBEM_CREDITS = ("trajectory", "gae")
 OPTIMIZERS = ("adam", "sgd")
 
 
@@ -136,19 +139,19 @@ class LEMConfig(Section):
         "backtrack",
         "when no lambda fits delta: backtrack (shrink the step until the KL meets delta), "
         "reject, or keep_last (the paper; over delta under Adam)",
-        choices=("backtrack", "reject", "keep_last"),
+        choices=ON_FAILURE,
     )
     lambda_scale: str = setting(
         "absolute",
         "absolute (lambda = 1, 10, ..., the paper) or returns (relative to the spread of the "
         "batch's returns)",
-        choices=("absolute", "returns"),
+        choices=LAMBDA_SCALES,
     )
     return_transform: str | None = setting(
         None,
         "none, shift or minmax (needed for negative returns, eq. 23), or rank (beyond the "
         "paper: ranks in the batch, in [0, 1])",
-        choices=(None, "shift", "minmax", "rank"),
+        choices=(None, *RETURN_TRANSFORMS),
     )
     credit: str = setting(
         "trajectory",
@@ -171,7 +174,7 @@ class LEMConfig(Section):
         "mean",
         "eq. 25's normaliser: mean (the paper) or, with credit gae, baseline (anchored at the "
         "target of a zero advantage)",
-        choices=("mean", "baseline"),
+        choices=PSI_MODES,
     )
 
     def check_together(self) -> None:
@@ -242,13 +245,13 @@ class CBEMConfig(Section):
         "fisher",
         "fisher (eq. 9-12), identity (C = I, the ablation) or fisher+initial_state (plus an "
         "RBF kernel over the first observation)",
-        choices=("fisher", "identity", "fisher+initial_state"),
+        choices=KERNELS,
     )
     hyperparameters: str = setting(
         "fixed",
         "fixed (fisher_damping and noise, the paper) or fitted (by the GP's marginal "
         "likelihood per update)",
-        choices=("fixed", "fitted"),
+        choices=HYPERPARAMETERS,
     )
     fisher_damping: float = setting(
         1.0,
@@ -281,7 +284,7 @@ class CBEMConfig(Section):
         None,
         "none (the paper) or rank (beyond it: the samples' values replaced by their ranks "
         "in the batch, in [0, 1])",
-        choices=(None, "rank"),
+        choices=CBEM_RETURN_TRANSFORMS,
     )
     gae_lambda: float = _gae_critic("gae_lambda")
     value_lr: float = _gae_critic("value_lr")
@@ -291,7 +294,7 @@ class CBEMConfig(Section):
     gram_precision: str = setting(
         "float64",
         "dtype of eq. 9-12's Gram matrix: float64 or float32 (faster with many segments)",
-        choices=("float64", "float32"),
+        choices=GRAM_PRECISIONS,
     )
     entropy_bonus: float = setting(
         0.0,
@@ -312,7 +315,7 @@ class CBEMConfig(Section):
         None,
         "with entropy_bonus: below_best keeps it off while half the batch shares its best "
         "return; none: no gate",
-        choices=(None, "below_best"),
+        choices=ENTROPY_GATES,
         beyond_paper=True,
     )
     entropy_patience: int | None = setting(
@@ -361,7 +364,7 @@ class TRPOConfig(Section):
     return_transform: str | None = setting(
         None,
         "none (standardised advantages) or, beyond standard TRPO, rank (centred ranks)",
-        choices=(None, "rank"),
+        choices=TRPO_RETURN_TRANSFORMS,
     )
 
 
@@ -538,8 +541,6 @@ class TrainConfig(Section):
         super().__post_init__()
 
     def check_together(self) -> None:
-        if self.mu < 2:
-            raise ValueError(f"mu must be >= 2 (the update uses batch means), got {self.mu}")
         if self.batch_steps % self.num_envs:
             raise ValueError(
                 f"num_envs ({self.num_envs}) must divide batch_steps ({self.batch_steps})"

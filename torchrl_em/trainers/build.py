@@ -19,15 +19,14 @@ from __future__ import annotations
 import dataclasses
 
 import torch
-from torchrl.collectors import Collector
 
 from torchrl_em.config.schema import TrainConfig
-from torchrl_em.envs.collection import COLLECTOR_OPTIONS, collection_policy
 from torchrl_em.envs.make import make_env
 from torchrl_em.models import make_actor
 from torchrl_em.optimizers.critic import make_value_network
 from torchrl_em.trainers.algorithms import CBEMTrainer, EpisodeTrainer, LEMTrainer, TRPOTrainer
 from torchrl_em.training.algorithms import make_critic
+from torchrl_em.training.loop import make_collector
 
 __all__ = ["TRAINERS", "make_trainer"]
 
@@ -70,17 +69,7 @@ def make_trainer(config: TrainConfig, **trainer_kwargs) -> EpisodeTrainer:
         extra["critic"] = make_critic(
             config.algo_config, gamma=config.gamma, hidden=config.hidden, obs_dim=obs_dim
         )
-    env = make_env(
-        config.env, num_envs=config.num_envs, max_steps=config.max_steps, seed=config.seed
-    )
-    collector = Collector(
-        env,
-        collection_policy(actor),
-        frames_per_batch=config.batch_steps,
-        total_frames=-1,
-        auto_register_policy_transforms=False,
-        **COLLECTOR_OPTIONS,
-    )
+    _, collector = make_collector(config, actor)  # the command line's own collector
     kwargs = dict(
         collector=collector,
         total_frames=config.iterations * config.batch_steps,

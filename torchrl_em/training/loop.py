@@ -79,7 +79,12 @@ class TrainResult:
         return int(self.rows[-1]["env_steps"]) if self.rows else 0
 
 
-def _make_collector(config: TrainConfig, policy, workers: int, async_collection: bool = False):
+def make_collector(
+    config: TrainConfig, policy, workers: int = 1, async_collection: bool = False
+):
+    """``(env, collector)`` of ``config``'s batches running ``policy``: one in-process
+    ``Collector`` over one vector env (``env`` is returned, for exact resume), or with
+    ``workers > 1`` / ``async_collection`` a multi-process one (``env`` is ``None``)."""
     common = dict(
         frames_per_batch=config.batch_steps, total_frames=-1, auto_register_policy_transforms=False
     )
@@ -331,7 +336,7 @@ def _train(
         try:
             if not finished:
                 with signals_blocked_in_children(workers > 1 or async_collection):
-                    env, collector = _make_collector(config, actor, workers, async_collection)
+                    env, collector = make_collector(config, actor, workers, async_collection)
             if checkpoint is not None:
                 try:
                     first, env_steps, elapsed = _restore(
