@@ -125,3 +125,12 @@ def test_validate_rechecks_a_changed_setting():
     config.lem.delta = -1.0
     with pytest.raises(ValueError, match="delta must be positive"):
         config.validate()
+
+
+def test_a_flag_shared_by_algorithms_parses_the_same_for_each():
+    """One flag per name: the algorithms that share a setting name declare it with the
+    same type (and the same 'none'), so one parser serves them all."""
+    shared = {name: per for name, per in algorithm_flags().items() if len(per) > 1}
+    assert len(shared) >= 10
+    for name, per in shared.items():
+        assert len({(info.kind, info.optional) for info in per.values()}) == 1, name
