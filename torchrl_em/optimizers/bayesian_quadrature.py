@@ -62,8 +62,9 @@ def trajectory_scores(
     trajectory dimension of ``torch.func.grad`` of that sum (eq. 8's columns of ``U``).
 
     Args:
-        actor: a TensorDict actor (``ProbabilisticActor`` over a categorical, or a module
-            writing ``"logits"``). The columns follow ``actor.parameters()`` (those with
+        actor: a TensorDict actor over a distribution :class:`~torchrl_em.optimizers.CBEM`
+            supports (categorical, one-hot categorical, Gaussian), or a module writing
+            ``"logits"``. The columns follow ``actor.parameters()`` (those with
             ``requires_grad``), flattened and concatenated in that order.
         trajectories: padded ``[mu, T]`` trajectories with the actor's inputs,
             ``action_key`` and ``mask_key``.
@@ -505,12 +506,68 @@ def bayesian_quadrature(
         >>> float(fixed.scale), float(fixed.relative_noise), float(fixed.fisher_damping)
         (1.0, 1.0, 1.0)
     """
+    _check_quadrature_arguments(
+        U,
+        returns,
+        fisher_damping=fisher_damping,
+        noise=noise,
+        kernel=kernel,
+        hyperparameters=hyperparameters,
+        initial_observation=initial_observation,
+        gram_precision=gram_precision,
+    )
+    mu, P = U.shape
+    R = returns.reshape(-1).to(torch.float64)
+    y = R - R.mean()  # Y [mu]
+    fixed = _fixed_hyperparameters(fisher_damping, noise, mu, U.device)
+    if kernel == "identity":
+        return BQEstimate(gradient=U.T @ y.to(U.dtype), **fixed)
+    M = gram_matrix(U, getattr(torch, gram_precision))  # [mu, mu], paper's U^T U
+    unit = torch.trace(M) / (mu * P)
+    spread = (R.max() - R.min()).abs()
+    if not (unit > 0 and spread > 1e-12 * R.abs().max().clamp_min(1.0)):
+        # All-zero scores or equal returns: no direction at all.
+        return BQEstimate(gradient=torch.zeros(P, dtype=U.dtype, device=U.device), **fixed)
+    solved = None
+    if hyperparameters == "fixed" and kernel == "fisher":
+        solved = _fixed_fisher_solve(M, y, R, fisher_damping * unit, noise * mu)
+    if solved is not None:
+        cy, log_evidence, weight_spread = solved
+        params = dict(fixed, log_evidence=log_evidence, weight_spread=weight_spread)
+    else:
+        cy, params = _eigen_solve(
+            M,
+            y,
+            R,
+            unit,
+            fixed,
+            kernel=kernel,
+            hyperparameters=hyperparameters,
+            fisher_damping=fisher_damping,
+            noise=noise,
+            initial_observation=initial_observation,
+        )
+    return BQEstimate(gradient=U.T @ cy.to(U.dtype), **params)  # eq. 8
+
+
+def _check_quadrature_arguments(
+    U: torch.Tensor,
+    returns: torch.Tensor,
+    *,
+    fisher_damping: float,
+    noise: float,
+    kernel: str,
+    hyperparameters: str,
+    initial_observation: torch.Tensor | None,
+    gram_precision: str,
+) -> None:
+    """``ValueError`` for arguments :func:`bayesian_quadrature` cannot use."""
     if U.dim() != 2:
         raise ValueError(f"U must be [mu, P], got shape {tuple(U.shape)}")
-    mu, P = U.shape
-    returns = returns.reshape(-1)
-    if returns.shape[0] != mu:
-        raise ValueError(f"{returns.shape[0]} returns for {mu} trajectories")
+    mu = U.shape[0]
+    n_returns = returns.reshape(-1).shape[0]
+    if n_returns != mu:
+        raise ValueError(f"{n_returns} returns for {mu} trajectories")
     if kernel not in KERNELS:
         raise ValueError(f"kernel must be one of {KERNELS}, got {kernel!r}")
     if hyperparameters not in HYPERPARAMETERS:
@@ -531,67 +588,93 @@ def bayesian_quadrature(
                 "kernel='fisher+initial_state' needs initial_observation of shape [mu, obs]"
             )
 
-    def scalar(x) -> torch.Tensor:
-        return torch.as_tensor(x, dtype=torch.float64, device=U.device)
 
-    R = returns.to(torch.float64)
-    y = R - R.mean()  # Y [mu]
-    fixed = dict(
-        scale=scalar(1.0),
-        noise=scalar(noise * mu),
-        relative_noise=scalar(noise),
-        fisher_damping=scalar(fisher_damping),
-        state_scale=scalar(0.0),
-        log_evidence=scalar(0.0),
-        weight_spread=scalar(1.0),
+def _scalar(x, device: torch.device) -> torch.Tensor:
+    return torch.as_tensor(x, dtype=torch.float64, device=device)
+
+
+def _fixed_hyperparameters(
+    fisher_damping: float, noise: float, mu: int, device: torch.device
+) -> dict[str, torch.Tensor]:
+    """The :class:`BQEstimate` fields of the fixed settings (``c = 1``, the paper), before
+    the log evidence and weight spread of a batch are known."""
+    return dict(
+        scale=_scalar(1.0, device),
+        noise=_scalar(noise * mu, device),
+        relative_noise=_scalar(noise, device),
+        fisher_damping=_scalar(fisher_damping, device),
+        state_scale=_scalar(0.0, device),
+        log_evidence=_scalar(0.0, device),
+        weight_spread=_scalar(1.0, device),
     )
-    if kernel == "identity":
-        return BQEstimate(gradient=U.T @ y.to(U.dtype), **fixed)
-    M = gram_matrix(U, getattr(torch, gram_precision))  # [mu, mu], paper's U^T U
-    unit = torch.trace(M) / (mu * P)
-    spread = (R.max() - R.min()).abs()
-    if not (unit > 0 and spread > 1e-12 * R.abs().max().clamp_min(1.0)):
-        # All-zero scores or equal returns: no direction at all.
-        return BQEstimate(gradient=torch.zeros(P, dtype=U.dtype, device=U.device), **fixed)
-    if hyperparameters == "fixed" and kernel == "fisher":
-        solved = _fixed_fisher_solve(M, y, R, fisher_damping * unit, noise * mu)
-        if solved is not None:
-            cy, log_evidence, weight_spread = solved
-            params = dict(fixed, log_evidence=log_evidence, weight_spread=weight_spread)
-            return BQEstimate(gradient=U.T @ cy.to(U.dtype), **params)
+
+
+def _eigen_solve(
+    M: torch.Tensor,
+    y: torch.Tensor,
+    R: torch.Tensor,
+    unit: torch.Tensor,
+    fixed: dict[str, torch.Tensor],
+    *,
+    kernel: str,
+    hyperparameters: str,
+    fisher_damping: float,
+    noise: float,
+    initial_observation: torch.Tensor | None,
+) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
+    """``(C Y / c [mu], hyperparameters)`` in the eigenbasis ``M = V diag(m) V^T``
+    (eq. 9-12): the fixed settings where their Cholesky failed, fitted ones
+    (:func:`fit_bq_hyperparameters`), and the ``"fisher+initial_state"`` extension."""
+    mu = M.shape[0]
     m, V = torch.linalg.eigh(M)  # M = V diag(m) V^T
     m = m.clamp_min(0)  # M is PSD; eigh can return tiny negatives
     if hyperparameters == "fixed":
         params = dict(fixed)
         k = fisher_kernel_eigenvalues(m, fisher_damping * unit)
         params["log_evidence"] = restricted_log_evidence(
-            k, scalar(noise), V.T @ R, V.T @ torch.ones_like(R)
+            k, _scalar(noise, M.device), V.T @ R, V.T @ torch.ones_like(R)
         )[0]
     else:
         fit = fit_bq_hyperparameters(m, V, R, unit_damping=unit)
         params = dict(fixed, **fit)
         k = fisher_kernel_eigenvalues(m, fit["fisher_damping"] * unit)
-    r_mu = params["relative_noise"] * mu  # sigma / c
     if kernel == "fisher+initial_state":
-        K = (V * k) @ V.T  # [mu, mu]
-        ext = _fit_initial_state_kernel(K, initial_observation.to(U.device), R)
-        r_mu = ext["relative_noise"] * mu
-        A = K + ext["state_scale"] * mu * ext["K0"]
-        a, W = torch.linalg.eigh(A)
-        a = a.clamp_min(0) + r_mu
-        cy = W @ ((W.T @ y) / a)  # C Y / c [mu]
-        params.update(
-            scale=ext["scale"],
-            relative_noise=ext["relative_noise"],
-            noise=ext["relative_noise"] * ext["scale"] * mu,
-            state_scale=scalar(ext["state_scale"]),
-            log_evidence=ext["log_evidence"],
-        )
+        cy, a, fitted = _initial_state_solve(V, k, y, R, initial_observation)
+        params.update(fitted)
     else:
-        a = k + r_mu  # eigenvalues of C^-1 / c
+        a = k + params["relative_noise"] * mu  # eigenvalues of C^-1 / c
         cy = V @ ((V.T @ y) / a)  # C Y / c [mu]
     params["weight_spread"] = a.max() / a.min()
-    return BQEstimate(gradient=U.T @ cy.to(U.dtype), **params)
+    return cy, params
+
+
+def _initial_state_solve(
+    V: torch.Tensor,
+    k: torch.Tensor,
+    y: torch.Tensor,
+    R: torch.Tensor,
+    initial_observation: torch.Tensor,
+) -> tuple[torch.Tensor, torch.Tensor, dict[str, torch.Tensor]]:
+    """Extension ``kernel="fisher+initial_state"``: ``C = (c K + c b mu K0 + sigma I)^-1``
+    with the Fisher kernel ``K = V diag(k) V^T`` (its damping from the Fisher-only fit)
+    and ``b``, the RBF length scale and ``sigma`` fitted (:func:`_fit_initial_state_kernel`).
+    Returns ``C Y / c [mu]``, the eigenvalues of ``C^-1 / c`` and the fitted fields."""
+    mu = V.shape[0]
+    K = (V * k) @ V.T  # [mu, mu]
+    ext = _fit_initial_state_kernel(K, initial_observation.to(V.device), R)
+    r_mu = ext["relative_noise"] * mu
+    A = K + ext["state_scale"] * mu * ext["K0"]
+    a, W = torch.linalg.eigh(A)
+    a = a.clamp_min(0) + r_mu
+    cy = W @ ((W.T @ y) / a)  # C Y / c [mu]
+    fitted = dict(
+        scale=ext["scale"],
+        relative_noise=ext["relative_noise"],
+        noise=ext["relative_noise"] * ext["scale"] * mu,
+        state_scale=_scalar(ext["state_scale"], V.device),
+        log_evidence=ext["log_evidence"],
+    )
+    return cy, a, fitted
 
 
 def bayesian_quadrature_gradient(

@@ -5,6 +5,7 @@ from __future__ import annotations
 import math
 import time
 from collections import OrderedDict
+from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
 import torch
@@ -13,12 +14,13 @@ from torch import nn
 
 from torchrl_em.data.episodes import MASK_KEY, REWARD_KEY
 from torchrl_em.data.segments import split_into_segments
-from torchrl_em.data.validate import validate_trajectories, validate_update_batch
+from torchrl_em.data.validate import validate_update_batch
 from torchrl_em.functional.policy import (
     detached_distribution,
     policy_distribution,
 )
 from torchrl_em.functional.returns import ReturnFn, discounted_returns, scaled_ranks
+from torchrl_em.objectives.keys import TensorKeysMixin, forward_shared_keys
 from torchrl_em.optimizers.bayesian_quadrature import (
     GRAM_PRECISIONS,
     HYPERPARAMETERS,
@@ -64,7 +66,7 @@ def mean_policy_entropy(dist: torch.distributions.Distribution, mask: torch.Tens
     return (torch.where(mask, entropy, torch.zeros_like(entropy)).sum() / n_valid).float()
 
 
-class CBEM:
+class CBEM(TensorKeysMixin):
     """Constrained Bayesian Expectation-Maximization policy update (Algorithm 1).
 
     One :meth:`step` on ``mu`` padded whole trajectories ``[mu, T]`` (lines 3-6):
@@ -86,10 +88,18 @@ class CBEM:
     ``T`` steps) has no gradient; it is skipped (``skipped=True``) and the parameters are
     left untouched.
 
+    Supported action distributions, those whose state KL (eq. 13)
+    :mod:`torchrl_em.functional.policy` computes in closed form (any other raises
+    ``TypeError``, :func:`~torchrl_em.functional.policy.check_supported_policy`):
+    ``Categorical`` (the paper's softmax policies; a plain ``TensorDictModule`` writing
+    logits gives one), ``OneHotCategorical`` (torch's or TorchRL's), and the diagonal
+    Gaussians ``Normal``, ``Independent(Normal)`` (TorchRL's ``IndependentNormal``) and
+    TorchRL's ``TanhNormal`` (whose KL is exactly that of its pre-tanh Normal).
+
     Args:
-        actor: a TensorDict actor (a TorchRL ``ProbabilisticActor`` over a categorical,
-            one-hot categorical, Gaussian or ``TanhNormal`` distribution, or a module
-            writing ``"logits"``); its parameters are updated in place.
+        actor: a TensorDict actor over one of those distributions (a TorchRL
+            ``ProbabilisticActor``, or a module writing ``"logits"``); its parameters are
+            updated in place.
 
     Keyword Args:
         delta (float): trust-region size on ``D1`` (eq. 15). Table I: 1e-4; 1e-4 to 1e-2
@@ -173,9 +183,31 @@ class CBEM:
             length, return and first and last observations; the ones used up are left
             out of the batch, and with fewer than 2 left the update is skipped
             (``skipped=True``, ``stale=True``).
-        action_key, mask_key, reward_key: where the batch keeps actions, validity and
-            per-step rewards.
+
+    Attributes:
+        tensor_keys: the input keys, renamed with ``set_keys`` (which renames the
+            ``critic``'s ``reward`` and ``observation`` keys too):
+
+            - action (NestedKey): the action taken. Default ``"action"``.
+            - mask (NestedKey): validity of each padded step. Default
+              ``("collector", "mask")``.
+            - reward (NestedKey): per-step reward. Default ``("next", "reward")``.
+            - observation (NestedKey): the observation, read where a trajectory's
+              states matter beyond the actor's inputs: the first observation of the
+              ``"fisher+initial_state"`` kernel, and the first and last ones by which
+              ``max_reuse`` recognises a trajectory. Default ``"observation"``.
     """
+
+    @dataclass
+    class _AcceptedKeys:
+        """Input keys of :class:`CBEM` (see the class docstring)."""
+
+        action: NestedKey = "action"
+        mask: NestedKey = MASK_KEY
+        reward: NestedKey = REWARD_KEY
+        observation: NestedKey = "observation"
+
+    default_keys = _AcceptedKeys
 
     def __init__(
         self,
@@ -204,9 +236,6 @@ class CBEM:
         entropy_gate: str | None = None,
         entropy_patience: int | None = None,
         max_reuse: int | None = None,
-        action_key: NestedKey = "action",
-        mask_key: NestedKey = MASK_KEY,
-        reward_key: NestedKey = REWARD_KEY,
     ) -> None:
         if credit not in CBEM_CREDITS:
             raise ValueError(f"credit must be one of {CBEM_CREDITS}, got {credit!r}")
@@ -252,9 +281,7 @@ class CBEM:
             )
         if not (math.isfinite(entropy_bonus) and entropy_bonus >= 0):
             raise ValueError(f"entropy_bonus must be finite and >= 0, got {entropy_bonus}")
-        if entropy_floor is not None and not (
-            math.isfinite(entropy_floor) and entropy_floor > 0
-        ):
+        if entropy_floor is not None and not (math.isfinite(entropy_floor) and entropy_floor > 0):
             raise ValueError(f"entropy_floor must be positive (or None), got {entropy_floor}")
         if max_reuse is not None and not (isinstance(max_reuse, int) and max_reuse >= 1):
             raise ValueError(f"max_reuse must be an integer >= 1 (or None), got {max_reuse!r}")
@@ -294,10 +321,10 @@ class CBEM:
         self.segment_length = segment_length
         self.critic = critic if credit == "gae" else None
         self.return_transform = return_transform
-        self.action_key = action_key
-        self.mask_key = mask_key
-        self.reward_key = reward_key
         self._params = [p for p in actor.parameters() if p.requires_grad]
+
+    def _forward_keys(self, keys: dict[str, NestedKey]) -> None:
+        forward_shared_keys(self.critic, keys)  # the critic's reward and observation
 
     def state_dict(self) -> dict:
         """The critic's network and optimizer with ``credit="gae"``; with ``max_reuse``
@@ -327,21 +354,34 @@ class CBEM:
     def _fresh(self, trajectories: TensorDictBase, mask: torch.Tensor):
         """``max_reuse``: the rows of ``trajectories`` used in fewer than ``max_reuse``
         updates (a bool ``[mu]``) and their keys, whose counts :meth:`_count_use` raises."""
+        keys = self.tensor_keys
         lengths = mask.sum(-1)  # [mu]
-        reward = trajectories.get(self.reward_key)
+        reward = trajectories.get(keys.reward)
         if reward.dim() == mask.dim() + 1:
             reward = reward.squeeze(-1)
         totals = torch.where(mask, reward, torch.zeros_like(reward)).sum(-1)
-        obs = trajectories.get("observation").flatten(2)  # [mu, T, d]
+        obs = self._observation(trajectories).flatten(2)  # [mu, T, d]
         last = (lengths - 1).clamp_min(0)
         first_obs = obs[:, 0]
         last_obs = obs[torch.arange(obs.shape[0]), last]
-        keys = [
+        ids = [
             (int(n), float(r), *map(float, a), *map(float, b))
             for n, r, a, b in zip(lengths, totals, first_obs, last_obs, strict=True)
         ]
-        fresh = torch.tensor([self._uses.get(k, 0) < self.max_reuse for k in keys])
-        return fresh, keys
+        fresh = torch.tensor([self._uses.get(k, 0) < self.max_reuse for k in ids])
+        return fresh, ids
+
+    def _observation(self, trajectories: TensorDictBase) -> torch.Tensor:
+        """``tensor_keys.observation`` of the batch, or a ``ValueError`` naming it."""
+        key = self.tensor_keys.observation
+        observation = trajectories.get(key, None)
+        if observation is None:
+            raise ValueError(
+                f"CBEM: the batch has no observation entry {key!r} (max_reuse and the "
+                "fisher+initial_state kernel read it); add it, or point the update at "
+                "another key with set_keys(observation=...)"
+            )
+        return observation
 
     def _count_use(self, keys) -> None:
         for key in keys:
@@ -351,7 +391,7 @@ class CBEM:
 
     def returns(self, trajectories: TensorDictBase, mask: torch.Tensor) -> torch.Tensor:
         """``R(xi_i)`` of each trajectory, ``[mu]`` (eq. 1 or ``return_fn``)."""
-        reward = trajectories.get(self.reward_key)
+        reward = trajectories.get(self.tensor_keys.reward)
         if reward.dim() == mask.dim() + 1:
             reward = reward.squeeze(-1)
         if self.return_fn is not None:
@@ -378,20 +418,19 @@ class CBEM:
         ``credit="gae"`` also ``segments`` (their number) and ``value_loss`` (the
         critic's mean squared error after its fit).
         """
-        validate_update_batch(
+        keys = self.tensor_keys
+        mask = validate_update_batch(  # [mu, T]
             trajectories,
             who="CBEM",
             actor=self.actor,
-            action_key=self.action_key,
-            mask_key=self.mask_key,
-            reward_key=self.reward_key,
+            action_key=keys.action,
+            mask_key=keys.mask,
+            reward_key=keys.reward,
+            renames={"action": "set_keys(action=...)", "reward": "set_keys(reward=...)"},
         )
-        mask = validate_trajectories(
-            trajectories, mask_key=self.mask_key, reward_key=self.reward_key, who="CBEM"
-        )  # [mu, T]
         reuse_stats = {}
         if self.max_reuse is not None:
-            fresh, keys = self._fresh(trajectories, mask)
+            fresh, ids = self._fresh(trajectories, mask)
             reuse_stats = {"fresh": fresh.sum().float(), "stale": torch.tensor(False)}
             if int(fresh.sum()) < 2:
                 out = skipped_diagnostics(torch.tensor(0.0))
@@ -399,7 +438,7 @@ class CBEM:
                 return out
             if not fresh.all():
                 trajectories, mask = trajectories[fresh], mask[fresh]
-            self._count_use([k for k, f in zip(keys, fresh.tolist(), strict=True) if f])
+            self._count_use([k for k, f in zip(ids, fresh.tolist(), strict=True) if f])
         returns = self.returns(trajectories, mask).detach()  # [mu]
         if self.entropy_patience is not None:
             self._track_progress(float(returns.float().mean()))
@@ -444,16 +483,21 @@ class CBEM:
                 returns = self.returns(trajectories, mask)
             values = returns.detach()  # [mu]
             if self.kernel == "fisher+initial_state":
-                initial_observation = trajectories.get("observation")[:, 0]  # [mu, obs]
+                initial_observation = self._observation(trajectories)[:, 0]  # [mu, obs]
         else:
+            keys = self.tensor_keys
             advantage, value_target = self.critic.advantages(trajectories, mask)  # [mu, T]
-            keys = [*getattr(self.actor, "in_keys", ["observation"]), self.action_key]
+            inputs = getattr(self.actor, "in_keys", None) or [keys.observation]
             samples, trajectory, start = split_into_segments(
-                trajectories, mask, self.segment_length, keys=keys, mask_key=self.mask_key
+                trajectories,
+                mask,
+                self.segment_length,
+                keys=[*inputs, keys.action],
+                mask_key=keys.mask,
             )  # [n, L]
             values = advantage[trajectory, start].detach()  # [n]
             if self.kernel == "fisher+initial_state":
-                initial_observation = trajectories.get("observation")[trajectory, start]
+                initial_observation = self._observation(trajectories)[trajectory, start]
         if self.return_transform == "rank":
             values = scaled_ranks(values)
         return samples, values, initial_observation, value_target
@@ -532,8 +576,8 @@ class CBEM:
         U = trajectory_scores(
             self.actor,
             samples,
-            action_key=self.action_key,
-            mask_key=self.mask_key,
+            action_key=self.tensor_keys.action,
+            mask_key=self.tensor_keys.mask,
             chunk_size=self.score_chunk_size,
         )  # [mu, P] (or [n, P] segments)
         stats["scores_seconds"] = torch.tensor(time.perf_counter() - t0)

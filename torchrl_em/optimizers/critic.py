@@ -9,32 +9,40 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
+from dataclasses import dataclass
 
 import torch
-from tensordict import NestedKey, TensorDictBase
+from tensordict import NestedKey, TensorDict, TensorDictBase
 from tensordict.nn import TensorDictModule
 from torchrl.objectives.value import GAE
 
+from torchrl_em.data.episodes import DONE_KEY, REWARD_KEY
 from torchrl_em.models import tanh_mlp
+from torchrl_em.objectives.keys import TensorKeysMixin
 
 VALUE_KEY = "state_value"
 
 
 def make_value_network(
-    obs_dim: int, hidden: Sequence[int] = (32, 32), *, observation_key: NestedKey = "observation"
+    obs_dim: int,
+    hidden: Sequence[int] = (32, 32),
+    *,
+    observation_key: NestedKey = "observation",
+    value_key: NestedKey = VALUE_KEY,
 ) -> TensorDictModule:
-    """A tanh MLP ``V(s)`` writing ``"state_value"`` (``[..., 1]``)."""
+    """A tanh MLP ``V(s)`` from ``observation_key`` writing ``value_key`` (``[..., 1]``)."""
     return TensorDictModule(
-        tanh_mlp(obs_dim, 1, hidden), in_keys=[observation_key], out_keys=[VALUE_KEY]
+        tanh_mlp(obs_dim, 1, hidden), in_keys=[observation_key], out_keys=[value_key]
     )
 
 
-class ValueBaseline:
+class ValueBaseline(TensorKeysMixin):
     """``V(s)`` fitted by minibatch Adam on GAE's ``value_target``, and GAE advantages.
 
     Args:
-        value_network: a TensorDict module writing ``"state_value"``; ``None`` builds a
-            tanh MLP of ``hidden`` units on the first call (from the observation size).
+        value_network: a TensorDict module writing ``tensor_keys.value``; ``None`` builds
+            a tanh MLP of ``hidden`` units on the first call (from the size of
+            ``tensor_keys.observation``).
 
     Keyword Args:
         gamma (float): discount in (0, 1].
@@ -43,8 +51,35 @@ class ValueBaseline:
         epochs (int): passes over the batch's valid states per fit (>= 0).
         minibatches (int): Adam steps per pass, each on a random 1/n of the states (>= 1).
         hidden: widths of the default value network.
-        observation_key: the value network's input when it is built here.
+
+    Attributes:
+        tensor_keys: the input keys, renamed with ``set_keys``:
+
+            - observation (NestedKey): the input of the value network built here (a
+              given ``value_network`` reads its own ``in_keys``, at each step and under
+              ``"next"``). Default ``"observation"``.
+            - reward (NestedKey): per-step reward. Default ``("next", "reward")``.
+            - done (NestedKey): episode end (termination or truncation). Default
+              ``("next", "done")``.
+            - terminated (NestedKey): termination only; a ``done`` step that is not
+              ``terminated`` (a time limit) is bootstrapped with ``V(s_{t+1})``. When the
+              batch lacks it, every ``done`` counts as terminated. Default
+              ``("next", "terminated")``.
+            - value (NestedKey): where the value network writes ``V(s)``. Default
+              ``"state_value"``.
     """
+
+    @dataclass
+    class _AcceptedKeys:
+        """Input keys of :class:`ValueBaseline` (see the class docstring)."""
+
+        observation: NestedKey = "observation"
+        reward: NestedKey = REWARD_KEY
+        done: NestedKey = DONE_KEY
+        terminated: NestedKey = ("next", "terminated")
+        value: NestedKey = VALUE_KEY
+
+    default_keys = _AcceptedKeys
 
     def __init__(
         self,
@@ -56,7 +91,6 @@ class ValueBaseline:
         epochs: int = 5,
         minibatches: int = 16,
         hidden: Sequence[int] = (32, 32),
-        observation_key: NestedKey = "observation",
     ) -> None:
         if not 0 < gamma <= 1:
             raise ValueError(f"gamma must lie in (0, 1], got {gamma}")
@@ -72,7 +106,6 @@ class ValueBaseline:
         self.epochs = epochs
         self.minibatches = minibatches
         self.hidden = tuple(hidden)
-        self.observation_key = observation_key
         self.value_network = None
         if value_network is not None:
             self._set_value_network(value_network)
@@ -89,9 +122,19 @@ class ValueBaseline:
     def ensure_network(self, trajectories: TensorDictBase) -> None:
         """Build the default value network from the observation size if there is none."""
         if self.value_network is None:
-            observation = trajectories.get(self.observation_key)
+            keys = self.tensor_keys
+            observation = trajectories.get(keys.observation, None)
+            if observation is None:
+                raise ValueError(
+                    f"ValueBaseline: the batch has no observation entry {keys.observation!r} "
+                    "to size the value network; add it, pass value_network=, or point the "
+                    "critic at another key with set_keys(observation=...)"
+                )
             network = make_value_network(
-                observation.shape[-1], self.hidden, observation_key=self.observation_key
+                observation.shape[-1],
+                self.hidden,
+                observation_key=keys.observation,
+                value_key=keys.value,
             )
             self._set_value_network(network.to(observation.device))
 
@@ -99,8 +142,8 @@ class ValueBaseline:
         self, trajectories: TensorDictBase, mask: torch.Tensor, *, normalize: bool = True
     ) -> tuple[torch.Tensor, torch.Tensor]:
         """``(advantage [mu, T], value_target [mu, T, 1])`` by GAE with the current ``V``;
-        episode ends and time-limit truncation come from ``("next", "done")`` and
-        ``("next", "terminated")``. ``normalize`` standardises the advantages over the
+        episode ends and time-limit truncation come from ``tensor_keys.done`` and
+        ``tensor_keys.terminated``. ``normalize`` standardises the advantages over the
         valid steps. Padding holds 0.
 
         ``V`` is evaluated on the valid states and their next states only (one forward
@@ -111,20 +154,56 @@ class ValueBaseline:
         in_keys = self.value_network.in_keys
         states = trajectories.select(*in_keys)[mask]  # [N]
         next_states = trajectories.get("next").select(*in_keys)[mask]  # [N]
-        batch = trajectories.select("next").copy()  # GAE reads rewards and episode ends
+        batch = self._estimator_input(trajectories)  # rewards and episode ends
+        estimator = self.gae.tensor_keys
         n = states.shape[0]
         with torch.no_grad():
-            values = self.value_network(torch.cat([states, next_states])).get(VALUE_KEY)
-            for key, value in ((VALUE_KEY, values[:n]), (("next", VALUE_KEY), values[n:])):
+            values = self._read_values(self.value_network(torch.cat([states, next_states])))
+            for key, value in (
+                (estimator.value, values[:n]),
+                (("next", estimator.value), values[n:]),
+            ):
                 full = value.new_zeros(*mask.shape, *value.shape[1:])  # padding: V = 0
                 batch.set(key, full.index_put((mask,), value))
             batch = self.gae(batch)
-        advantage = batch.get("advantage").squeeze(-1)  # [mu, T]
+        advantage = batch.get(estimator.advantage).squeeze(-1)  # [mu, T]
         valid = advantage[mask]
         if normalize and valid.numel() > 1:
             advantage = (advantage - valid.mean()) / valid.std().clamp_min(1e-8)
         advantage = torch.where(mask, advantage, torch.zeros_like(advantage))
-        return advantage, batch.get("value_target")
+        return advantage, batch.get(estimator.value_target)
+
+    def _read_values(self, output: TensorDictBase) -> torch.Tensor:
+        """``V(s)`` ``[n, 1]`` at ``tensor_keys.value`` of the value network's output."""
+        key = self.tensor_keys.value
+        values = output.get(key, None)
+        if values is None:
+            raise ValueError(
+                f"ValueBaseline: the value network wrote no {key!r} entry (its out_keys: "
+                f"{list(getattr(self.value_network, 'out_keys', []))}); point the critic at "
+                "its output with set_keys(value=...)"
+            )
+        return values
+
+    def _estimator_input(self, trajectories: TensorDictBase) -> TensorDict:
+        """What GAE reads, under its own keys: ``("next", reward)``, ``("next", done)``
+        and, when the batch has it, ``("next", terminated)`` (``[mu, T, 1]`` each)."""
+        keys, estimator = self.tensor_keys, self.gae.tensor_keys
+        batch = TensorDict(batch_size=trajectories.batch_size, device=trajectories.device)
+        for name, key, target in (
+            ("reward", keys.reward, estimator.reward),
+            ("done", keys.done, estimator.done),
+            ("terminated", keys.terminated, estimator.terminated),
+        ):
+            value = trajectories.get(key, None)
+            if value is None and name != "terminated":
+                raise ValueError(
+                    f"ValueBaseline: the batch has no {name} entry {key!r} (GAE needs it); "
+                    f"add it, or point the critic at another key with set_keys({name}=...)"
+                )
+            if value is not None:
+                batch.set(("next", target), value)
+        return batch
 
     def fit(
         self, trajectories: TensorDictBase, mask: torch.Tensor, value_target: torch.Tensor
@@ -137,10 +216,11 @@ class ValueBaseline:
         n = states.shape[0]
         size = max(1, math.ceil(n / self.minibatches))
         network = self.value_network
+        value_key = self.tensor_keys.value
         if (
             isinstance(network, TensorDictModule)
             and len(network.in_keys) == 1
-            and list(network.out_keys) == [VALUE_KEY]
+            and list(network.out_keys) == [value_key]
         ):
             # One input tensor (the default network): index tensors, not TensorDicts (the
             # same operations; per-minibatch TensorDict overhead dominates small batches).
@@ -152,7 +232,7 @@ class ValueBaseline:
         else:
 
             def value(td: TensorDictBase) -> torch.Tensor:
-                return network(td.copy()).get(VALUE_KEY)  # [n, 1]
+                return self._read_values(network(td.copy()))  # [n, 1]
 
         for _ in range(self.epochs):
             order = torch.randperm(n)

@@ -4,8 +4,9 @@ with the KL bound of eq. 4 / 13 enforced whatever the optimizer."""
 from __future__ import annotations
 
 import copy
+import functools
 import math
-from typing import Literal
+from typing import Literal, NamedTuple
 
 import torch
 from tensordict import TensorDict, TensorDictBase
@@ -20,8 +21,6 @@ from torchrl_em.functional.policy import (
 from torchrl_em.objectives.lem import LEMLoss
 from torchrl_em.optimizers.critic import ValueBaseline
 from torchrl_em.optimizers.trust_region import backtracking_line_search, flat_concat
-
-REFERENCE_LOG_PROB = "reference_log_prob"
 
 #: What :meth:`LEM.step` does when no lambda of the search meets ``delta``.
 ON_FAILURE = ("backtrack", "reject", "keep_last")
@@ -106,8 +105,20 @@ class LEM:
     (``shared_gradient=True``); only the KL of each try needs a forward. ``epochs > 1``
     (later steps are at ``theta' != theta``) runs the loss per step.
 
+    Supported action distributions, those whose state KL (eq. 13)
+    :mod:`torchrl_em.functional.policy` computes in closed form (any other raises
+    ``TypeError``, :func:`~torchrl_em.functional.policy.check_supported_policy`):
+    ``Categorical`` (the paper's softmax policies; a plain ``TensorDictModule`` writing
+    logits gives one), ``OneHotCategorical`` (torch's or TorchRL's), and the diagonal
+    Gaussians ``Normal``, ``Independent(Normal)`` (TorchRL's ``IndependentNormal``) and
+    TorchRL's ``TanhNormal`` (whose KL is exactly that of its pre-tanh Normal).
+
+    The batch's keys are the loss's (``loss_module.set_keys(...)``); a ``critic`` reads
+    its own (``critic.set_keys(...)``).
+
     Args:
-        loss_module: the :class:`~torchrl_em.objectives.LEMLoss`.
+        loss_module: the :class:`~torchrl_em.objectives.LEMLoss` (its actor over one of
+            those distributions).
         optimizer: any ``torch.optim.Optimizer`` over ``loss_module.parameters()``.
             The paper's rule (eq. 26) is ``SGD(lr=1e-3)``; Adam is the default elsewhere
             in this library (rllab's, where the paper was run).
@@ -308,8 +319,40 @@ class LEM:
         and ``step_fraction`` (of the last try's change kept; 1 without backtracking),
         ``kl_search`` (D1 of the last lambda try), ``loss`` (before the last try's step).
         """
+        mask = self._validate(trajectories)  # [mu, T]
+        value_target = None
+        if self.critic is not None:  # credit="advantage": GAE from the learned baseline
+            advantage, value_target = self.critic.advantages(trajectories, mask)
+            trajectories = trajectories.copy()
+            trajectories.set(self.loss_module.tensor_keys.advantage, advantage)
+        # [mu] (or [N]), and the transformed zero advantage with psi="baseline"
+        returns, baseline = self.loss_module.transformed_returns_and_baseline(trajectories)
+        spread = (returns.max() - returns.min()).abs()
+        if not spread > 1e-6 * returns.abs().max().clamp_min(1.0):
+            # R_hat = W_i - mean W is 0 for every lambda: no direction (eq. 26).
+            out = _diagnostics(skipped=True)
+            return self._finish(out, trajectories, mask, value_target)
+        lambdas = self.lambdas(returns)
+
+        reference, trajectories, first_step = self._reference(trajectories, mask)
+        samples = self._samples(trajectories, mask)
+        snapshot = _Snapshot(self._params, self.optimizer)
+        measure_kl = functools.partial(self._state_kl, reference, trajectories, mask)
+        take_steps = functools.partial(
+            self._take_steps, samples, returns, first_step=first_step, baseline=baseline
+        )
+        search = self._search(lambdas, take_steps, measure_kl, snapshot)
+        del take_steps, first_step  # the shared first step's graph
+        result = self._settle(search, snapshot, measure_kl)
+        self.optimizer.zero_grad(set_to_none=True)
+        self._adapt(result)
+        return self._finish(_diagnostics(**result), trajectories, mask, value_target)
+
+    def _validate(self, trajectories: TensorDictBase) -> torch.Tensor:
+        """The checks of every update (``validate_update_batch``) at the loss's keys; the
+        mask ``[mu, T]``."""
         keys = self.loss_module.tensor_keys
-        mask = validate_update_batch(
+        return validate_update_batch(
             trajectories,
             who="LEM",
             actor=self.loss_module.actor_network,
@@ -321,21 +364,15 @@ class LEM:
                 "reward": "loss.set_keys(reward=...)",
             },
         )
-        value_target = None
-        if self.critic is not None:  # credit="advantage": GAE from the learned baseline
-            advantage, value_target = self.critic.advantages(trajectories, mask)
-            trajectories = trajectories.copy()
-            trajectories.set(keys.advantage, advantage)
-        # [mu] (or [N]), and the transformed zero advantage with psi="baseline"
-        returns, baseline = self.loss_module.transformed_returns_and_baseline(trajectories)
-        spread = (returns.max() - returns.min()).abs()
-        if not spread > 1e-6 * returns.abs().max().clamp_min(1.0):
-            # R_hat = W_i - mean W is 0 for every lambda: no direction (eq. 26).
-            out = _diagnostics(skipped=True)
-            return self._finish(out, trajectories, mask, value_target)
-        lambdas = self.lambdas(returns)
 
-        first_step = None  # (log Pr [mu] with its graph, leaves): every lambda's first step
+    def _reference(self, trajectories: TensorDictBase, mask: torch.Tensor):
+        """``(pi_theta, batch, first_step)`` at the start of the update: the reference
+        policy (detached), a shallow copy of the batch holding its per-step log-probs
+        ``[mu, T]`` at the loss's ``reference_log_prob`` key, and, where every lambda's
+        first step shares one forward (``shared_gradient``, see the class docstring),
+        ``(log Pr_theta [mu] with its graph, leaves)`` (``None`` otherwise)."""
+        keys = self.loss_module.tensor_keys
+        first_step = None
         if self.shared_gradient and self.minibatches == 1 and not self._entropy_bonus:
             log_prob, leaves, dist = self._reference_log_prob_graph(trajectories, mask)
             first_step = (log_prob, leaves)
@@ -349,24 +386,20 @@ class LEM:
                 keys.reference_log_prob,
                 step_log_prob(reference, trajectories.get(keys.action), mask),  # [mu, T]
             )
-        samples = self._samples(trajectories, mask)
+        return reference, trajectories, first_step
 
-        saved_params = [p.detach().clone() for p in self._params]
-        saved_state = copy.deepcopy(self.optimizer.state_dict())
-
-        def restore() -> None:
-            with torch.no_grad():
-                for p, saved in zip(self._params, saved_params, strict=True):
-                    p.copy_(saved)
-            self.optimizer.load_state_dict(copy.deepcopy(saved_state))
-
-        kl, kl_previous, loss_value = math.nan, math.inf, math.nan
+    def _search(self, lambdas, take_steps, measure_kl, snapshot: _Snapshot) -> _SearchResult:
+        """The lambda search of Algorithm 2: from ``theta``, ``take_steps(lambda)`` for
+        each lambda in turn until the measured ``D1 <= delta`` (accepted), a try
+        diverges, the tries run out, or (``stop_when_flat``) growing lambda no longer
+        shrinks the KL. The parameters are left at the last try's."""
+        kl, kl_previous, loss = math.nan, math.inf, math.nan
         lmbda, accepted, diverged, tries = lambdas[0], False, False, 0
         for tries, lmbda in enumerate(lambdas, start=1):
             if tries > 1:
-                restore()
-            loss_value = self._take_steps(samples, returns, lmbda, first_step, baseline)
-            kl = self._state_kl(reference, trajectories, mask).item()
+                snapshot.restore()
+            loss = take_steps(lmbda)
+            kl = measure_kl().item()
             diverged = not (
                 math.isfinite(kl) and all(torch.isfinite(p).all() for p in self._params)
             )
@@ -379,56 +412,69 @@ class LEM:
             if flat and self.stop_when_flat and self.on_failure == "backtrack":
                 break  # growing lambda no longer shrinks the step (Adam): stop searching
             kl_previous = kl
-        del first_step
+        return _SearchResult(kl, lmbda, tries, accepted, diverged, loss)
 
-        kl_search, fraction, backtracks = kl, 1.0, 0
-        if diverged:
-            restore()  # a diverging update is never applied, whatever on_failure says
-        elif not accepted and self.on_failure == "reject":
-            restore()
+    def _settle(self, search: _SearchResult, snapshot: _Snapshot, measure_kl) -> dict:
+        """What the update keeps after the search (``on_failure``), as the keyword
+        arguments of the diagnostics: a diverged try is always rolled back; a search that
+        met no ``delta`` is rolled back (``"reject"``), kept (``"keep_last"``) or
+        backtracked (:meth:`_backtrack`)."""
+        kl, accepted, fraction, backtracks = search.kl, search.accepted, 1.0, 0
+        if search.diverged or (not accepted and self.on_failure == "reject"):
+            snapshot.restore()  # a diverging update is never applied, whatever on_failure
         elif not accepted and self.on_failure == "backtrack":
-            change = flat_concat(
-                [p.detach() - s for p, s in zip(self._params, saved_params, strict=True)]
-            )
-            tried_state = copy.deepcopy(self.optimizer.state_dict())
-            restore()
-            search = backtracking_line_search(
-                self._params,
-                change,
-                lambda: self._state_kl(reference, trajectories, mask),
-                delta=self.delta,
-                backtrack_factor=self.backtrack_factor,
-                max_backtracks=self.max_backtracks,
-            )
-            accepted = bool(search["accepted"])
-            backtracks = int(search["backtracks"])
-            if accepted:  # keep the moments of the try whose change is (partly) applied
-                self.optimizer.load_state_dict(tried_state)
-                kl, fraction = float(search["kl"]), float(search["step_fraction"])
-        applied = not diverged and (accepted or self.on_failure == "keep_last")
+            line = self._backtrack(snapshot, measure_kl)
+            accepted, backtracks = bool(line["accepted"]), int(line["backtracks"])
+            if accepted:
+                kl, fraction = float(line["kl"]), float(line["step_fraction"])
+        applied = not search.diverged and (accepted or self.on_failure == "keep_last")
         if not applied:
             kl, fraction = 0.0, 0.0
-        self.optimizer.zero_grad(set_to_none=True)
+        return dict(
+            kl=kl,
+            lmbda=search.lmbda,
+            tries=search.tries,
+            accepted=accepted,
+            applied=applied,
+            diverged=search.diverged,
+            backtracks=backtracks,
+            step_fraction=fraction,
+            kl_search=search.kl,
+            loss=search.loss,
+        )
+
+    def _backtrack(self, snapshot: _Snapshot, measure_kl) -> TensorDict:
+        """``on_failure="backtrack"``: the trust-region engine's line search along the last
+        try's change ``theta' - theta`` from ``theta`` until ``D1 <= delta``; where a
+        fraction passes, the optimizer keeps that try's moments. Returns the line
+        search's diagnostics."""
+        change = snapshot.change()
+        tried_state = copy.deepcopy(self.optimizer.state_dict())
+        snapshot.restore()
+        line = backtracking_line_search(
+            self._params,
+            change,
+            measure_kl,
+            delta=self.delta,
+            backtrack_factor=self.backtrack_factor,
+            max_backtracks=self.max_backtracks,
+        )
+        if bool(line["accepted"]):  # keep the moments of the try whose change is applied
+            self.optimizer.load_state_dict(tried_state)
+        return line
+
+    def _adapt(self, result: dict) -> None:
+        """The rules carried over updates: ``adapt_lr`` and ``adapt_lambda``."""
+        applied, kl, backtracks = result["applied"], result["kl"], result["backtracks"]
         if self.adapt_lr is not None:
-            overshot = diverged or not accepted or backtracks > 0
+            overshot = result["diverged"] or not result["accepted"] or backtracks > 0
             self._adapt_learning_rate(overshot=overshot, small=applied and kl < self.delta / 2)
         if self.adapt_lambda is not None:
             self._adapt_lambda_start(
-                tries, diverged=diverged, small=applied and backtracks == 0 and kl < self.delta / 2
+                result["tries"],
+                diverged=result["diverged"],
+                small=applied and backtracks == 0 and kl < self.delta / 2,
             )
-        out = _diagnostics(
-            kl=kl,
-            lmbda=lmbda,
-            tries=tries,
-            accepted=accepted,
-            applied=applied,
-            diverged=diverged,
-            backtracks=backtracks,
-            step_fraction=fraction,
-            kl_search=kl_search,
-            loss=loss_value,
-        )
-        return self._finish(out, trajectories, mask, value_target)
 
     def _finish(self, out: TensorDict, trajectories, mask, value_target) -> TensorDict:
         """Every update's end, skipped or not: log the rate (``adapt_lr``), fit the critic."""
@@ -482,7 +528,7 @@ class LEM:
             return [None]
         return list(torch.randperm(n).tensor_split(k))
 
-    def _take_steps(self, samples, returns, lmbda: float, first_step, baseline) -> float:
+    def _take_steps(self, samples, returns, lmbda: float, *, first_step, baseline) -> float:
         """``epochs`` optimizer steps (times ``minibatches``) on the LEM loss at
         ``lmbda``; returns the first step's loss."""
         losses = [
@@ -515,6 +561,37 @@ class LEM:
             loss.backward()
         self.optimizer.step()
         return loss.item()
+
+
+class _Snapshot:
+    """The parameters and the optimizer state at the start of an update, to roll back to."""
+
+    def __init__(self, params: list[torch.Tensor], optimizer: torch.optim.Optimizer) -> None:
+        self.params = params
+        self.optimizer = optimizer
+        self.saved = [p.detach().clone() for p in params]
+        self.state = copy.deepcopy(optimizer.state_dict())
+
+    def restore(self) -> None:
+        with torch.no_grad():
+            for p, saved in zip(self.params, self.saved, strict=True):
+                p.copy_(saved)
+        self.optimizer.load_state_dict(copy.deepcopy(self.state))
+
+    def change(self) -> torch.Tensor:
+        """``theta' - theta`` ``[P]``, from the start of the update to the parameters now."""
+        return flat_concat([p.detach() - s for p, s in zip(self.params, self.saved, strict=True)])
+
+
+class _SearchResult(NamedTuple):
+    """The end of the lambda search (:meth:`LEM._search`)."""
+
+    kl: float  # D1 of the last try
+    lmbda: float  # lambda of the last try
+    tries: int
+    accepted: bool  # the last try met delta
+    diverged: bool  # the last try gave non-finite parameters or KL
+    loss: float  # the last try's first-step loss
 
 
 def _diagnostics(

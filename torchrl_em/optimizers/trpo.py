@@ -4,19 +4,21 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
+from dataclasses import dataclass
 
 import torch
 from tensordict import NestedKey, TensorDict, TensorDictBase
 from tensordict.nn import TensorDictModule
 from torch import nn
 
-from torchrl_em.data.episodes import MASK_KEY, REWARD_KEY
+from torchrl_em.data.episodes import DONE_KEY, MASK_KEY, REWARD_KEY
 from torchrl_em.data.validate import validate_update_batch, warn_boundless_delta
 from torchrl_em.functional.policy import (
     detached_distribution,
     policy_distribution,
 )
 from torchrl_em.functional.returns import scaled_ranks
+from torchrl_em.objectives.keys import TensorKeysMixin, forward_shared_keys
 from torchrl_em.optimizers.critic import ValueBaseline, make_value_network  # noqa: F401 (re-export)
 from torchrl_em.optimizers.trust_region import (
     FVP_METHODS,
@@ -29,7 +31,7 @@ from torchrl_em.optimizers.trust_region import (
 TRPO_RETURN_TRANSFORMS = (None, "rank")
 
 
-class TRPO:
+class TRPO(TensorKeysMixin):
     """Trust Region Policy Optimization with GAE advantages (Schulman et al.).
 
     One :meth:`step` on padded trajectories ``[mu, T]``:
@@ -47,9 +49,17 @@ class TRPO:
     TRPO is on-policy: feed it (about) the latest batch's episodes, e.g. a repository
     whose capacity equals ``mu`` (see the ``trpo`` presets).
 
+    Supported action distributions, those whose state KL (eq. 13)
+    :mod:`torchrl_em.functional.policy` computes in closed form (any other raises
+    ``TypeError``, :func:`~torchrl_em.functional.policy.check_supported_policy`):
+    ``Categorical`` (the paper's softmax policies; a plain ``TensorDictModule`` writing
+    logits gives one), ``OneHotCategorical`` (torch's or TorchRL's), and the diagonal
+    Gaussians ``Normal``, ``Independent(Normal)`` (TorchRL's ``IndependentNormal``) and
+    TorchRL's ``TanhNormal`` (whose KL is exactly that of its pre-tanh Normal).
+
     Args:
-        actor: a TensorDict actor (categorical, one-hot categorical, Gaussian or TanhNormal),
-            updated in place.
+        actor: a TensorDict actor over one of those distributions (a TorchRL
+            ``ProbabilisticActor``, or a module writing ``"logits"``), updated in place.
         value_network: a TensorDict module writing ``"state_value"``; ``None`` builds a
             tanh MLP of ``value_hidden`` units on the first :meth:`step`.
 
@@ -76,8 +86,38 @@ class TRPO:
             (:func:`~torchrl_em.optimizers.trust_region.gauss_newton_fisher_vector_product`:
             same products up to rounding, ~1.6x cheaper; see ``DEFAULT_FVP`` there for why
             it is not the default).
-        action_key, mask_key, observation_key: batch keys.
+
+    Attributes:
+        tensor_keys: the input keys, renamed with ``set_keys`` (which renames the
+            critic's keys of the same names too, ``critic.tensor_keys``):
+
+            - action (NestedKey): the action taken. Default ``"action"``.
+            - mask (NestedKey): validity of each padded step. Default
+              ``("collector", "mask")``.
+            - reward (NestedKey): per-step reward. Default ``("next", "reward")``.
+            - done (NestedKey): episode end, for GAE. Default ``("next", "done")``.
+            - terminated (NestedKey): termination, for GAE (a ``done`` step that is not
+              ``terminated`` is a time limit, bootstrapped). Default
+              ``("next", "terminated")``.
+            - observation (NestedKey): the input of the value network built here.
+              Default ``"observation"``.
+            - value (NestedKey): where the value network writes ``V(s)``. Default
+              ``"state_value"``.
     """
+
+    @dataclass
+    class _AcceptedKeys:
+        """Input keys of :class:`TRPO` (see the class docstring)."""
+
+        action: NestedKey = "action"
+        mask: NestedKey = MASK_KEY
+        reward: NestedKey = REWARD_KEY
+        done: NestedKey = DONE_KEY
+        terminated: NestedKey = ("next", "terminated")
+        observation: NestedKey = "observation"
+        value: NestedKey = "state_value"
+
+    default_keys = _AcceptedKeys
 
     def __init__(
         self,
@@ -99,9 +139,6 @@ class TRPO:
         max_backtracks: int = 15,
         hessian_subsample: int = 1,
         fvp: str = "double_backprop",
-        action_key: NestedKey = "action",
-        mask_key: NestedKey = MASK_KEY,
-        observation_key: NestedKey = "observation",
     ) -> None:
         if not (delta > 0 and math.isfinite(delta)):
             raise ValueError(f"delta must be positive and finite, got {delta}")
@@ -127,8 +164,6 @@ class TRPO:
         if fvp not in FVP_METHODS:
             raise ValueError(f"fvp must be one of {FVP_METHODS}, got {fvp!r}")
         self.fvp = fvp
-        self.action_key = action_key
-        self.mask_key = mask_key
         self.critic = ValueBaseline(
             value_network,
             gamma=gamma,
@@ -137,9 +172,11 @@ class TRPO:
             epochs=value_epochs,
             minibatches=value_minibatches,
             hidden=value_hidden,
-            observation_key=observation_key,
         )
         self._params = [p for p in actor.parameters() if p.requires_grad]
+
+    def _forward_keys(self, keys: dict[str, NestedKey]) -> None:
+        forward_shared_keys(self.critic, keys)  # reward, done, terminated, observation, value
 
     @property
     def value_network(self) -> TensorDictModule | None:
@@ -163,14 +200,15 @@ class TRPO:
         ``cg_residual``, ``surrogate_improvement``, ...) and ``value_loss`` (mean squared
         error after the fit).
         """
+        keys = self.tensor_keys
         mask = validate_update_batch(  # [mu, T]
             trajectories,
             who="TRPO",
             actor=self.actor,
-            action_key=self.action_key,
-            mask_key=self.mask_key,
-            reward_key=REWARD_KEY,
-            renames={"action": "action_key=..."},
+            action_key=keys.action,
+            mask_key=keys.mask,
+            reward_key=keys.reward,
+            renames={"action": "set_keys(action=...)", "reward": "set_keys(reward=...)"},
         )
         n_valid = mask.sum()
         ranked = self.return_transform == "rank"
@@ -180,7 +218,7 @@ class TRPO:
         if ranked:  # centred ranks over the valid steps (padding stays 0)
             advantage = advantage.masked_scatter(mask, scaled_ranks(advantage[mask]) - 0.5)
 
-        action = trajectories.get(self.action_key)
+        action = trajectories.get(keys.action)
         with torch.no_grad():
             reference = detached_distribution(policy_distribution(self.actor, trajectories))
             reference_log_prob = reference.log_prob(action)  # [mu, T]
