@@ -30,9 +30,13 @@ RENAMES = {
 }
 
 
-def _actor(in_key="observation"):
+def _actor(in_key="observation", plain_logits=None):
+    """A categorical actor; ``plain_logits``: a plain ``TensorDictModule`` writing its
+    logits there instead of a ``ProbabilisticActor``."""
     torch.manual_seed(0)
     net = nn.Sequential(nn.Linear(4, 8), nn.Tanh(), nn.Linear(8, 3))
+    if plain_logits is not None:
+        return TensorDictModule(net, in_keys=[in_key], out_keys=[plain_logits])
     module = TensorDictModule(net, in_keys=[in_key], out_keys=["logits"])
     return ProbabilisticActor(
         module,
@@ -82,8 +86,8 @@ def _assert_same(a: dict, b: dict) -> None:
         torch.testing.assert_close(a[key], b[key], rtol=0, atol=0, equal_nan=True, msg=key)
 
 
-def _cbem(td, in_key="observation", **keys):
-    actor = _actor(in_key)
+def _cbem(td, in_key="observation", plain_logits=None, **keys):
+    actor = _actor(in_key, plain_logits)
     cbem = CBEM(
         actor, delta=1e-3, max_reuse=2, kernel="fisher+initial_state", hyperparameters="fitted"
     )
@@ -93,8 +97,8 @@ def _cbem(td, in_key="observation", **keys):
     return _outputs(out, actor)
 
 
-def _trpo(td, in_key="observation", value_key=None, **keys):
-    actor = _actor(in_key)
+def _trpo(td, in_key="observation", value_key=None, plain_logits=None, **keys):
+    actor = _actor(in_key, plain_logits)
     value_network = None
     if value_key is not None:
         torch.manual_seed(1)
@@ -134,7 +138,11 @@ def test_documented_defaults():
     """Each class's keys and defaults, and each is named in its docstring."""
     expected = {
         CBEM: dict(
-            action="action", mask=MASK, reward=("next", "reward"), observation="observation"
+            action="action",
+            mask=MASK,
+            reward=("next", "reward"),
+            observation="observation",
+            logits="logits",
         ),
         TRPO: dict(
             action="action",
@@ -144,6 +152,7 @@ def test_documented_defaults():
             terminated=("next", "terminated"),
             observation="observation",
             value="state_value",
+            logits="logits",
         ),
         ValueBaseline: dict(
             observation="observation",
@@ -206,6 +215,15 @@ def test_the_value_key_is_where_the_value_network_writes(who):
     with pytest.raises(ValueError, match=r"wrote no 'state_value' entry.*set_keys\(value=\.\.\.\)"):
         run(_batch(), value_key="v")
     _assert_same(run(_batch(), value_key="v", value="v"), reference)
+
+
+@pytest.mark.parametrize("who", ["CBEM", "TRPO"])
+def test_the_logits_key_is_where_a_plain_actor_writes(who):
+    run = RUNS[who]
+    reference = run(_batch(), plain_logits="logits")
+    with pytest.raises((KeyError, ValueError), match="logits"):  # no logits entry
+        run(_batch(), plain_logits="scores")
+    _assert_same(run(_batch(), plain_logits="scores", logits="scores"), reference)
 
 
 def test_every_key_renamed_at_once():

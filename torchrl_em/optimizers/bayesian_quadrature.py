@@ -36,13 +36,14 @@ class _TrajectoryLogProb(nn.Module):
     """``(observations..., action, mask) -> log Pr(xi) = sum_t log pi(a_t|s_t)`` of one
     trajectory, a module so that ``torch.func.functional_call`` can swap its parameters."""
 
-    def __init__(self, actor: nn.Module, in_keys: list[NestedKey]):
+    def __init__(self, actor: nn.Module, in_keys: list[NestedKey], logits_key: NestedKey):
         super().__init__()
         self.actor = actor
         self.in_keys = in_keys
+        self.logits_key = logits_key
 
     def forward(self, inputs: TensorDictBase, action: torch.Tensor, mask: torch.Tensor):
-        dist = policy_distribution(self.actor, inputs)
+        dist = policy_distribution(self.actor, inputs, logits_key=self.logits_key)
         log_prob = dist.log_prob(action)  # [T]
         return torch.where(mask, log_prob, torch.zeros_like(log_prob)).sum()
 
@@ -53,6 +54,7 @@ def trajectory_scores(
     *,
     action_key: NestedKey = "action",
     mask_key: NestedKey = MASK_KEY,
+    logits_key: NestedKey = "logits",
     chunk_size: int | None = None,
 ) -> torch.Tensor:
     """Per-trajectory scores ``U [mu, P]``: row ``i`` is ``grad_theta log Pr_theta(xi_i)``.
@@ -71,6 +73,7 @@ def trajectory_scores(
 
     Keyword Args:
         action_key, mask_key: where the actions and the validity mask are.
+        logits_key: where a plain ``TensorDictModule`` actor writes its logits.
         chunk_size (int, optional): trajectories per vmapped chunk, to bound memory
             (``None``: all at once).
 
@@ -81,7 +84,7 @@ def trajectory_scores(
     if not named:
         raise ValueError("trajectory_scores: the actor has no trainable parameters")
     in_keys = list(getattr(actor, "in_keys", ["observation"]))
-    module = _TrajectoryLogProb(actor, in_keys)
+    module = _TrajectoryLogProb(actor, in_keys, logits_key)
     params = {f"actor.{n}": p.detach() for n, p in named}
     mask = trajectories.get(mask_key).bool()
     if mask.dim() == trajectories.batch_dims + 1:

@@ -196,6 +196,8 @@ class CBEM(TensorKeysMixin):
               states matter beyond the actor's inputs: the first observation of the
               ``"fisher+initial_state"`` kernel, and the first and last ones by which
               ``max_reuse`` recognises a trajectory. Default ``"observation"``.
+            - logits (NestedKey): logits written by a plain ``TensorDictModule`` actor.
+              Default ``"logits"``.
     """
 
     @dataclass
@@ -206,6 +208,7 @@ class CBEM(TensorKeysMixin):
         mask: NestedKey = MASK_KEY
         reward: NestedKey = REWARD_KEY
         observation: NestedKey = "observation"
+        logits: NestedKey = "logits"
 
     default_keys = _AcceptedKeys
 
@@ -536,7 +539,8 @@ class CBEM(TensorKeysMixin):
             if 2 * int(at_best) >= values.numel():
                 return g, zero
         with torch.enable_grad():
-            h_mean = mean_policy_entropy(policy_distribution(self.actor, trajectories), mask)
+            dist = policy_distribution(self.actor, trajectories, logits_key=self.tensor_keys.logits)
+            h_mean = mean_policy_entropy(dist, mask)
             grads = torch.autograd.grad(h_mean, self._params, allow_unused=True)
         h = torch.cat(
             [
@@ -561,8 +565,10 @@ class CBEM(TensorKeysMixin):
     ) -> TensorDict:
         """Eq. 8-16 with the quadrature over ``samples`` (trajectories or segments) valued
         by ``values``; the KL bound over every valid state of ``trajectories``."""
+        keys = self.tensor_keys
         with torch.no_grad():
-            reference = detached_distribution(policy_distribution(self.actor, trajectories))
+            dist = policy_distribution(self.actor, trajectories, logits_key=keys.logits)
+            reference = detached_distribution(dist)
         stats["entropy"] = mean_policy_entropy(reference, mask)
         spread = (values.max() - values.min()).abs()
         scale = values.abs().max().clamp_min(1.0)
@@ -576,8 +582,9 @@ class CBEM(TensorKeysMixin):
         U = trajectory_scores(
             self.actor,
             samples,
-            action_key=self.tensor_keys.action,
-            mask_key=self.tensor_keys.mask,
+            action_key=keys.action,
+            mask_key=keys.mask,
+            logits_key=keys.logits,
             chunk_size=self.score_chunk_size,
         )  # [mu, P] (or [n, P] segments)
         stats["scores_seconds"] = torch.tensor(time.perf_counter() - t0)
@@ -601,7 +608,12 @@ class CBEM(TensorKeysMixin):
             )
 
         kl_fn, curvature_kl_fn = policy_kl_functions(
-            self.actor, trajectories, mask, reference, hessian_subsample=self.hessian_subsample
+            self.actor,
+            trajectories,
+            mask,
+            reference,
+            hessian_subsample=self.hessian_subsample,
+            logits_key=keys.logits,
         )
 
         out = trust_region_step(

@@ -103,6 +103,8 @@ class TRPO(TensorKeysMixin):
               Default ``"observation"``.
             - value (NestedKey): where the value network writes ``V(s)``. Default
               ``"state_value"``.
+            - logits (NestedKey): logits written by a plain ``TensorDictModule`` actor.
+              Default ``"logits"``.
     """
 
     @dataclass
@@ -116,6 +118,7 @@ class TRPO(TensorKeysMixin):
         terminated: NestedKey = ("next", "terminated")
         observation: NestedKey = "observation"
         value: NestedKey = "state_value"
+        logits: NestedKey = "logits"
 
     default_keys = _AcceptedKeys
 
@@ -220,11 +223,13 @@ class TRPO(TensorKeysMixin):
 
         action = trajectories.get(keys.action)
         with torch.no_grad():
-            reference = detached_distribution(policy_distribution(self.actor, trajectories))
+            dist = policy_distribution(self.actor, trajectories, logits_key=keys.logits)
+            reference = detached_distribution(dist)
             reference_log_prob = reference.log_prob(action)  # [mu, T]
 
         def surrogate_fn() -> torch.Tensor:
-            log_prob = policy_distribution(self.actor, trajectories).log_prob(action)
+            dist = policy_distribution(self.actor, trajectories, logits_key=keys.logits)
+            log_prob = dist.log_prob(action)
             ratio = torch.exp(torch.where(mask, log_prob - reference_log_prob, 0.0))
             return (ratio * advantage).sum() / n_valid
 
@@ -235,6 +240,7 @@ class TRPO(TensorKeysMixin):
             reference,
             hessian_subsample=self.hessian_subsample,
             fvp=self.fvp,
+            logits_key=keys.logits,
         )
 
         with torch.enable_grad():

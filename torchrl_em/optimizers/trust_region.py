@@ -32,7 +32,7 @@ import math
 from collections.abc import Callable, Sequence
 
 import torch
-from tensordict import TensorDict, TensorDictBase
+from tensordict import NestedKey, TensorDict, TensorDictBase
 from torch import nn
 
 from torchrl_em.functional.policy import (
@@ -452,6 +452,7 @@ def gauss_newton_fisher_vector_product(
     params: Sequence[torch.Tensor],
     *,
     damping: float = 1e-3,
+    logits_key: NestedKey = "logits",
 ) -> Callable[[torch.Tensor], torch.Tensor]:
     """``v -> (A + damping I) v`` for ``A`` the Hessian of ``D1`` at ``theta' = theta`` (eq. 14),
     in Gauss-Newton form, without double backprop through the KL.
@@ -477,6 +478,7 @@ def gauss_newton_fisher_vector_product(
     Keyword Args:
         damping (float): ``lambda`` of ``A + lambda I`` (>= 0), as in
             :func:`fisher_vector_product`.
+        logits_key: where a plain ``TensorDictModule`` actor writes its logits.
     """
     if damping < 0:
         raise ValueError(f"damping must be >= 0, got {damping}")
@@ -485,7 +487,8 @@ def gauss_newton_fisher_vector_product(
     if n_states == 0:
         raise ValueError("gauss_newton_fisher_vector_product: no state to measure the KL on")
     with torch.enable_grad():
-        z, fisher = state_fisher_product(policy_distribution(actor, states))  # z [N, k]
+        dist = policy_distribution(actor, states, logits_key=logits_key)
+        z, fisher = state_fisher_product(dist)  # z [N, k]
         if not z.requires_grad:  # the policy does not depend on params: no curvature
             return lambda v: damping * v.detach()
         u = torch.zeros_like(z, requires_grad=True)
@@ -523,7 +526,16 @@ class PolicyStateKL:
     scatter of the policy's outputs and no KL terms on padding, the same floats bit for
     bit (:func:`~torchrl_em.functional.policy.valid_state_distribution`)."""
 
-    def __init__(self, actor, trajectories, mask, reference, *, fvp: str | None = None):
+    def __init__(
+        self,
+        actor,
+        trajectories,
+        mask,
+        reference,
+        *,
+        fvp: str | None = None,
+        logits_key: NestedKey = "logits",
+    ):
         fvp = DEFAULT_FVP if fvp is None else fvp
         if fvp not in FVP_METHODS:
             raise ValueError(f"fvp must be one of {FVP_METHODS}, got {fvp!r}")
@@ -534,6 +546,7 @@ class PolicyStateKL:
             reference,
         )
         self.fvp = fvp
+        self.logits_key = logits_key
         in_keys = getattr(actor, "in_keys", None)
         states = trajectories.select(*in_keys) if in_keys else trajectories
         self.states = states[mask]  # [N]
@@ -544,10 +557,12 @@ class PolicyStateKL:
 
     def __call__(self) -> torch.Tensor:
         if self.packed:
-            new = valid_state_distribution(self.actor, self.states)
+            new = valid_state_distribution(self.actor, self.states, logits_key=self.logits_key)
             return mean_state_kl(self.packed_reference, new, self.valid)
         return mean_state_kl(
-            self.reference, policy_distribution(self.actor, self.trajectories), self.mask
+            self.reference,
+            policy_distribution(self.actor, self.trajectories, logits_key=self.logits_key),
+            self.mask,
         )
 
     def fisher_vector_product(self, params, *, damping: float, method: str | None = None):
@@ -556,11 +571,20 @@ class PolicyStateKL:
         method = method or self.fvp
         if method == "double_backprop":
             return fisher_vector_product(self, params, damping=damping)
-        return gauss_newton_fisher_vector_product(self.actor, self.states, params, damping=damping)
+        return gauss_newton_fisher_vector_product(
+            self.actor, self.states, params, damping=damping, logits_key=self.logits_key
+        )
 
 
 def policy_kl_functions(
-    actor, trajectories, mask, reference, *, hessian_subsample: int = 1, fvp: str | None = None
+    actor,
+    trajectories,
+    mask,
+    reference,
+    *,
+    hessian_subsample: int = 1,
+    fvp: str | None = None,
+    logits_key: NestedKey = "logits",
 ):
     """Closures for :func:`trust_region_step`: the measured mean state KL ``D1`` (eq. 13)
     of ``actor`` from ``reference`` on every valid state, and the KL whose Hessian ``A``
@@ -568,11 +592,13 @@ def policy_kl_functions(
     trajectory only (``None`` then means "same as the first"). Both are
     :class:`PolicyStateKL`; ``fvp`` (``"double_backprop"``, the default
     :data:`DEFAULT_FVP`, or ``"gauss_newton"``) picks how their Hessian's products are
-    computed."""
-    kl_fn = PolicyStateKL(actor, trajectories, mask, reference, fvp=fvp)
+    computed; ``logits_key`` is where a plain ``TensorDictModule`` actor writes logits."""
+    kl_fn = PolicyStateKL(actor, trajectories, mask, reference, fvp=fvp, logits_key=logits_key)
     if hessian_subsample <= 1 or mask.shape[0] <= hessian_subsample:
         return kl_fn, None
     every = slice(None, None, hessian_subsample)
     sub_reference = distribution_rows(reference, every)  # categorical or Gaussian
-    curvature_kl_fn = PolicyStateKL(actor, trajectories[every], mask[every], sub_reference, fvp=fvp)
+    curvature_kl_fn = PolicyStateKL(
+        actor, trajectories[every], mask[every], sub_reference, fvp=fvp, logits_key=logits_key
+    )
     return kl_fn, curvature_kl_fn
