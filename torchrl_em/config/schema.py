@@ -522,6 +522,11 @@ class TrainConfig(Section):
     num_envs: int = setting(
         8, "environment copies stepped together; must divide batch_steps", low=1
     )
+    normalize_observations: bool = setting(
+        False,
+        "standardise observations by their running mean and std (VecNormalize)",
+        beyond_paper=True,
+    )
     lem: LEMConfig = field(default_factory=LEMConfig)
     cbem: CBEMConfig = field(default_factory=CBEMConfig)
     trpo: TRPOConfig = field(default_factory=TRPOConfig)

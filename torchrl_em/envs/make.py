@@ -5,12 +5,15 @@ from __future__ import annotations
 import copy
 import functools
 import importlib.util
+import warnings
 from dataclasses import dataclass
 
 import gymnasium as gym
 import numpy as np
 import torch
-from torchrl.envs import DoubleToFloat, EnvBase, GymWrapper, TransformedEnv
+from tensordict import TensorDict
+from torchrl.envs import DoubleToFloat, EnvBase, EnvCreator, GymWrapper, TransformedEnv
+from torchrl.envs.transforms import Compose, VecNormV2
 
 from torchrl_em.envs.discretize import JointActionDiscretizer
 
@@ -97,6 +100,7 @@ class ReplayableEnv(gym.Wrapper):
         super().__init__(env)
         self._reset_from: dict | None = None
         self._actions: list = []
+        self._observation = None  # the last one gymnasium returned (before any normaliser)
 
     def reset(self, *, seed=None, options=None):
         base = self.unwrapped
@@ -109,21 +113,33 @@ class ReplayableEnv(gym.Wrapper):
         else:
             self._reset_from = {"rng": copy.deepcopy(self.unwrapped.np_random.bit_generator.state)}
         self._actions = []
-        return self.env.reset(seed=seed, options=options)
+        obs, info = self.env.reset(seed=seed, options=options)
+        self._observation = obs
+        return obs, info
 
     def step(self, action):
         self._actions.append(np.array(action, copy=True))
-        return self.env.step(action)
+        obs, *rest = self.env.step(action)
+        self._observation = obs
+        return obs, *rest
 
     def snapshot(self) -> dict:
         """What :meth:`restore` needs; plain Python and tensors (``torch.load``-safe)."""
         if self._reset_from is None:
             raise RuntimeError("the env was never reset: nothing to snapshot")
         actions = torch.as_tensor(np.stack(self._actions)) if self._actions else None
-        return {"reset_from": copy.deepcopy(self._reset_from), "actions": actions}
+        observation = torch.as_tensor(np.array(self._observation, copy=True))
+        return {
+            "reset_from": copy.deepcopy(self._reset_from),
+            "actions": actions,
+            "observation": observation,
+        }
 
     def restore(self, snapshot: dict):
-        """Bring this env to the snapshot's state; returns the current observation."""
+        """Bring this env to the snapshot's state; returns the current observation.
+
+        ``RuntimeError`` when the replay does not end at the snapshot's observation (a
+        snapshot of another env or another gymnasium version)."""
         reset_from = snapshot["reset_from"]
         if "seed" in reset_from:
             obs, _ = self.reset(seed=reset_from["seed"])
@@ -133,6 +149,9 @@ class ReplayableEnv(gym.Wrapper):
         actions = snapshot["actions"]
         for action in [] if actions is None else actions.numpy():
             obs, *_ = self.step(action)
+        expected = snapshot.get("observation")  # absent from older snapshots
+        if expected is not None and not torch.equal(torch.as_tensor(np.asarray(obs)), expected):
+            raise RuntimeError("replaying the snapshot did not reproduce the env's observation")
         return obs
 
 
@@ -153,7 +172,11 @@ def snapshot_env(env: EnvBase) -> list[dict]:
 
 
 def restore_env(env: EnvBase, snapshots: list[dict]) -> torch.Tensor:
-    """Replay :func:`snapshot_env`'s output into ``env``; returns the observations ``[n, ...]``."""
+    """Replay :func:`snapshot_env`'s output into ``env``; returns the observations ``[n, ...]``.
+
+    They are gymnasium's, before any transform: with ``normalize_observations`` they are
+    the raw observations, which the replay has already checked against the snapshot's
+    (a normalised observation depends on the statistics at the step it was made)."""
     subs = _sub_envs(env)
     if len(subs) != len(snapshots):
         raise ValueError(f"snapshot holds {len(snapshots)} env copies, the env has {len(subs)}")
@@ -184,8 +207,142 @@ def wrap_gym_env(gym_env, name: str, **wrapper_kwargs) -> EnvBase:
     return env
 
 
+#: The observation key that :func:`make_env`'s normaliser standardises in place.
+OBSERVATION_KEY = "observation"
+#: Names of the running statistics in :func:`normalization_state` (plain tensors).
+NORMALIZATION_KEYS = ("mean", "mean_square", "count")
+#: The file of a run directory that holds :func:`normalization_state` (``torch.save``).
+NORMALIZATION_FILE = "normalization.pt"
+
+
+class RunningObservationNorm(VecNormV2):
+    """``VecNormV2`` whose variance ``E[s^2] - E[s]^2`` never goes below 0.
+
+    TorchRL's ``VecNormV2`` takes the square root of that difference as it is: for a
+    dimension that is (nearly) constant, float32 rounding makes it slightly negative and
+    the normalised observation NaN (BipedalWalker's reset observation, identical in every
+    copy, does this at its 18th dimension). Clamped at 0, such a dimension gets the
+    ``eps`` scale instead, as VecNormalize's ``sqrt(var + eps)`` would.
+    """
+
+    def _norm(self, data, loc, var, count):
+        var = var.apply(lambda v, m: torch.maximum(v, m.pow(2)), loc)
+        return super()._norm(data, loc, var, count)
+
+    def _get_loc_scale(self, loc_only: bool = False) -> tuple:
+        loc, scale = super()._get_loc_scale(loc_only)
+        if scale is not None:
+            scale = scale.apply(lambda x: torch.nan_to_num(x, nan=self.eps))
+        return loc, scale
+
+
+def observation_normalizer() -> VecNormV2:
+    """TorchRL's running observation normaliser as :func:`make_env` appends it
+    (``normalize_observations``, beyond the paper; rl-baselines3-zoo's ``VecNormalize``).
+
+    ``VecNormV2`` (:class:`RunningObservationNorm`) replaces ``"observation"`` by ``(s - m) / max(sqrt(v), 1e-4)``, with
+    ``m`` and ``v`` the running mean and variance of every observation seen so far (each
+    step of every copy, and the reset observations), counted with equal weight
+    (``decay=1``, VecNormalize's cumulative statistics) and pooled over the copies
+    (``reduce_batch_dims``), so one set of statistics serves any ``num_envs``. Unlike
+    VecNormalize it neither clips the result nor normalises rewards.
+    """
+    return RunningObservationNorm(in_keys=[OBSERVATION_KEY], decay=1.0, reduce_batch_dims=True)
+
+
+def _append_normalizer(env: EnvBase) -> TransformedEnv:
+    with warnings.catch_warnings():
+        # VecNormV2 calls batched containers "experimental"; the statistics pool the
+        # batch (reduce_batch_dims), which is what a vector env of copies needs.
+        warnings.filterwarnings(
+            "ignore", message="Support of RunningObservationNorm", category=UserWarning
+        )
+        return env.append_transform(observation_normalizer())
+
+
+def find_normalizer(env: EnvBase) -> VecNormV2 | None:
+    """The observation normaliser of an env built by :func:`make_env`, or ``None``."""
+    if not isinstance(env, TransformedEnv):
+        return None
+    transform = env.transform
+    transforms = list(transform) if isinstance(transform, Compose) else [transform]
+    found = [t for t in transforms if isinstance(t, VecNormV2)]
+    return found[-1] if found else None
+
+
+def _statistics(normalizer: VecNormV2) -> dict[str, TensorDict]:
+    return {"loc": normalizer._loc, "var": normalizer._var, "count": normalizer._count}
+
+
+def normalization_state(env) -> dict[str, torch.Tensor] | None:
+    """The running statistics of ``env``'s observation normaliser, or ``None`` without one.
+
+    ``env``: an env of :func:`make_env`, or a factory of :func:`env_factory` (whose
+    envs, in any process, share one set of statistics). Plain tensors, cloned
+    (``torch.save``/``torch.load(weights_only=True)``-safe): ``mean`` ``E[s]`` and
+    ``mean_square`` ``E[s^2]`` per observation dimension, ``count`` the observations
+    counted. :func:`load_normalization_state` restores them.
+    """
+    if isinstance(env, functools.partial):
+        return None  # env_factory without normalize_observations
+    if isinstance(env, EnvCreator):
+        stats = _creator_statistics(env)
+    else:
+        normalizer = find_normalizer(env)
+        if normalizer is None:
+            return None
+        stats = {key: value[OBSERVATION_KEY] for key, value in _statistics(normalizer).items()}
+    return {
+        name: stats[key].detach().clone()
+        for name, key in zip(NORMALIZATION_KEYS, ("loc", "var", "count"), strict=True)
+    }
+
+
+def load_normalization_state(env: EnvBase, state: dict, *, frozen: bool = True) -> None:
+    """Restore :func:`normalization_state`'s statistics into ``env``'s normaliser.
+
+    ``frozen`` (the default, for evaluation) stops them from updating
+    (``VecNormV2.freeze``): every observation is then standardised by the training run's
+    statistics. ``ValueError`` when ``env`` has no normaliser or ``state`` does not fit.
+    """
+    normalizer = find_normalizer(env)
+    if normalizer is None:
+        raise ValueError(
+            "the env has no observation normaliser: build it with "
+            "make_env(..., normalize_observations=True)"
+        )
+    if not isinstance(state, dict) or set(state) != set(NORMALIZATION_KEYS):
+        got = sorted(state) if isinstance(state, dict) else type(state).__name__
+        raise ValueError(
+            f"normalization statistics must hold {list(NORMALIZATION_KEYS)}, got {got}"
+        )
+    stats = _statistics(normalizer)
+    for name, key in zip(NORMALIZATION_KEYS, ("loc", "var", "count"), strict=True):
+        value = state[name]
+        target = stats[key][OBSERVATION_KEY]
+        if not isinstance(value, torch.Tensor) or value.shape != target.shape:
+            shape = tuple(value.shape) if isinstance(value, torch.Tensor) else type(value).__name__
+            raise ValueError(
+                f"normalization statistic {name!r} has shape {shape}, the env's "
+                f"observations need {tuple(target.shape)}: written for another task?"
+            )
+        if value.is_floating_point() and not torch.isfinite(value).all():
+            raise ValueError(f"normalization statistic {name!r} holds NaN or infinite values")
+        target.copy_(value)
+    normalizer.initialized.fill_(True)
+    if frozen:
+        normalizer.freeze()
+    else:
+        normalizer.unfreeze()
+
+
 def make_env(
-    name: str, *, num_envs: int = 8, max_steps: int | None = None, seed: int | None = None
+    name: str,
+    *,
+    num_envs: int = 8,
+    max_steps: int | None = None,
+    seed: int | None = None,
+    normalize_observations: bool = False,
 ) -> EnvBase:
     """A TorchRL env over ``num_envs`` copies of task ``name`` in one process.
 
@@ -194,6 +351,9 @@ def make_env(
     capped at ``max_steps`` (T) steps (default: the task's limit, :attr:`EnvSpec.max_steps`). Discrete actions are integer indices
     (``Categorical`` spec); continuous ones keep gymnasium's ``Box`` bounds (a
     ``Bounded`` spec; the tasks clip out-of-range actions themselves).
+    ``normalize_observations`` (beyond the paper) appends :func:`observation_normalizer`
+    after the other transforms: ``"observation"`` is standardised in place, so policies
+    keep reading ``"observation"``.
     Collection-heavy code should call ``torch.set_num_threads(1)``.
     """
     spec = env_spec(name)
@@ -209,11 +369,42 @@ def make_env(
         [factory] * num_envs, autoreset_mode=gym.vector.AutoresetMode.DISABLED
     )
     env = wrap_gym_env(vector_env, name)
+    if normalize_observations:
+        env = _append_normalizer(env)
     if seed is not None:
         env.set_seed(seed)
     return env
 
 
-def env_factory(name: str, **kwargs) -> functools.partial:
-    """A picklable zero-argument factory for :func:`make_env` (for spawned collectors)."""
-    return functools.partial(make_env, name, **kwargs)
+def env_factory(
+    name: str, *, normalize_observations: bool = False, **kwargs
+) -> functools.partial | EnvCreator:
+    """A picklable zero-argument factory for :func:`make_env` (for spawned collectors).
+
+    With ``normalize_observations`` it is TorchRL's ``EnvCreator``, which keeps the
+    normaliser's statistics (and its lock) in shared memory: every env it builds, in
+    whichever process, updates and uses the same statistics, which start empty, and
+    :func:`normalization_state` reads them from the factory.
+    """
+    factory = functools.partial(
+        make_env, name, normalize_observations=normalize_observations, **kwargs
+    )
+    if not normalize_observations:
+        return factory
+    creator = EnvCreator(factory)  # builds one env here to take its statistics
+    for tensor in _creator_statistics(creator).values():
+        tensor.zero_()  # forget the probe's reset and step
+    return creator
+
+
+def _creator_statistics(creator: EnvCreator) -> dict[str, torch.Tensor]:
+    """``{"loc"|"var"|"count": tensor}`` of the normaliser whose state ``creator`` shares."""
+    sep = RunningObservationNorm.SEP
+    for key, value in creator.state_dict().items():
+        if key.endswith("_extra_state") and isinstance(value, dict):
+            stats = {
+                k.split(sep)[0]: v for k, v in value.items() if k.endswith(sep + OBSERVATION_KEY)
+            }
+            if set(stats) == {"loc", "var", "count"}:
+                return stats
+    raise ValueError("the env factory holds no observation normaliser")

@@ -13,7 +13,7 @@ from tensordict import TensorDictBase
 from torchrl.envs.utils import ExplorationType, set_exploration_type
 from tqdm.auto import tqdm
 
-from torchrl_em.envs.make import make_env
+from torchrl_em.envs.make import load_normalization_state, make_env
 
 __all__ = ["EVAL_SEED", "ReturnStats", "first_episode_returns", "run_episodes"]
 
@@ -71,17 +71,39 @@ def run_episodes(
     seed: int = EVAL_SEED,
     progress: bool = True,
     desc: str = "",
+    normalization: dict | None = None,
 ) -> ReturnStats:
     """``episodes`` episodes of ``policy`` in copies of the run's env (``config.env``,
     ``config.max_steps``: a :class:`~torchrl_em.config.schema.TrainConfig`), ``chunk`` at a
-    time, on the env seeds from ``seed`` on."""
+    time, on the env seeds from ``seed`` on.
+
+    A run with ``config.normalize_observations`` needs ``normalization``, the statistics
+    it trained with (:func:`~torchrl_em.envs.normalization_state`): the episodes see
+    observations standardised by them, frozen. Without them this raises ``ValueError``
+    rather than show the policy observations it never saw in training.
+    """
+    normalize = bool(getattr(config, "normalize_observations", False))
+    if normalize and normalization is None:
+        raise ValueError(
+            f"the run normalises observations (normalize_observations) but no "
+            f"normalisation statistics were given: its policy cannot be evaluated on raw "
+            f"{config.env} observations"
+        )
+    if normalization is not None and not normalize:
+        raise ValueError("normalisation statistics given for a run without normalize_observations")
     returns: list[float] = []
     with tqdm(total=episodes, desc=desc, disable=not progress) as bar:
         while len(returns) < episodes:
             n = min(chunk, episodes - len(returns))
             env = make_env(
-                config.env, num_envs=n, max_steps=config.max_steps, seed=seed + len(returns)
+                config.env,
+                num_envs=n,
+                max_steps=config.max_steps,
+                seed=seed + len(returns),
+                normalize_observations=normalize,
             )
+            if normalize:
+                load_normalization_state(env, normalization, frozen=True)
             with torch.no_grad(), set_exploration_type(exploration):
                 rollout = env.rollout(
                     config.max_steps, policy, break_when_any_done=False, auto_reset=True

@@ -9,6 +9,11 @@ the undiscounted return (eq. 1 with ``gamma = 1``): mean, std, min, max. With ``
 records one greedy episode from ``rgb_array`` frames (TorchRL's ``GymWrapper(from_pixels=True)``;
 CartPole, LunarLander and BipedalWalker render headless) and writes it with imageio
 (``.gif`` always; ``.mp4`` needs ``imageio-ffmpeg``).
+
+A run trained with ``normalize_observations`` (beyond the paper) also needs
+``normalization.pt``, the running observation statistics its policy learned with
+(:func:`torchrl_em.envs.normalization_state`): every episode, and the video, sees
+observations standardised by them, frozen. Without that file the run is refused.
 """
 
 from __future__ import annotations
@@ -25,7 +30,16 @@ import gymnasium as gym
 import torch
 from torchrl.envs.utils import ExplorationType, set_exploration_type
 
-from torchrl_em.envs.make import check_requirements, env_spec, make_env, wrap_gym_env
+from torchrl_em.envs.make import (
+    NORMALIZATION_FILE,
+    NORMALIZATION_KEYS,
+    check_requirements,
+    env_spec,
+    load_normalization_state,
+    make_env,
+    observation_normalizer,
+    wrap_gym_env,
+)
 from torchrl_em.envs.rollout import EVAL_SEED, ReturnStats, first_episode_returns, run_episodes
 from torchrl_em.training.algorithms import build_algorithm
 from torchrl_em.training.config import ALGO_CONFIGS, TrainConfig
@@ -41,6 +55,7 @@ __all__ = [
     "evaluate_run",
     "load_run",
     "read_config",
+    "read_normalization",
     "read_policy_weights",
     "write_video",
 ]
@@ -125,6 +140,37 @@ def read_config(path: str | Path) -> TrainConfig:
     return config
 
 
+def read_normalization(run_dir: str | Path, config: TrainConfig) -> dict | None:
+    """The observation statistics (``normalization.pt``) of a run that trained with
+    ``normalize_observations``, ``None`` for a run that did not; ``ValueError`` naming the
+    file when it is missing, damaged or not such statistics."""
+    if not config.normalize_observations:
+        return None
+    path = Path(run_dir) / NORMALIZATION_FILE
+    if not path.is_file():
+        raise ValueError(
+            f"{Path(run_dir)} was trained with normalize_observations but has no "
+            f"{NORMALIZATION_FILE} (the running observation statistics): its policy cannot "
+            "be evaluated on unnormalised observations"
+        )
+    try:
+        state = torch.load(path, weights_only=True)
+    except Exception as error:  # UnpicklingError, RuntimeError, EOFError, ... by damage
+        first = str(error).strip().splitlines()[0] if str(error).strip() else type(error).__name__
+        raise ValueError(
+            f"cannot load {path}: not the observation statistics of a torchrl-em run ({first})"
+        ) from None
+    if (
+        not isinstance(state, dict)
+        or set(state) != set(NORMALIZATION_KEYS)
+        or not all(isinstance(v, torch.Tensor) for v in state.values())
+    ):
+        raise ValueError(
+            f"{path} does not hold observation statistics (tensors {list(NORMALIZATION_KEYS)})"
+        )
+    return state
+
+
 def read_policy_weights(path: str | Path) -> dict:
     """The ``state_dict`` in a run's ``policy.pt``, read with ``weights_only=True``;
     ``ValueError`` naming the file when it is damaged, not plain weights (a pickle that
@@ -146,14 +192,22 @@ def read_policy_weights(path: str | Path) -> dict:
     return state
 
 
-def record_frames(config: TrainConfig, policy, *, seed: int = EVAL_SEED) -> torch.Tensor:
-    """RGB frames ``[steps, H, W, 3]`` (uint8) of one greedy episode."""
+def record_frames(
+    config: TrainConfig, policy, *, seed: int = EVAL_SEED, normalization: dict | None = None
+) -> torch.Tensor:
+    """RGB frames ``[steps, H, W, 3]`` (uint8) of one greedy episode (observations
+    standardised by ``normalization``, frozen, for a ``normalize_observations`` run)."""
     check_requirements(config.env)
+    if config.normalize_observations and normalization is None:
+        raise ValueError("a normalize_observations run needs its normalisation statistics")
     os.environ.setdefault("SDL_VIDEODRIVER", "dummy")  # headless pygame, no display warning
     base = gym.make(
         env_spec(config.env).gym_id, render_mode="rgb_array", max_episode_steps=config.max_steps
     )
     env = wrap_gym_env(base, config.env, from_pixels=True, pixels_only=False)
+    if config.normalize_observations:
+        env = env.append_transform(observation_normalizer())
+        load_normalization_state(env, normalization, frozen=True)
     env.set_seed(seed)
     with torch.no_grad(), set_exploration_type(ExplorationType.DETERMINISTIC):
         rollout = env.rollout(config.max_steps, policy)
@@ -224,13 +278,25 @@ def evaluate_run(
     quiet_torchrl_info()
     torch.set_num_threads(1)
     config, policy = load_run(run_dir)
+    stats = read_normalization(run_dir, config)  # None unless normalize_observations
+    if stats is not None:
+        probe = make_env(config.env, num_envs=1, max_steps=1, normalize_observations=True)
+        try:
+            load_normalization_state(probe, stats)  # shapes checked before any episode
+        except ValueError as error:
+            raise ValueError(f"{Path(run_dir) / NORMALIZATION_FILE}: {error}") from None
+        finally:
+            probe.close()
+    common = dict(progress=progress, normalization=stats)
     greedy = run_episodes(
-        config, policy, episodes, ExplorationType.DETERMINISTIC, progress=progress, desc="greedy"
+        config, policy, episodes, ExplorationType.DETERMINISTIC, desc="greedy", **common
     )
     sampling = run_episodes(
-        config, policy, episodes, ExplorationType.RANDOM, progress=progress, desc="sampling"
+        config, policy, episodes, ExplorationType.RANDOM, desc="sampling", **common
     )
-    written = write_video(record_frames(config, policy), video) if video is not None else None
+    written = None
+    if video is not None:
+        written = write_video(record_frames(config, policy, normalization=stats), video)
     return EvaluationResult(greedy, sampling, written)
 
 
