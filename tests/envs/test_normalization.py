@@ -201,12 +201,25 @@ def test_a_factory_shares_one_set_of_statistics():
     assert normalization_state(plain) is None and find_normalizer(plain()) is None
 
 
+class _Prepared:
+    """A worker-preparing factory, as the training loop wraps its env factory in."""
+
+    def __init__(self, factory):
+        self.factory = factory
+
+    def __call__(self):
+        return self.factory()
+
+
 def test_shared_statistics_reach_spawned_workers():
     from torchrl.collectors import Collector
+    from torchrl.envs import EnvCreator
 
     from tests.conftest import make_actor
 
-    factory = env_factory("cartpole", num_envs=2, normalize_observations=True)
+    factory = env_factory("cartpole", num_envs=2, normalize_observations=True, wrapper=_Prepared)
+    assert isinstance(factory, EnvCreator)  # what a collector shares statistics through
+    assert isinstance(env_factory("cartpole", wrapper=_Prepared), _Prepared)
     actor = make_actor(obs_dim=4, n_actions=2)
     collector = Collector(
         [factory, factory],

@@ -6,6 +6,7 @@ import copy
 import functools
 import importlib.util
 import warnings
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import gymnasium as gym
@@ -283,10 +284,10 @@ def normalization_state(env) -> dict[str, torch.Tensor] | None:
     ``mean_square`` ``E[s^2]`` per observation dimension, ``count`` the observations
     counted. :func:`load_normalization_state` restores them.
     """
-    if isinstance(env, functools.partial):
-        return None  # env_factory without normalize_observations
     if isinstance(env, EnvCreator):
         stats = _creator_statistics(env)
+    elif not isinstance(env, EnvBase):
+        return None  # a factory of env_factory without normalize_observations
     else:
         normalizer = find_normalizer(env)
         if normalizer is None:
@@ -377,18 +378,24 @@ def make_env(
 
 
 def env_factory(
-    name: str, *, normalize_observations: bool = False, **kwargs
-) -> functools.partial | EnvCreator:
+    name: str, *, normalize_observations: bool = False, wrapper=None, **kwargs
+) -> Callable[[], EnvBase]:
     """A picklable zero-argument factory for :func:`make_env` (for spawned collectors).
 
-    With ``normalize_observations`` it is TorchRL's ``EnvCreator``, which keeps the
-    normaliser's statistics (and its lock) in shared memory: every env it builds, in
-    whichever process, updates and uses the same statistics, which start empty, and
-    :func:`normalization_state` reads them from the factory.
+    ``wrapper``, a picklable callable, is applied to the ``functools.partial`` of
+    :func:`make_env` (a factory of its own that prepares the worker, then calls it).
+    With ``normalize_observations`` the result is TorchRL's ``EnvCreator`` over that,
+    which keeps the normaliser's statistics (and its lock) in shared memory: every env it
+    builds, in whichever process, updates and uses the same statistics, which start
+    empty, and :func:`normalization_state` reads them from the factory. (A collector
+    shares them only when it is handed the ``EnvCreator`` itself: wrapped in anything
+    else, each worker would get a copy. Hence ``wrapper`` goes inside.)
     """
     factory = functools.partial(
         make_env, name, normalize_observations=normalize_observations, **kwargs
     )
+    if wrapper is not None:
+        factory = wrapper(factory)
     if not normalize_observations:
         return factory
     creator = EnvCreator(factory)  # builds one env here to take its statistics
