@@ -163,8 +163,11 @@ def test_unfrozen_load_keeps_counting():
 def test_loading_refuses_what_does_not_fit(make, state, message):
     env = make()
     good = {"mean": torch.zeros(4), "mean_square": torch.ones(4), "count": torch.tensor(1)}
+    before = normalization_state(env)
     with pytest.raises(ValueError, match=message):
         load_normalization_state(env, good if state is None else state)
+    if before is not None:  # nothing was changed
+        torch.testing.assert_close(normalization_state(env), before)
 
 
 def test_a_constant_dimension_gives_no_nan():
@@ -197,6 +200,12 @@ def test_a_factory_shares_one_set_of_statistics():
     assert normalization_state(factory)["count"].item() >= 2 * counted
     torch.testing.assert_close(normalization_state(a), normalization_state(factory))
     torch.testing.assert_close(normalization_state(b), normalization_state(factory))
+    saved = normalization_state(factory)
+    with pytest.raises(ValueError, match="frozen=False"):
+        load_normalization_state(factory, saved)
+    fresh = env_factory("cartpole", num_envs=2, normalize_observations=True)
+    load_normalization_state(fresh, saved, frozen=False)  # a resumed run with workers
+    torch.testing.assert_close(normalization_state(fresh()), saved)
     plain = pickle.loads(pickle.dumps(env_factory("cartpole", num_envs=2)))
     assert normalization_state(plain) is None and find_normalizer(plain()) is None
 

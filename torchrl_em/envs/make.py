@@ -299,28 +299,38 @@ def normalization_state(env) -> dict[str, torch.Tensor] | None:
     }
 
 
-def load_normalization_state(env: EnvBase, state: dict, *, frozen: bool = True) -> None:
+def load_normalization_state(env, state: dict, *, frozen: bool = True) -> None:
     """Restore :func:`normalization_state`'s statistics into ``env``'s normaliser.
 
     ``frozen`` (the default, for evaluation) stops them from updating
     (``VecNormV2.freeze``): every observation is then standardised by the training run's
-    statistics. ``ValueError`` when ``env`` has no normaliser or ``state`` does not fit.
+    statistics. ``env`` may also be a normalising :func:`env_factory` (to resume a run
+    with workers; ``frozen=False`` only: its envs keep updating them). ``ValueError``,
+    before anything is changed, when ``env`` has no normaliser or ``state`` does not fit.
     """
-    normalizer = find_normalizer(env)
-    if normalizer is None:
-        raise ValueError(
-            "the env has no observation normaliser: build it with "
-            "make_env(..., normalize_observations=True)"
-        )
+    normalizer = None
+    if isinstance(env, EnvCreator):
+        if frozen:
+            raise ValueError("an env factory's shared statistics keep updating: pass frozen=False")
+        targets = _creator_statistics(env)
+    else:
+        normalizer = find_normalizer(env) if isinstance(env, EnvBase) else None
+        if normalizer is None:
+            raise ValueError(
+                "the env has no observation normaliser: build it with "
+                "make_env(..., normalize_observations=True)"
+            )
+        targets = {key: value[OBSERVATION_KEY] for key, value in _statistics(normalizer).items()}
     if not isinstance(state, dict) or set(state) != set(NORMALIZATION_KEYS):
         got = sorted(state) if isinstance(state, dict) else type(state).__name__
         raise ValueError(
             f"normalization statistics must hold {list(NORMALIZATION_KEYS)}, got {got}"
         )
-    stats = _statistics(normalizer)
-    for name, key in zip(NORMALIZATION_KEYS, ("loc", "var", "count"), strict=True):
-        value = state[name]
-        target = stats[key][OBSERVATION_KEY]
+    pairs = [
+        (name, state[name], targets[key])
+        for name, key in zip(NORMALIZATION_KEYS, ("loc", "var", "count"), strict=True)
+    ]
+    for name, value, target in pairs:  # every check before the first copy
         if not isinstance(value, torch.Tensor) or value.shape != target.shape:
             shape = tuple(value.shape) if isinstance(value, torch.Tensor) else type(value).__name__
             raise ValueError(
@@ -329,12 +339,11 @@ def load_normalization_state(env: EnvBase, state: dict, *, frozen: bool = True) 
             )
         if value.is_floating_point() and not torch.isfinite(value).all():
             raise ValueError(f"normalization statistic {name!r} holds NaN or infinite values")
+    for _, value, target in pairs:
         target.copy_(value)
-    normalizer.initialized.fill_(True)
-    if frozen:
-        normalizer.freeze()
-    else:
-        normalizer.unfreeze()
+    if normalizer is not None:
+        normalizer.initialized.fill_(True)
+        normalizer.freeze() if frozen else normalizer.unfreeze()
 
 
 def make_env(
