@@ -31,7 +31,7 @@ import torch
 sys.path.insert(0, str(Path(__file__).parent))
 from common import fmt, median_or_none, run_seeds  # noqa: E402
 
-from torchrl_em.training import preset, train  # noqa: E402
+from torchrl_em import preset, train  # noqa: E402
 
 VARIANTS = {
     "identity": dict(kernel="identity"),

@@ -211,7 +211,7 @@ def sample_efficiency(seeds: list[int]) -> None:
     """(e): does ``hessian_subsample`` cost sample efficiency? Env steps to solve CartPole
     (CBEM tuned, TRPO paper presets) with the Hessian of CG from every trajectory (1) or
     from every 5th (5), same seeds."""
-    from torchrl_em.training import preset, train
+    from torchrl_em import preset, train
 
     print(f"\n(e) env steps to solve CartPole, hessian_subsample 1 vs 5 (seeds {seeds})")
     print("| algorithm | preset | k | solved | median env steps | per seed |")

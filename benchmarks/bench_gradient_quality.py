@@ -46,13 +46,13 @@ import numpy as np
 import torch
 from tensordict import TensorDict
 
+from torchrl_em import preset, train
 from torchrl_em.data.episodes import MASK_KEY
 from torchrl_em.envs.make import env_spec, make_env
 from torchrl_em.functional.policy import policy_distribution
 from torchrl_em.functional.returns import discounted_returns
 from torchrl_em.models import make_categorical_actor
 from torchrl_em.optimizers.bayesian_quadrature import bayesian_quadrature, trajectory_scores
-from torchrl_em.training import preset, train
 
 WORK = Path("benchmarks/_work")
 GAMMA = 0.99

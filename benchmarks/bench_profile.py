@@ -1,6 +1,6 @@
 """Where the time of one training iteration goes, per part of collection and of the update.
 
-Runs the real training loop (:func:`torchrl_em.training.train`) with timing wrappers
+Runs the real training loop (:func:`torchrl_em.train`) with timing wrappers
 monkeypatched around the library's pieces (the library itself is not instrumented) and
 prints, per preset, the **median over the measured iterations** of the milliseconds per
 iteration of each part (and the mean), after ``--skip`` warm-up iterations that fill the
@@ -61,13 +61,13 @@ import torchrl_em.optimizers.cbem as cbem_module
 import torchrl_em.optimizers.lem as lem_module
 import torchrl_em.optimizers.trpo as trpo_module
 import torchrl_em.optimizers.trust_region as trust_region
-import torchrl_em.training.loop as loop_module
+import torchrl_em.trainers.recorder as recorder_module
+from torchrl_em import preset, train
 from torchrl_em.data.episodes import MASK_KEY, EpisodeRepository
 from torchrl_em.objectives.lem import LEMLoss
 from torchrl_em.optimizers.critic import ValueBaseline
 from torchrl_em.optimizers.lem import LEM
 from torchrl_em.optimizers.trpo import TRPO
-from torchrl_em.training import preset, train
 
 #: the timer of every part (``--clock``); ``time.process_time`` counts only this process's
 #: CPU time, which other jobs on a shared machine inflate far less than wall time.
@@ -674,7 +674,7 @@ def main() -> None:
     if args.clock == "cpu":
         global clock
         clock = time.process_time
-        loop_module.time = types.SimpleNamespace(perf_counter=time.process_time)
+        recorder_module.time = types.SimpleNamespace(perf_counter=time.process_time)
     print(f"clock: {args.clock}")
     engine = {"fvp": args.fvp} if args.fvp else {}
     runs = RECOMMENDED_RUNS if args.runs == "recommended" else args.runs

@@ -43,16 +43,16 @@ from pathlib import Path
 
 import torch
 
+from torchrl_em import preset, train
 from torchrl_em.data.episodes import MASK_KEY, EpisodeAssembler
 from torchrl_em.data.validate import validate_trajectories
 from torchrl_em.envs.make import make_env
 from torchrl_em.functional.policy import detached_distribution, policy_distribution
 from torchrl_em.optimizers.bayesian_quadrature import bayesian_quadrature, trajectory_scores
 from torchrl_em.optimizers.trust_region import PolicyStateKL, conjugate_gradient
-from torchrl_em.training import preset, train
+from torchrl_em.trainers.collection import make_collector
 from torchrl_em.training.algorithms import build_algorithm
 from torchrl_em.training.checkpoint import load_checkpoint
-from torchrl_em.training.loop import make_collector
 from torchrl_em.training.run_dir import CHECKPOINT_FILE
 
 WORK = Path("benchmarks/_work")
@@ -110,7 +110,9 @@ def collect_episodes(config, actor, episodes: int, seed: int, num_envs: int):
 
 def segment_gradients(cbem, actor, batch, estimators: dict) -> tuple[dict, int]:
     """Each estimator's gradient on one batch of episodes, and its number of segments."""
-    mask = validate_trajectories(batch, mask_key=cbem.mask_key, reward_key=cbem.reward_key)
+    mask = validate_trajectories(
+        batch, mask_key=cbem.tensor_keys.mask, reward_key=cbem.tensor_keys.reward
+    )
     samples, values, _, _ = cbem.quadrature_samples(batch, mask)
     U = trajectory_scores(actor, samples)  # [n, P] float32, as in training
     return {
@@ -121,7 +123,9 @@ def segment_gradients(cbem, actor, batch, estimators: dict) -> tuple[dict, int]:
 
 def reference_gradient(cbem, actor, pool, chunk: int = 2000) -> torch.Tensor:
     """Monte Carlo over every segment of ``pool`` (values ranked over the pool), chunked."""
-    mask = validate_trajectories(pool, mask_key=cbem.mask_key, reward_key=cbem.reward_key)
+    mask = validate_trajectories(
+        pool, mask_key=cbem.tensor_keys.mask, reward_key=cbem.tensor_keys.reward
+    )
     samples, values, _, _ = cbem.quadrature_samples(pool, mask)
     y = (values - values.mean()).double()
     g = None

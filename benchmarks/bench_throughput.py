@@ -30,8 +30,8 @@ sys.path.insert(0, str(Path(__file__).parent))
 import common as common_module  # noqa: E402
 from common import parse_overrides, raw_vector_env_fps  # noqa: E402
 
-import torchrl_em.training.loop as loop_module  # noqa: E402
-from torchrl_em.training import preset, train  # noqa: E402
+import torchrl_em.trainers.recorder as recorder_module  # noqa: E402
+from torchrl_em import preset, train  # noqa: E402
 
 DEFAULT_RUNS = (
     "lem:cartpole:paper,lem:cartpole:tuned,cbem:cartpole:paper,cbem:cartpole:tuned,"
@@ -124,7 +124,7 @@ def main() -> None:
         parser.error(f"--measured-steps must be >= 1, got {args.measured_steps}")
     torch.set_num_threads(1)
     if args.clock == "cpu":  # the loop's timestamps and the raw env's timer read CPU time
-        loop_module.time = types.SimpleNamespace(perf_counter=time.process_time)
+        recorder_module.time = types.SimpleNamespace(perf_counter=time.process_time)
         common_module.time = types.SimpleNamespace(perf_counter=time.process_time)
     print(f"clock: {args.clock}")
     if args.solve_copies:

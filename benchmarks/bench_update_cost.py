@@ -47,11 +47,11 @@ from common import parse_overrides, raw_vector_env_fps  # noqa: E402
 
 import torchrl_em.functional.policy as policy_module
 import torchrl_em.optimizers.trust_region as trust_region
+from torchrl_em import train
 from torchrl_em.data.episodes import EpisodeRepository
 from torchrl_em.optimizers.cbem import CBEM
 from torchrl_em.optimizers.lem import LEM
 from torchrl_em.optimizers.trpo import TRPO
-from torchrl_em.training import train
 
 DEFAULT_RUNS = "lem:lunarlander:default,cbem:lunarlander:default"
 #: the switches of each code path

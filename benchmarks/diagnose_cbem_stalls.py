@@ -153,7 +153,7 @@ def make_config(algo: str, preset_name: str, seed: int | None = None):
 
 
 def run_one(algo: str, preset_name: str, variant: str, seed: int, out: Path) -> dict:
-    from torchrl_em.training import train
+    from torchrl_em import train
 
     config = make_config(algo, preset_name, seed)
     capacity = config.repository_capacity

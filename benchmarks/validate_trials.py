@@ -22,7 +22,7 @@ from pathlib import Path
 
 import torch
 
-from torchrl_em.training import preset, train
+from torchrl_em import preset, train
 from torchrl_em.tuning.seeds import check_tuning_seeds
 
 TRIALS_CSV = Path(__file__).resolve().parent / "results" / "tuning" / "trials.csv"

@@ -367,7 +367,7 @@ def _damaged_checkpoint_run(tmp):
 @functools.cache
 def _real_checkpoint() -> dict:
     """The checkpoint ``torchrl-em train --iterations 3`` (``TRAIN``) leaves at iteration 2."""
-    from torchrl_em.training import train
+    from torchrl_em import train
 
     class _Stop(Exception):
         pass
@@ -776,7 +776,7 @@ def test_a_checkpoint_write_error_in_train_is_one_line_exit_1(tmp_path, monkeypa
 def test_a_checkpoint_without_env_state_from_several_workers_resumes_with_a_warning(
     tmp_path, capsys
 ):
-    from torchrl_em.training import train
+    from torchrl_em import train
 
     _checkpoint_edited(lambda s: (s.update(env=None, carrier=None), s.pop("exact")))(tmp_path)
     result = train(

@@ -73,7 +73,8 @@ def test_update_monitor_counts_and_warns_once_per_streak():
 
 
 def test_a_finished_one_worker_run_resumes_without_building_a_collector(tmp_path, monkeypatch):
-    import torchrl_em.training.loop as loop
+    import torchrl_em.trainers.build as build_module
+    import torchrl_em.trainers.collection as collection_module
 
     run = tmp_path / "run"
     base = ["train", "--no-progress", "--out", str(run), "--iterations", "2"]
@@ -84,7 +85,8 @@ def test_a_finished_one_worker_run_resumes_without_building_a_collector(tmp_path
     def no_collector(*args, **kwargs):
         raise AssertionError("a finished run must not start a collector")
 
-    monkeypatch.setattr(loop, "make_collector", no_collector)
+    monkeypatch.setattr(collection_module, "make_collector", no_collector)
+    monkeypatch.setattr(build_module, "make_collector", no_collector)
     assert main([*base, "--checkpoint-every", "2", "--resume"]) == 0
     assert (run / "metrics.csv").read_text() == before
     again = torch.load(run / "policy.pt", weights_only=True)

@@ -7,6 +7,7 @@ import json
 import pytest
 import torch
 
+from torchrl_em import preset, train
 from torchrl_em.cli import main
 from torchrl_em.experiments.evaluate import (
     ReturnStats,
@@ -15,7 +16,6 @@ from torchrl_em.experiments.evaluate import (
     first_episode_returns,
     load_run,
 )
-from torchrl_em.training import preset, train
 
 
 @pytest.fixture(scope="module")

@@ -22,7 +22,7 @@ from pathlib import Path
 
 import pytest
 
-from torchrl_em.training import preset, train
+from torchrl_em import preset, train
 
 GAIN = 250.0
 EXAMPLES = Path(__file__).resolve().parents[1] / "examples"

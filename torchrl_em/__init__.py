@@ -23,7 +23,8 @@ from torchrl_em.trainers import (
     EpisodeUpdateStepper,
     register_episode_repository,
 )
-from torchrl_em.training import TrainConfig, preset, train
+from torchrl_em.trainers.run import train
+from torchrl_em.training import TrainConfig, preset
 
 __version__ = "0.1.0"
 

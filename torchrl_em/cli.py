@@ -343,9 +343,9 @@ def main(argv: list[str] | None = None) -> int:
             config = config_from_args(args)
         except (ValueError, TypeError) as error:
             parser.error(str(error))
+        from torchrl_em.trainers.run import train
         from torchrl_em.training.checkpoint import CheckpointError
         from torchrl_em.training.interrupts import TrainingInterrupted
-        from torchrl_em.training.loop import train
 
         if args.out is not None and not args.out.strip():
             parser.error("--out is empty: give a directory, or leave --out out for runs/...")

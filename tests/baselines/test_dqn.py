@@ -5,10 +5,10 @@ from tensordict import TensorDict
 from torchrl.envs.utils import ExplorationType, set_exploration_type
 
 from tests.baselines.conftest import collect, parameters
+from torchrl_em import preset, train
 from torchrl_em.baselines import DQN
 from torchrl_em.envs.make import make_env
 from torchrl_em.models import make_qvalue_actor
-from torchrl_em.training import preset, train
 from torchrl_em.training.algorithms import build_algorithm
 
 

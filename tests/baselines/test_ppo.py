@@ -2,8 +2,8 @@
 
 import pytest
 
+from torchrl_em import preset, train
 from torchrl_em.envs.make import make_env
-from torchrl_em.training import preset, train
 from torchrl_em.training.algorithms import build_algorithm
 
 

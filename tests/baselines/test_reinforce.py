@@ -5,8 +5,8 @@ from tensordict.nn import TensorDictModule
 from torch import nn
 
 from tests.conftest import make_actor, make_trajectories
+from torchrl_em import preset, train
 from torchrl_em.baselines import Reinforce
-from torchrl_em.training import preset, train
 
 
 def make_critic(obs_dim: int = 4) -> TensorDictModule:

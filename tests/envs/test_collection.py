@@ -5,12 +5,12 @@ import torch
 from torchrl.collectors import Collector
 from torchrl.envs.utils import ExplorationType, set_exploration_type
 
-import torchrl_em.training.loop as loop
+import torchrl_em.trainers.collection as collection_module
 from tests.conftest import make_actor
+from torchrl_em import preset, train
 from torchrl_em.envs import make_env
 from torchrl_em.envs.collection import COLLECTOR_OPTIONS, CategoricalSampler, collection_policy
 from torchrl_em.models import make_categorical_actor, make_qvalue_actor
-from torchrl_em.training import preset, train
 
 TRAJ_IDS = ("collector", "traj_ids")
 
@@ -85,8 +85,8 @@ def test_training_is_unchanged_by_the_fast_collection(monkeypatch):
     """Same metrics, update by update, as with the ProbabilisticActor and default options."""
     config = preset("lem", "cartpole", iterations=4, batch_steps=200)
     fast = train(config, progress=False)
-    monkeypatch.setattr(loop, "collection_policy", lambda policy: policy)
-    monkeypatch.setattr(loop, "COLLECTOR_OPTIONS", {})
+    monkeypatch.setattr(collection_module, "collection_policy", lambda policy: policy)
+    monkeypatch.setattr(collection_module, "COLLECTOR_OPTIONS", {})
     plain = train(config, progress=False)
     assert len(fast.rows) == len(plain.rows) == 4
     for a, b in zip(fast.rows, plain.rows, strict=True):

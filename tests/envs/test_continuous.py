@@ -13,10 +13,11 @@ from torchrl.data import Bounded
 from torchrl.envs.utils import ExplorationType, check_env_specs, set_exploration_type
 from torchrl.modules import IndependentNormal, TanhNormal
 
+from torchrl_em import train
 from torchrl_em.envs import ENVS, make_env
 from torchrl_em.functional import policy_distribution
 from torchrl_em.models import make_actor
-from torchrl_em.training import PRESETS, preset, train
+from torchrl_em.training import PRESETS, preset
 from torchrl_em.training.algorithms import build_algorithm
 
 CONTINUOUS = {  # name -> (observation size, action size)

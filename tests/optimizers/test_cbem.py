@@ -4,9 +4,9 @@ import pytest
 import torch
 
 from tests.conftest import make_actor, make_trajectories
+from torchrl_em import preset, train
 from torchrl_em.functional import discounted_returns, policy_distribution
 from torchrl_em.optimizers import CBEM, bayesian_quadrature_gradient, trajectory_scores
-from torchrl_em.training import preset, train
 
 MASK = ("collector", "mask")
 DIAGNOSTICS = {"kl", "accepted", "applied", "backtracks", "step_fraction", "cg_residual", "skipped"}

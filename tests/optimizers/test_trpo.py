@@ -5,9 +5,9 @@ import torch
 from torchrl.objectives.value import GAE
 
 from tests.conftest import make_actor, make_trajectories
+from torchrl_em import preset, train
 from torchrl_em.functional import policy_distribution
 from torchrl_em.optimizers import TRPO, make_value_network
-from torchrl_em.training import preset, train
 
 MASK = ("collector", "mask")
 DIAGNOSTICS = {

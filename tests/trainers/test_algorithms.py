@@ -152,7 +152,11 @@ def test_a_trainer_says_when_every_batch_is_skipped():
         env, actor, frames_per_batch=40, total_frames=-1, auto_register_policy_transforms=False
     )
     trainer = CBEMTrainer(
-        actor_network=actor, collector=collector, total_frames=40 * 12, mu=4, max_steps=1,
+        actor_network=actor,
+        collector=collector,
+        total_frames=40 * 12,
+        mu=4,
+        max_steps=1,
         progress_bar=False,
     )
     logged = []

@@ -5,16 +5,29 @@ import math
 import pytest
 import torch
 
+from torchrl_em import train
+from torchrl_em.cli import main
 from torchrl_em.config.presets import preset
-from torchrl_em.trainers import CBEMTrainer, LEMTrainer, TRPOTrainer, make_trainer
-from torchrl_em.training import train
+from torchrl_em.trainers import (
+    BaselineTrainer,
+    CBEMTrainer,
+    LEMTrainer,
+    RunRecorder,
+    TRPOTrainer,
+    make_trainer,
+)
+from torchrl_em.training.metrics import read_metrics
 
 
 @pytest.mark.parametrize(
     "algo, name, overrides",
     [
         ("lem", "default", dict(iterations=12)),
-        ("lem", "default", dict(iterations=6, batch_steps=208, credit="gae", return_transform="shift")),
+        (
+            "lem",
+            "default",
+            dict(iterations=6, batch_steps=208, credit="gae", return_transform="shift"),
+        ),
         ("cbem", "default", dict(iterations=12)),
         ("trpo", "paper", dict(iterations=4)),
     ],
@@ -38,9 +51,89 @@ def test_the_trainer_and_the_command_line_learn_the_same(algo, name, overrides):
     assert trainer.collected_frames == config.iterations * config.batch_steps
 
 
-def test_make_trainer_names_what_it_cannot_build():
-    with pytest.raises(ValueError, match="whole-episode trainers"):
-        make_trainer(preset("ppo", "cartpole"))
+@pytest.mark.parametrize("algo", ["ppo", "dqn", "reinforce"])
+def test_the_baselines_run_on_the_same_trainer(algo):
+    """PPO, DQN and REINFORCE: a BaselineTrainer on the collector's raw batch, learning
+    exactly as the command line (whose engine it is)."""
+    config = preset(algo, "cartpole", seed=2, iterations=4)
+    result = train(config, progress=False)
+    trainer = make_trainer(config, progress_bar=False)
+    assert isinstance(trainer, BaselineTrainer)
+    trainer.train()
+    cli_returns = [r["mean_return"] for r in result.rows if not math.isnan(r["mean_return"])]
+    assert len(cli_returns) >= 2
+    assert trainer.returns == cli_returns
+    state = trainer.policy.state_dict()
+    assert all(torch.equal(v, result.actor.state_dict()[k]) for k, v in state.items())
+
+
+def _untimed(rows):
+    return [{k: v for k, v in r.items() if not k.endswith("seconds")} for r in rows]
+
+
+@pytest.mark.parametrize("algo", ["lem", "cbem", "ppo"])
+def test_the_command_line_and_a_python_trainer_write_the_same_metrics(tmp_path, algo):
+    """`torchrl-em train` and a trainer built in Python with a RunRecorder: the same
+    metrics.csv, column for column (the timings aside), greedy evaluations included."""
+    args = ["--algo", algo, "--env", "cartpole", "--seed", "4", "--iterations", "6"]
+    assert (
+        main(
+            [
+                "train",
+                *args,
+                "--eval-every",
+                "3",
+                "--eval-episodes",
+                "2",
+                "--no-progress",
+                "--out",
+                str(tmp_path / "cli"),
+            ]
+        )
+        == 0
+    )
+    config = preset(algo, "cartpole", seed=4, iterations=6)
+    trainer = make_trainer(config, progress_bar=False)
+    recorder = RunRecorder(config, out_dir=tmp_path / "py", eval_every=3, eval_episodes=2)
+    recorder.register(trainer)
+    trainer.train()
+    recorder.close()
+    cli = read_metrics(tmp_path / "cli" / "metrics.csv")
+    python = read_metrics(tmp_path / "py" / "metrics.csv")
+    assert len(cli) == 6 and "greedy_mean" in cli[2] and "greedy_mean" in cli[5]
+    assert any(r["episodes"] for r in cli) and len(cli[0]) > 10
+    assert _untimed(python) == _untimed(cli)
+    assert [r["iteration"] for r in recorder.rows] == list(range(1, 7))
+
+
+def test_a_recorder_stops_a_solved_run_and_its_checkpoint_resumes_exactly(tmp_path):
+    """The recorder's stop, checkpoint and restore, driven from Python: a run cut after
+    its checkpoint at iteration 4 and resumed ends as the uncut run does."""
+    config = preset("lem", "cartpole", seed=6, iterations=8)
+
+    def run(out, iterations=None, restore=None):
+        trainer = make_trainer(config, progress_bar=False)
+        recorder = RunRecorder(config, out_dir=out, checkpoint_every=4)
+        recorder.register(trainer)
+        if restore is not None:
+            recorder.restore(torch.load(restore, weights_only=False))
+        if iterations is not None:  # cut the run: stop after this iteration
+            trainer.register_op(
+                "post_steps",
+                lambda: recorder.iteration >= iterations and trainer.request_stop("cut"),
+            )
+        trainer.train()
+        recorder.close()
+        return recorder, trainer
+
+    full, full_trainer = run(tmp_path / "full")
+    cut, _ = run(tmp_path / "cut", iterations=4)
+    assert cut.iteration == 4 and len(cut.rows) == 4
+    resumed, resumed_trainer = run(tmp_path / "cut", restore=tmp_path / "cut" / "checkpoint.pt")
+    assert resumed.iteration == full.iteration == 8
+    assert _untimed(resumed.rows) == _untimed(full.rows)
+    state = resumed_trainer.policy.state_dict()
+    assert all(torch.equal(v, full_trainer.policy.state_dict()[k]) for k, v in state.items())
 
 
 @pytest.mark.parametrize("algo", ["lem", "cbem", "trpo"])
@@ -62,7 +155,11 @@ def test_a_trainer_built_without_settings_has_the_schema_defaults(algo):
         env, actor, frames_per_batch=40, total_frames=-1, auto_register_policy_transforms=False
     )
     trainer = TRAINERS[algo](
-        collector=collector, total_frames=40, mu=4, max_steps=200, actor_network=actor,
+        collector=collector,
+        total_frames=40,
+        mu=4,
+        max_steps=200,
+        actor_network=actor,
         progress_bar=False,
     )
     collector.shutdown()

@@ -9,9 +9,9 @@ import time
 import pytest
 import torch
 
-import torchrl_em.training.loop as loop
+import torchrl_em.trainers.run as run_module
 from tests.conftest import learning_columns as _learning_columns
-from torchrl_em.training import preset, train
+from torchrl_em import preset, train
 from torchrl_em.training.checkpoint import CheckpointError, load_checkpoint
 
 
@@ -169,11 +169,11 @@ def test_interrupted_run_resumes_identically(tmp_path, monkeypatch, algo, env, o
     config = preset(algo, env, seed=1, iterations=8, **overrides)
     full = train(config, out_dir=tmp_path / "full", progress=False)
 
-    build = loop.build_algorithm
+    build = run_module.make_trainer
 
     def build_and_break(*args, **kwargs):
-        algorithm = build(*args, **kwargs)
-        step, calls = algorithm.update.step, [0]
+        trainer = build(*args, **kwargs)
+        step, calls = trainer.update.step, [0]
 
         def step_until_interrupted(data):
             calls[0] += 1
@@ -181,13 +181,13 @@ def test_interrupted_run_resumes_identically(tmp_path, monkeypatch, algo, env, o
                 raise _Interrupt
             return step(data)
 
-        algorithm.update.step = step_until_interrupted
-        return algorithm
+        trainer.update.step = step_until_interrupted
+        return trainer
 
-    monkeypatch.setattr(loop, "build_algorithm", build_and_break)
+    monkeypatch.setattr(run_module, "make_trainer", build_and_break)
     with pytest.raises(_Interrupt):
         train(config, out_dir=tmp_path / "cut", progress=False, checkpoint_every=2)
-    monkeypatch.setattr(loop, "build_algorithm", build)
+    monkeypatch.setattr(run_module, "make_trainer", build)
     assert load_checkpoint(tmp_path / "cut" / "checkpoint.pt")["iteration"] == 6
     resumed = train(
         config, out_dir=tmp_path / "cut", progress=False, checkpoint_every=2, resume=True

@@ -5,8 +5,8 @@ import math
 import pytest
 from torchrl.envs.utils import ExplorationType
 
+from torchrl_em import preset, train
 from torchrl_em.envs.rollout import run_episodes
-from torchrl_em.training import preset, train
 from torchrl_em.training.metrics import read_metrics
 
 TIMING = {"seconds", "collect_seconds", "update_seconds", "greedy_mean"}

@@ -9,8 +9,8 @@ import math
 
 import pytest
 
+from torchrl_em import preset, train
 from torchrl_em.cli import main
-from torchrl_em.training import preset, train
 from torchrl_em.training.loggers import LOGGERS, RowLogger, make_logger, row_logger
 
 TRAIN = ["train", "--algo", "lem", "--preset", "default", "--iterations", "4", "--no-progress"]

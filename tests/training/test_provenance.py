@@ -4,7 +4,7 @@ import json
 
 import torch
 
-from torchrl_em.training import preset, train
+from torchrl_em import preset, train
 from torchrl_em.training.provenance import PROVENANCE_FILE, append_provenance
 
 

@@ -10,9 +10,9 @@ import time
 
 import pytest
 
-import torchrl_em.training.loop as loop
+import torchrl_em.trainers.run as run_module
+from torchrl_em import preset, train
 from torchrl_em.cli import main
-from torchrl_em.training import preset, train
 from torchrl_em.training.run_dir import LOCK_FILE, RunDirectoryLocked, run_directory_lock
 
 TRAIN = [sys.executable, "-m", "torchrl_em.cli", "train", "--no-progress", "--iterations", "3"]
@@ -152,11 +152,11 @@ def test_resume_rewrites_logger_outputs_to_equal_an_uninterrupted_run(tmp_path, 
     config = preset("lem", "cartpole", seed=1, iterations=6, batch_steps=400)
     train(config, out_dir=tmp_path / "full", progress=False, logger=kind)
 
-    build = loop.build_algorithm
+    build = run_module.make_trainer
 
     def build_and_break(*args, **kwargs):
-        algorithm = build(*args, **kwargs)
-        step, calls = algorithm.update.step, [0]
+        trainer = build(*args, **kwargs)
+        step, calls = trainer.update.step, [0]
 
         def step_until_killed(data):
             calls[0] += 1
@@ -164,13 +164,13 @@ def test_resume_rewrites_logger_outputs_to_equal_an_uninterrupted_run(tmp_path, 
                 raise _Interrupt
             return step(data)
 
-        algorithm.update.step = step_until_killed
-        return algorithm
+        trainer.update.step = step_until_killed
+        return trainer
 
-    monkeypatch.setattr(loop, "build_algorithm", build_and_break)
+    monkeypatch.setattr(run_module, "make_trainer", build_and_break)
     with pytest.raises(_Interrupt):
         train(config, out_dir=tmp_path / "cut", progress=False, checkpoint_every=3, logger=kind)
-    monkeypatch.setattr(loop, "build_algorithm", build)
+    monkeypatch.setattr(run_module, "make_trainer", build)
     cut = tmp_path / "cut"
     if kind == "csv":
         assert len((cut / "csv" / "scalars" / "avg100.csv").read_text().splitlines()) == 5

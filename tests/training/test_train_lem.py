@@ -7,7 +7,7 @@ import sys
 
 import pytest
 
-from torchrl_em.training import preset, train
+from torchrl_em import preset, train
 from torchrl_em.training.metrics import COLUMNS
 
 

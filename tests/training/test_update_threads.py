@@ -5,9 +5,9 @@ import json
 import pytest
 import torch
 
+from torchrl_em import preset, train
 from torchrl_em.optimizers import LEM
-from torchrl_em.training import preset, train
-from torchrl_em.training.loop import torch_threads
+from torchrl_em.trainers.collection import torch_threads
 
 
 def test_torch_threads_sets_and_restores_the_count_also_on_errors():

@@ -4,11 +4,11 @@ background MultiAsyncCollector of ``async_collection``."""
 import pytest
 import torch
 
+from torchrl_em import preset, train
 from torchrl_em.data import MASK_KEY, EpisodeRepository
 from torchrl_em.envs import make_env
-from torchrl_em.training import preset, train
+from torchrl_em.trainers.collection import make_collector, shutdown_collector
 from torchrl_em.training.algorithms import build_algorithm
-from torchrl_em.training.loop import make_collector, shutdown_collector
 
 
 @pytest.mark.parametrize("workers, async_collection", [(2, False), (1, True)])

@@ -12,8 +12,8 @@ import pytest
 import torchrl_em.tuning.study as study_module
 from torchrl_em.cli import build_parser, config_from_args, main
 from torchrl_em.experiments.reproduce import REPORTING_SEEDS
+from torchrl_em.trainers.run import TrainResult
 from torchrl_em.training.config import preset
-from torchrl_em.training.loop import TrainResult
 from torchrl_em.tuning.seeds import DEFAULT_TUNING_SEEDS, TUNING_SEED_MIN, check_tuning_seeds
 from torchrl_em.tuning.study import TuneSettings, open_study, tune
 

@@ -6,9 +6,9 @@ import json
 import math
 from pathlib import Path
 
+from torchrl_em.trainers.run import train
 from torchrl_em.training.checkpoint import CheckpointError
 from torchrl_em.training.config import PRESETS, TrainConfig, preset, with_section_defaults
-from torchrl_em.training.loop import train
 from torchrl_em.training.metrics import read_metrics
 from torchrl_em.training.run_dir import CHECKPOINT_FILE, check_writable_directory
 

@@ -45,7 +45,7 @@ from torchrl_em.trainers.steppers import EpisodeUpdateStepper, register_episode_
 from torchrl_em.training.algorithms import build_cbem_update, build_lem_update, build_trpo_update
 from torchrl_em.training.loggers import quiet_torchrl_info
 
-__all__ = ["CBEMTrainer", "EpisodeTrainer", "LEMTrainer", "TRPOTrainer"]
+__all__ = ["BaselineTrainer", "CBEMTrainer", "EpisodeTrainer", "LEMTrainer", "TRPOTrainer"]
 
 
 class EpisodeTrainer(Trainer):
@@ -73,6 +73,14 @@ class EpisodeTrainer(Trainer):
         capacity (int, optional): size of the default repository in episodes (default mu).
         max_steps (int, optional): ``T``, the episode cap; needed for the default repository.
         min_episodes (int): skip updates until ``D`` holds this many episodes (default 2).
+        consumes (str): ``"episodes"`` (default): the update gets ``mu`` whole episodes
+            drawn from ``D``; ``"batch"``: the collector's raw batch (the baselines; ``D``
+            then only records the returns of the episodes that finished).
+        update_threads (int): torch threads for the update (default 1: collection-bound
+            runs are fastest on one).
+        publish_weights (callable, optional): ``publish_weights()`` sends the policy's
+            new weights to the collector after each batch; default TorchRL's
+            ``UpdateWeights`` for collectors other than an in-process ``Collector``.
         logger, progress_bar, seed, log_interval, save_trainer_interval,
         save_trainer_file, checkpoint, checkpoint_rotation, log_timings, frame_skip: as
             in ``torchrl.trainers.Trainer`` (``log_interval`` defaults to 0 here: every
@@ -97,6 +105,9 @@ class EpisodeTrainer(Trainer):
         capacity: int | None = None,
         max_steps: int | None = None,
         min_episodes: int = 2,
+        consumes: str = "episodes",
+        update_threads: int = 1,
+        publish_weights=None,
         frame_skip: int = 1,
         logger=None,
         progress_bar: bool = True,
@@ -121,7 +132,7 @@ class EpisodeTrainer(Trainer):
             repository = EpisodeRepository(capacity or mu, max_steps)
         if progress_bar:
             quiet_torchrl_info()  # TorchRL's INFO lines would break the bar
-        stepper = EpisodeUpdateStepper(update)
+        stepper = EpisodeUpdateStepper(update, consumes=consumes, threads=update_threads)
         super().__init__(
             collector=collector,
             total_frames=total_frames,
@@ -143,13 +154,15 @@ class EpisodeTrainer(Trainer):
         self.policy = policy
         self.stepper = stepper
         self.repository_hook = register_episode_repository(
-            self, repository, mu=mu, min_episodes=min_episodes
+            self, repository, mu=mu, min_episodes=min_episodes, consumes=consumes
         )
         # As OnPolicyTrainer: push the new weights to the collector after each batch, for
         # multi-process and Ray collectors. An in-process Collector runs this very module;
         # copying its weights onto themselves would only bump the parameters' autograd
         # version counters (LEM then fails its next backward), so it is skipped.
-        if not isinstance(collector, Collector):
+        if publish_weights is not None:
+            self.register_op("post_steps", publish_weights)
+        elif collector is not None and not isinstance(collector, Collector):
             weights = partial(TensorDict.from_module, policy)
             self.register_op(
                 "post_steps", UpdateWeights(collector, 1, policy_weights_getter=weights)
@@ -159,7 +172,8 @@ class EpisodeTrainer(Trainer):
         """``torchrl.trainers.Trainer.train``, then the run's closing warning (no update
         accepted), as ``torchrl-em train`` gives it."""
         result = super().train()
-        self.stepper.monitor.finish()
+        if self.stepper.monitor is not None:
+            self.stepper.monitor.finish()
         return result
 
     @property
@@ -332,3 +346,24 @@ class TRPOTrainer(EpisodeTrainer):
             value_network=value_network,
         )
         super().__init__(update=update, policy=actor_network, **kwargs)
+
+
+class BaselineTrainer(EpisodeTrainer):
+    """The baselines (PPO, DQN, REINFORCE: :mod:`torchrl_em.baselines`) in the same
+    trainer: the update runs on the collector's raw batch (``consumes="batch"``), and the
+    repository only records the returns of the episodes that finished, so the logged
+    metrics are those of the whole-episode trainers.
+
+    Keyword Args:
+        update: a baseline's update (``step(batch) -> TensorDict``), e.g.
+            :class:`~torchrl_em.baselines.PPO`; :func:`~torchrl_em.trainers.make_trainer`
+            builds it from a preset.
+        policy (nn.Module): the collector's policy (for DQN the epsilon-greedy one).
+        The rest: as :class:`EpisodeTrainer`.
+    """
+
+    _algo_name = "baseline"
+
+    def __init__(self, *, update: Any, policy: torch.nn.Module, **kwargs) -> None:
+        kwargs.setdefault("mu", 2)  # D only records returns
+        super().__init__(update=update, policy=policy, consumes="batch", **kwargs)

@@ -17,6 +17,7 @@ the update with its critic, a TorchRL ``Collector`` of ``batch_steps`` steps, an
 from __future__ import annotations
 
 import dataclasses
+import functools
 
 import torch
 
@@ -24,9 +25,16 @@ from torchrl_em.config.schema import TrainConfig
 from torchrl_em.envs.make import make_env
 from torchrl_em.models import make_actor
 from torchrl_em.optimizers.critic import make_value_network
-from torchrl_em.trainers.algorithms import CBEMTrainer, EpisodeTrainer, LEMTrainer, TRPOTrainer
-from torchrl_em.training.algorithms import make_critic
-from torchrl_em.training.loop import make_collector
+from torchrl_em.trainers.algorithms import (
+    BaselineTrainer,
+    CBEMTrainer,
+    EpisodeTrainer,
+    LEMTrainer,
+    TRPOTrainer,
+)
+from torchrl_em.trainers.collection import make_collector, publish_weights
+from torchrl_em.training.algorithms import build_algorithm, make_critic
+from torchrl_em.training.interrupts import signals_blocked_in_children
 
 __all__ = ["TRAINERS", "make_trainer"]
 
@@ -38,28 +46,73 @@ TRAINERS: dict[str, type[EpisodeTrainer]] = {
 }
 
 
-def make_trainer(config: TrainConfig, **trainer_kwargs) -> EpisodeTrainer:
-    """The trainer of ``config`` (``config.algo`` one of :data:`TRAINERS`), for
-    ``config.iterations`` batches of ``config.batch_steps`` env steps.
+def make_trainer(
+    config: TrainConfig,
+    *,
+    workers: int = 1,
+    async_collection: bool = False,
+    update_threads: int = 1,
+    collect: bool = True,
+    **trainer_kwargs,
+) -> EpisodeTrainer:
+    """The trainer of ``config``, for ``config.iterations`` batches of
+    ``config.batch_steps`` env steps: :data:`TRAINERS` for LEM, CBEM and TRPO, a
+    :class:`~torchrl_em.trainers.BaselineTrainer` for PPO, DQN and REINFORCE.
 
+    ``workers`` / ``async_collection``: the collection of
+    :func:`~torchrl_em.trainers.collection.make_collector` (the trainer then sends the
+    weights after every update); ``update_threads``: torch threads for the update.
+    ``collect=False``: no collector is started (``trainer.collector`` is ``None``): a
+    trainer that restores and saves a finished run but cannot train.
     ``trainer_kwargs`` go to the trainer (``logger``, ``progress_bar``, ``checkpoint``,
-    ...); torch's RNG is seeded with ``config.seed`` first, as ``torchrl-em train`` does,
-    and the collection runs on one torch thread (collection-bound: fastest).
+    ...); torch's RNG is seeded with ``config.seed`` first, and the collection runs on
+    one torch thread (collection-bound: fastest). ``trainer.env`` is the in-process vector
+    env (``None`` with workers or async collection), whose state an exact resume replays.
     """
-    if config.algo not in TRAINERS:
-        raise ValueError(
-            f"make_trainer builds the whole-episode trainers {sorted(TRAINERS)}; "
-            f"{config.algo!r} runs with torchrl-em train (torchrl_em.training.train)"
-        )
     config.validate()
     torch.set_num_threads(1)
     torch.manual_seed(config.seed)
     probe = make_env(config.env, num_envs=1, max_steps=config.max_steps)
     try:
-        obs_dim = probe.observation_spec["observation"].shape[-1]
-        actor = make_actor(probe, config.hidden)  # categorical, or Gaussian for torques
+        if config.algo not in TRAINERS:  # the baselines: their own actor and update
+            algorithm = build_algorithm(config, probe)
+            actor = algorithm.policy
+        else:
+            obs_dim = probe.observation_spec["observation"].shape[-1]
+            actor = make_actor(probe, config.hidden)  # categorical, or Gaussian for torques
     finally:
         probe.close()
+    if config.algo in TRAINERS:  # built before the collector, in the RNG order of the CLI
+        episode_kwargs = _episode_settings(config, actor, obs_dim)
+    env = collector = None
+    if collect:
+        with signals_blocked_in_children(workers > 1 or async_collection):
+            env, collector = make_collector(config, actor, workers, async_collection)
+    common = dict(
+        collector=collector,
+        total_frames=config.iterations * config.batch_steps,
+        mu=config.mu,
+        capacity=config.repository_capacity,
+        max_steps=config.max_steps,
+        seed=None,  # seeded above; Trainer.seed would reseed the collector's env
+        update_threads=update_threads,
+    )
+    if collect and (workers > 1 or async_collection):
+        common["publish_weights"] = functools.partial(publish_weights, collector, actor)
+    if config.algo not in TRAINERS:
+        trainer = BaselineTrainer(
+            update=algorithm.update, policy=algorithm.policy, **common, **trainer_kwargs
+        )
+    else:
+        kwargs = {**common, **episode_kwargs, **trainer_kwargs}
+        trainer = TRAINERS[config.algo](**kwargs)
+    trainer.env = env
+    return trainer
+
+
+def _episode_settings(config: TrainConfig, actor, obs_dim: int) -> dict:
+    """The keyword arguments of LEM's, CBEM's or TRPO's trainer: the schema's settings,
+    the actor and (for GAE credit or TRPO) the value network."""
     settings = dataclasses.asdict(config.algo_config)
     extra = {}
     if config.algo == "trpo":  # built here, as the command line builds it (same RNG draws)
@@ -69,18 +122,4 @@ def make_trainer(config: TrainConfig, **trainer_kwargs) -> EpisodeTrainer:
         extra["critic"] = make_critic(
             config.algo_config, gamma=config.gamma, hidden=config.hidden, obs_dim=obs_dim
         )
-    _, collector = make_collector(config, actor)  # the command line's own collector
-    kwargs = dict(
-        collector=collector,
-        total_frames=config.iterations * config.batch_steps,
-        mu=config.mu,
-        capacity=config.repository_capacity,
-        max_steps=config.max_steps,
-        gamma=config.gamma,
-        actor_network=actor,
-        seed=None,  # seeded above; Trainer.seed would reseed the collector's env
-        **settings,
-        **extra,
-    )
-    kwargs.update(trainer_kwargs)
-    return TRAINERS[config.algo](**kwargs)
+    return dict(gamma=config.gamma, actor_network=actor, **settings, **extra)

@@ -23,7 +23,7 @@ Neither uses a deprecated hook stage (``optimizer``, ``post_loss``, ``process_lo
 from __future__ import annotations
 
 import math
-from typing import Any, Protocol
+from typing import Any, Literal, Protocol
 
 import torch
 from tensordict import TensorDict, TensorDictBase
@@ -32,6 +32,7 @@ from torchrl.trainers import OptimizationStepper, Trainer, TrainerHookBase
 from torchrl_em.data.episodes import MASK_KEY, REWARD_KEY, EpisodeRepository
 from torchrl_em.data.validate import check_collector_actions
 from torchrl_em.functional.returns import undiscounted_returns
+from torchrl_em.trainers.collection import torch_threads
 from torchrl_em.training.health import UpdateMonitor
 from torchrl_em.training.metrics import update_status
 
@@ -78,7 +79,16 @@ class EpisodeRepositoryHook(TrainerHookBase):
         20
     """
 
-    def __init__(self, repository: EpisodeRepository, *, mu: int, min_episodes: int = 2) -> None:
+    def __init__(
+        self,
+        repository: EpisodeRepository,
+        *,
+        mu: int,
+        min_episodes: int = 2,
+        consumes: Literal["episodes", "batch"] = "episodes",
+    ) -> None:
+        if consumes not in ("episodes", "batch"):
+            raise ValueError(f"consumes must be 'episodes' or 'batch', got {consumes!r}")
         if mu < 2:
             raise ValueError(f"mu must be >= 2 (the update uses batch means), got {mu}")
         if mu > repository.capacity:
@@ -92,9 +102,22 @@ class EpisodeRepositoryHook(TrainerHookBase):
         self.repository = repository
         self.mu = mu
         self.min_episodes = min_episodes
+        self.consumes = consumes
         self.history: list[dict] = []
         self._latest: TensorDictBase | None = None
         self._trainer: Trainer | None = None
+
+    @property
+    def latest(self) -> TensorDictBase | None:
+        """The episodes the latest batch completed (``[n, T]``), or ``None``."""
+        return self._latest
+
+    def latest_returns(self) -> torch.Tensor:
+        """Undiscounted returns of the episodes the latest batch completed (maybe empty)."""
+        episodes = self._latest
+        if episodes is None:
+            return torch.empty(0)
+        return undiscounted_returns(episodes.get(REWARD_KEY), episodes.get(MASK_KEY))
 
     def extend(self, batch: TensorDictBase) -> TensorDictBase:
         """``batch_process``: store the episodes ``batch`` completes; return ``batch``."""
@@ -104,17 +127,19 @@ class EpisodeRepositoryHook(TrainerHookBase):
     def sample(self, batch: TensorDictBase) -> TensorDictBase:
         """``process_optim_batch``: ``mu`` whole episodes ``[mu, T]``; while the repository
         holds fewer than ``min_episodes``, ``StopIteration``, which makes the Trainer skip
-        the optimization step (a ``None`` would hand the stepper the raw batch)."""
+        the optimization step (a ``None`` would hand the stepper the raw batch). With
+        ``consumes="batch"`` (PPO, DQN, REINFORCE): the collector's batch itself."""
+        if self.consumes == "batch":
+            return batch
         if len(self.repository) < self.min_episodes:
             raise StopIteration
         return self.repository.sample(self.mu)
 
     def log(self, batch: TensorDictBase) -> dict[str, Any] | None:
         """``pre_steps_log``: returns of the episodes the latest batch completed."""
-        episodes = self._latest
-        if episodes is None:
+        if self._latest is None:
             return None
-        returns = undiscounted_returns(episodes.get(REWARD_KEY), episodes.get(MASK_KEY))
+        returns = self.latest_returns()
         mean = returns.mean().item()
         frames = self._trainer.collected_frames if self._trainer is not None else math.nan
         self.history.append({"frames": frames, "mean_return": mean, "episodes": len(returns)})
@@ -165,6 +190,17 @@ class EpisodeUpdateStepper(OptimizationStepper):
             ``state_dict`` / ``load_state_dict``, where it has them, are checkpointed
             with the trainer.
 
+    Keyword Args:
+        consumes (str): ``"episodes"`` (default): ``sub_batch`` is ``[mu, T]`` whole
+            episodes; ``"batch"``: the collector's raw batch (the PPO, DQN and REINFORCE
+            baselines).
+        threads (int): torch threads for the update (>= 1; default 1). Results then
+            differ from a 1-thread run's in float rounding, not in distribution.
+
+    Attributes:
+        last_diagnostics (dict): the latest step's diagnostics as Python scalars, at their
+            own precision (``{}`` until a step ran); what ``metrics.csv`` records.
+
     Examples:
         >>> import torch
         >>> from torchrl_em.envs import make_env
@@ -177,31 +213,47 @@ class EpisodeUpdateStepper(OptimizationStepper):
         'CBEM'
     """
 
-    def __init__(self, update: EpisodeUpdate) -> None:
+    def __init__(
+        self,
+        update: EpisodeUpdate,
+        *,
+        consumes: Literal["episodes", "batch"] = "episodes",
+        threads: int = 1,
+    ) -> None:
+        if not (isinstance(threads, int) and threads >= 1):
+            raise ValueError(f"threads must be an integer >= 1, got {threads!r}")
         if not callable(getattr(update, "step", None)):
             raise TypeError(
                 f"update must have a step(trajectories) method (LEM, CBEM, ...), got "
                 f"{type(update).__name__}"
             )
         self.update = update
-        #: the same update-status counts and warnings as ``torchrl-em train``'s
-        self.monitor = UpdateMonitor(stall=None)
+        self.consumes = consumes
+        self.threads = threads
+        #: update-status counts and warnings (a run's recorder brings its own and sets
+        #: this to ``None``)
+        self.monitor: UpdateMonitor | None = UpdateMonitor(stall=None)
         self.steps = 0
+        self.last_diagnostics: dict[str, Any] = {}
 
     def step(self, trainer: Trainer, sub_batch: TensorDictBase) -> TensorDictBase:
         """One update on ``sub_batch`` (``[mu, T]`` whole episodes); float diagnostics."""
-        if MASK_KEY not in sub_batch.keys(include_nested=True) or sub_batch.batch_dims != 2:
+        if self.consumes == "episodes" and (
+            MASK_KEY not in sub_batch.keys(include_nested=True) or sub_batch.batch_dims != 2
+        ):
             raise ValueError(
                 "EpisodeUpdateStepper needs padded whole episodes [mu, T] with "
                 f"{MASK_KEY}, got a batch of shape {tuple(sub_batch.shape)}: register an "
                 "EpisodeRepositoryHook(repository, mu=...) on the trainer"
             )
-        diagnostics = self.update.step(sub_batch)
+        with torch_threads(self.threads):
+            diagnostics = self.update.step(sub_batch)
+        self.last_diagnostics = {k: _scalar(v) for k, v in diagnostics.to_dict().items()}
         values = {k: torch.as_tensor(v).detach().float() for k, v in diagnostics.items()}
-        plain = {k: v.item() if v.numel() == 1 else v for k, v in values.items()}
         self.steps += 1
-        status = update_status(plain)
-        self.monitor.add(self.steps, status)  # warns on a streak of skipped or rejected steps
+        status = update_status(self.last_diagnostics)
+        if self.monitor is not None:  # warns on a streak of skipped or rejected steps
+            self.monitor.add(self.steps, status)
         # A skipped (degenerate) batch has no lambda or loss: leave them out rather than
         # log NaN, and say it was skipped, so accepted=False reads as no bound failure.
         logged = {k: v for k, v in values.items() if v.numel() != 1 or torch.isfinite(v)}
@@ -218,13 +270,22 @@ class EpisodeUpdateStepper(OptimizationStepper):
             load(state_dict["update"])
 
 
+def _scalar(value):
+    return value.item() if isinstance(value, torch.Tensor) and value.numel() == 1 else value
+
+
 def register_episode_repository(
-    trainer: Trainer, repository: EpisodeRepository, *, mu: int, min_episodes: int = 2
+    trainer: Trainer,
+    repository: EpisodeRepository,
+    *,
+    mu: int,
+    min_episodes: int = 2,
+    consumes: Literal["episodes", "batch"] = "episodes",
 ) -> EpisodeRepositoryHook:
     """Register an :class:`EpisodeRepositoryHook` on ``trainer`` and return it.
 
     Equivalent to ``EpisodeRepositoryHook(repository, mu=mu).register(trainer)``.
     """
-    hook = EpisodeRepositoryHook(repository, mu=mu, min_episodes=min_episodes)
+    hook = EpisodeRepositoryHook(repository, mu=mu, min_episodes=min_episodes, consumes=consumes)
     hook.register(trainer)
     return hook

@@ -1,6 +1,7 @@
-"""Wiring: configuration, presets, the training loop and its metrics."""
+"""The pieces of a run below the trainers: configuration re-exports, update builders,
+checkpoints, metrics, loggers, provenance, interrupts and the run directory
+(:func:`torchrl_em.train` runs them on :mod:`torchrl_em.trainers`)."""
 
 from torchrl_em.training.config import PRESETS, LEMConfig, TrainConfig, preset
-from torchrl_em.training.loop import TrainResult, train
 
-__all__ = ["PRESETS", "LEMConfig", "TrainConfig", "TrainResult", "preset", "train"]
+__all__ = ["PRESETS", "LEMConfig", "TrainConfig", "preset"]

@@ -28,9 +28,9 @@ from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
 from torchrl_em.envs.make import env_spec
+from torchrl_em.trainers.run import train
 from torchrl_em.training.config import preset
 from torchrl_em.training.loggers import quiet_torchrl_info
-from torchrl_em.training.loop import train
 from torchrl_em.training.run_dir import check_writable_directory
 from torchrl_em.tuning.objective import curve_area, score_range
 from torchrl_em.tuning.seeds import DEFAULT_TUNING_SEEDS, check_tuning_seeds
