@@ -106,10 +106,12 @@ def test_the_command_line_and_a_python_trainer_write_the_same_metrics(tmp_path, 
     assert [r["iteration"] for r in recorder.rows] == list(range(1, 7))
 
 
-def test_a_recorder_stops_a_solved_run_and_its_checkpoint_resumes_exactly(tmp_path):
+@pytest.mark.parametrize("normalize", [False, True])
+def test_a_recorder_checkpoint_resumes_exactly(tmp_path, normalize):
     """The recorder's stop, checkpoint and restore, driven from Python: a run cut after
-    its checkpoint at iteration 4 and resumed ends as the uncut run does."""
-    config = preset("lem", "cartpole", seed=6, iterations=8)
+    its checkpoint at iteration 4 and resumed ends as the uncut run does; with
+    ``normalize_observations`` the normaliser's running statistics too."""
+    config = preset("lem", "cartpole", seed=6, iterations=8, normalize_observations=normalize)
 
     def run(out, iterations=None, restore=None):
         trainer = make_trainer(config, progress_bar=False)
@@ -134,6 +136,26 @@ def test_a_recorder_stops_a_solved_run_and_its_checkpoint_resumes_exactly(tmp_pa
     assert _untimed(resumed.rows) == _untimed(full.rows)
     state = resumed_trainer.policy.state_dict()
     assert all(torch.equal(v, full_trainer.policy.state_dict()[k]) for k, v in state.items())
+    statistics = resumed.normalization()
+    if normalize:
+        assert statistics["count"].item() > 8 * config.batch_steps  # steps and resets
+        assert all(torch.equal(v, full.normalization()[k]) for k, v in statistics.items())
+    else:
+        assert statistics is None
+
+
+def test_a_normalising_run_saves_its_statistics_and_evaluates_greedily_with_them(tmp_path):
+    """``train`` writes normalization.pt beside policy.pt (what evaluate loads), and its
+    greedy evaluations run on the statistics of the moment."""
+    config = preset("lem", "cartpole", seed=1, iterations=3, normalize_observations=True)
+    result = train(config, out_dir=tmp_path / "run", progress=False, eval_every=3, eval_episodes=2)
+    saved = torch.load(tmp_path / "run" / "normalization.pt", weights_only=True)
+    assert saved["count"].item() >= 3 * config.batch_steps
+    assert math.isfinite(result.rows[-1]["greedy_mean"])
+    plain = train(preset("lem", "cartpole", seed=1, iterations=3), out_dir=tmp_path / "plain",
+                  progress=False)
+    assert not (tmp_path / "plain" / "normalization.pt").exists()
+    assert [r["mean_return"] for r in plain.rows] != [r["mean_return"] for r in result.rows]
 
 
 @pytest.mark.parametrize("algo", ["lem", "cbem", "trpo"])

@@ -32,7 +32,7 @@ from torchrl_em.trainers.algorithms import (
     LEMTrainer,
     TRPOTrainer,
 )
-from torchrl_em.trainers.collection import make_collector, publish_weights
+from torchrl_em.trainers.collection import make_collector, publish_weights, statistics_source
 from torchrl_em.training.algorithms import build_algorithm, make_critic
 from torchrl_em.training.interrupts import signals_blocked_in_children
 
@@ -67,7 +67,9 @@ def make_trainer(
     ``trainer_kwargs`` go to the trainer (``logger``, ``progress_bar``, ``checkpoint``,
     ...); torch's RNG is seeded with ``config.seed`` first, and the collection runs on
     one torch thread (collection-bound: fastest). ``trainer.env`` is the in-process vector
-    env (``None`` with workers or async collection), whose state an exact resume replays.
+    env (``None`` with workers or async collection), whose state an exact resume replays;
+    ``trainer.statistics_source`` holds the observation normaliser's statistics
+    (``normalize_observations``: the env, or the workers' shared env factory).
     """
     config.validate()
     torch.set_num_threads(1)
@@ -107,6 +109,7 @@ def make_trainer(
         kwargs = {**common, **episode_kwargs, **trainer_kwargs}
         trainer = TRAINERS[config.algo](**kwargs)
     trainer.env = env
+    trainer.statistics_source = statistics_source(env, collector)
     return trainer
 
 

@@ -15,7 +15,13 @@ from torchrl_em.config.schema import TrainConfig
 from torchrl_em.envs.collection import COLLECTOR_OPTIONS, collection_policy
 from torchrl_em.envs.make import env_factory, make_env
 
-__all__ = ["make_collector", "publish_weights", "shutdown_collector", "torch_threads"]
+__all__ = [
+    "make_collector",
+    "publish_weights",
+    "shutdown_collector",
+    "statistics_source",
+    "torch_threads",
+]
 
 
 class _InterruptProofFactory:
@@ -53,29 +59,51 @@ def make_collector(config: TrainConfig, policy, workers: int = 1, async_collecti
         # collector policy's (shared) memory, and the worker keeps acting during the
         # update, which must not expose its trial steps (rejected lambda tries, line-search
         # points). :func:`publish_weights` copies the accepted parameters after each update.
-        factory = _InterruptProofFactory(
-            env_factory(config.env, num_envs=config.num_envs, max_steps=config.max_steps)
-        )
+        factory = _worker_env_factory(config)
         actor_copy = copy.deepcopy(actor)
         policy = collection_policy(actor_copy)
         collector = Collector([factory], policy, num_collectors=1, sync=False, **common)
         collector.set_seed(config.seed)
         collector._torchrl_em_actor_copy = actor_copy
+        collector._torchrl_em_env_factory = factory
         return None, collector
     if workers == 1:
         env = make_env(
-            config.env, num_envs=config.num_envs, max_steps=config.max_steps, seed=config.seed
+            config.env,
+            num_envs=config.num_envs,
+            max_steps=config.max_steps,
+            seed=config.seed,
+            normalize_observations=config.normalize_observations,
         )
         return env, Collector(env, policy, **common, **COLLECTOR_OPTIONS)
     # Each worker steps its own vector env; MultiSyncCollector gathers equal shares
     # (:func:`~torchrl_em.trainers.run.train` checks that workers x num_envs divides
     # batch_steps).
-    factory = _InterruptProofFactory(
-        env_factory(config.env, num_envs=config.num_envs, max_steps=config.max_steps)
-    )
+    factory = _worker_env_factory(config)
     collector = Collector([factory] * workers, policy, num_collectors=workers, sync=True, **common)
     collector.set_seed(config.seed)
+    collector._torchrl_em_env_factory = factory
     return None, collector
+
+
+def _worker_env_factory(config: TrainConfig):
+    """The workers' env factory: interrupt-proof, and with ``normalize_observations`` an
+    ``EnvCreator`` whose statistics every worker shares."""
+    return env_factory(
+        config.env,
+        num_envs=config.num_envs,
+        max_steps=config.max_steps,
+        normalize_observations=config.normalize_observations,
+        wrapper=_InterruptProofFactory,
+    )
+
+
+def statistics_source(env, collector):
+    """Where a run's observation-normalisation statistics live: the in-process ``env``,
+    or the workers' shared env factory (for :func:`~torchrl_em.envs.normalization_state`)."""
+    if env is not None:
+        return env
+    return getattr(collector, "_torchrl_em_env_factory", None)
 
 
 def publish_weights(collector, actor) -> None:

@@ -36,7 +36,7 @@ from torchrl.trainers.algorithms import configs as torchrl_configs  # registers 
 from torchrl.trainers.algorithms.configs.envs import EnvConfig
 from torchrl.trainers.algorithms.configs.trainers import TrainerConfig
 
-from torchrl_em.config.schema import ALGO_CONFIGS, LEMConfig, setting_info
+from torchrl_em.config.schema import ALGO_CONFIGS, LEMConfig, TrainConfig, setting_info
 from torchrl_em.envs.make import ENVS
 from torchrl_em.models import make_actor
 from torchrl_em.trainers.algorithms import CBEMTrainer, LEMTrainer, TRPOTrainer
@@ -60,17 +60,20 @@ class EMEnvConfig(EnvConfig):
 
     Attributes:
         name: one of :data:`torchrl_em.envs.ENVS` (``cartpole``, ``lunarlander``,
-            ``bipedalwalker``; beyond the paper ``pendulum``, ``lunarlander-continuous``, ...).
+            ``bipedalwalker-t200``; beyond the paper ``pendulum``, ``lunarlander-continuous``, ...).
         num_envs: copies stepped together in one process.
         max_steps: ``T``, the episode cap; ``null``: the task's limit (``cartpole`` 200,
             ``lunarlander`` 1000, ``lunarlander-t200`` 200, ...).
         seed: seed of the copies (``None``: unseeded).
+        normalize_observations: beyond the paper: standardise observations with running
+            statistics (the setting of the same name in ``TrainConfig``).
     """
 
     name: str = "cartpole"
     num_envs: int = 8
     max_steps: Optional[int] = None  # noqa: UP045 (OmegaConf)
     seed: Optional[int] = 0  # noqa: UP045 (OmegaConf)
+    normalize_observations: bool = TrainConfig.normalize_observations
     _target_: str = "torchrl_em.envs.make_env"
     _partial_: bool = True
 

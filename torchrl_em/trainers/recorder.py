@@ -38,7 +38,14 @@ from torchrl.trainers import TrainerHookBase
 
 from torchrl_em.config.schema import TrainConfig
 from torchrl_em.data.plain import td_from_plain, td_to_plain
-from torchrl_em.envs.make import env_spec, restore_env, snapshot_env
+from torchrl_em.envs.make import (
+    env_spec,
+    find_normalizer,
+    load_normalization_state,
+    normalization_state,
+    restore_env,
+    snapshot_env,
+)
 from torchrl_em.envs.rollout import run_episodes
 from torchrl_em.training.checkpoint import CheckpointError, save_checkpoint
 from torchrl_em.training.health import UpdateMonitor
@@ -50,13 +57,21 @@ from torchrl_em.training.run_dir import CHECKPOINT_FILE
 __all__ = ["RunRecorder", "greedy_return"]
 
 
-def greedy_return(config: TrainConfig, actor, episodes: int) -> float:
+def greedy_return(config: TrainConfig, actor, episodes: int, normalization=None) -> float:
     """Mean undiscounted return of ``episodes`` greedy episodes of ``actor`` on the
-    evaluation seeds of ``torchrl-em evaluate``, the torch RNG left as it was."""
+    evaluation seeds of ``torchrl-em evaluate`` (observations standardised by the frozen
+    ``normalization`` statistics, if the run normalises), the torch RNG left as it was."""
     from torchrl.envs.utils import ExplorationType
 
     with torch.random.fork_rng():
-        stats = run_episodes(config, actor, episodes, ExplorationType.DETERMINISTIC, progress=False)
+        stats = run_episodes(
+            config,
+            actor,
+            episodes,
+            ExplorationType.DETERMINISTIC,
+            progress=False,
+            normalization=normalization,
+        )
     return stats.mean
 
 
@@ -139,6 +154,7 @@ class RunRecorder(TrainerHookBase):
         self._mark = 0.0
         self._collected = 0.0
         self._returns = torch.empty(0)
+        self._saved_normalization: dict | None = None
 
     # -- wiring ---------------------------------------------------------------------
     def register(self, trainer, name: str = "run_recorder") -> None:
@@ -215,7 +231,9 @@ class RunRecorder(TrainerHookBase):
         last = self.config.iterations
         if self.eval_every and (iteration % self.eval_every == 0 or iteration == last):
             t0 = time.perf_counter()
-            row["greedy_mean"] = greedy_return(self.config, trainer.policy, self.eval_episodes)
+            row["greedy_mean"] = greedy_return(
+                self.config, trainer.policy, self.eval_episodes, self.normalization()
+            )
             self._start += time.perf_counter() - t0  # the clock leaves evaluations out
         self.rows.append(row)
         if self._writer is not None:
@@ -243,6 +261,13 @@ class RunRecorder(TrainerHookBase):
             trainer.request_stop("config.iterations reached")
         self._mark = time.perf_counter()
 
+    def normalization(self) -> dict | None:
+        """The run's observation-normalisation statistics now (``None``: it has none)."""
+        source = getattr(self._trainer, "statistics_source", None)
+        if source is None:  # a finished run restored without collection: the checkpoint's
+            return self._saved_normalization
+        return normalization_state(source)
+
     # -- checkpoints ------------------------------------------------------------------
     def checkpoint_state(self, elapsed: float | None = None) -> dict[str, Any]:
         """Everything a resume needs: settings, counters, policy, update, repository,
@@ -264,6 +289,7 @@ class RunRecorder(TrainerHookBase):
             "env": snapshot_env(env) if exact else None,
             "carrier": td_to_plain(trainer.collector._carrier) if exact else None,
             "exact": exact,  # env and carrier saved: a resume replays the environments
+            "normalization": self.normalization(),
         }
 
     def save_checkpoint(self, elapsed: float | None = None) -> None:
@@ -286,10 +312,12 @@ class RunRecorder(TrainerHookBase):
         env = getattr(trainer, "env", None)
         if env is not None and state["env"] is not None:
             # Replay every env copy to its saved state, then put the collector's current
-            # step (observation, flags) back; the observations must match exactly.
+            # step (observation, flags) back; the observations must match exactly (a
+            # normalising env's carrier holds standardised ones: restore_env checks the
+            # raw ones itself).
             observation = restore_env(env, state["env"])
             carrier = td_from_plain(state["carrier"])
-            if not torch.equal(
+            if find_normalizer(env) is None and not torch.equal(
                 observation.to(carrier["observation"].dtype), carrier["observation"]
             ):
                 raise CheckpointError(
@@ -298,6 +326,16 @@ class RunRecorder(TrainerHookBase):
             trainer.collector._carrier.update(carrier)  # TorchRL has no public setter
         else:
             repository.assembler.reset()  # fresh episodes in the workers: drop unfinished ones
+        if state.get("normalization") is not None:  # after the replay, which counted anew
+            source = getattr(trainer, "statistics_source", None)
+            if source is not None:
+                load_normalization_state(source, state["normalization"], frozen=False)
+            elif trainer.collector is None:  # finished: nothing collects, the file is kept
+                self._saved_normalization = state["normalization"]
+            else:
+                raise CheckpointError(
+                    "the checkpoint holds normalisation statistics but the run does not normalise"
+                )
         torch.set_rng_state(state["rng"])
         self.iteration = state["iteration"]
         self.env_steps = state["env_steps"]

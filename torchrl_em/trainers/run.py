@@ -23,7 +23,7 @@ import torch
 from torchrl_em.config.presets import with_section_defaults
 from torchrl_em.config.schema import TrainConfig
 from torchrl_em.data.validate import check_memory, run_memory_bytes
-from torchrl_em.envs.make import env_spec, make_env
+from torchrl_em.envs.make import NORMALIZATION_FILE, env_spec, make_env
 from torchrl_em.trainers.build import make_trainer
 from torchrl_em.trainers.collection import publish_weights, shutdown_collector
 from torchrl_em.trainers.recorder import RunRecorder
@@ -311,6 +311,9 @@ def _train(
     )
     if out is not None:
         torch.save(trainer.policy.state_dict(), out / "policy.pt")
+        statistics = recorder.normalization()
+        if statistics is not None:  # what evaluate standardises observations with
+            torch.save(statistics, out / NORMALIZATION_FILE)
         spec = env_spec(config.env)
         plot_curve(
             result.rows,
