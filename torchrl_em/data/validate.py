@@ -73,11 +73,11 @@ def validate_update_batch(
     does: the action, the reward (``("next", "reward")``), and the actor's inputs
     (``actor.in_keys``, default ``"observation"``), which must be finite on valid steps,
     as must ``("next", <input>)`` where the batch has it. ``renames`` says how to point
-    the update at another key, by entry (default ``action_key=...``, ``reward_key=...``;
-    LEM: ``loss.set_keys(action=...)``).
+    the update at another key, by entry (default ``set_keys(action=...)``,
+    ``set_keys(reward=...)``, TorchRL's key convention, which every update follows).
     """
     if renames is None:
-        renames = {"action": "action_key=...", "reward": "reward_key=..."}
+        renames = {"action": "set_keys(action=...)", "reward": "set_keys(reward=...)"}
     mask = validate_trajectories(
         trajectories,
         mask_key=mask_key,

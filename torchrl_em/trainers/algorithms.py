@@ -19,13 +19,13 @@ the collector receives the new weights after every batch (``UpdateWeights``), an
 ``checkpoint=`` (``torchrl.checkpoint.Checkpoint``) saves the policy, the update's state
 and the repository, which the hook and the stepper register as trainer modules.
 
-``torchrl-em train`` keeps its own checkpoint (:mod:`torchrl_em.training.checkpoint`) for
-its bit-exact resume: it replays every env copy to its saved state (Box2D worlds cannot
-be pickled; :func:`~torchrl_em.envs.make.snapshot_env`) and restores the collector's
-pending step. ``torchrl.checkpoint`` has no component for either (a ``Collector``'s
-``state_dict`` holds its policy and env transforms, not a gymnasium env's physics), so a
-trainer resumed from a ``Checkpoint`` continues with fresh episodes: same policy, update
-state and stored episodes, different later batches.
+TorchRL's ``Checkpoint`` has no component for the environments' state (a ``Collector``'s
+``state_dict`` holds its policy and env transforms, not a gymnasium env's physics; Box2D
+worlds cannot be pickled), so a trainer resumed from one continues with fresh episodes:
+same policy, update state and stored episodes, different later batches. For an exact
+resume register a :class:`~torchrl_em.trainers.RunRecorder` (what ``torchrl-em train``
+does): its checkpoint replays every env copy to its saved state
+(:func:`~torchrl_em.envs.make.snapshot_env`) and restores the collector's pending step.
 """
 
 from __future__ import annotations
