@@ -140,8 +140,15 @@ def read_curves(path: Path) -> dict[int, list[tuple[float, float]]]:
 
 
 def load_tasks(results: Path) -> dict[str, list[dict]]:
-    """task -> rows, for every ``<task>/runs.csv`` under ``results``."""
-    tasks = {p.parent.name: read_runs(p) for p in sorted(results.glob("*/runs.csv"))}
+    """task -> rows, for every ``<task>/runs.csv`` under ``results`` whose folder is a
+    task (a study's folder, e.g. ``cbem-stalls/``, keeps its own hand-written README)."""
+    from torchrl_em.envs.make import ENVS
+
+    tasks = {
+        p.parent.name: read_runs(p)
+        for p in sorted(results.glob("*/runs.csv"))
+        if p.parent.name in ENVS
+    }
     order = {t: i for i, t in enumerate(TASK_ORDER)}
     return dict(sorted(tasks.items(), key=lambda kv: (order.get(kv[0], len(order)), kv[0])))
 
