@@ -23,37 +23,24 @@ import argparse
 import csv
 import functools
 import os
-import subprocess
 import sys
 from pathlib import Path
 
 import torch
 
 sys.path.insert(0, str(Path(__file__).parent))
-from common import fmt, median_or_none, parse_overrides, raw_vector_env_fps, run_seeds  # noqa: E402
+from common import (  # noqa: E402
+    checkout_commit,
+    cpu_name,
+    fmt,
+    median_or_none,
+    parse_overrides,
+    raw_vector_env_fps,
+    run_seeds,
+)
 
 from torchrl_em import preset, train  # noqa: E402
 from torchrl_em.config.presets import presets_for  # noqa: E402
-
-
-def _commit() -> str:
-    root = Path(__file__).resolve().parents[1]
-    head = subprocess.run(
-        ["git", "-C", str(root), "rev-parse", "--short", "HEAD"], capture_output=True, text=True
-    ).stdout.strip()
-    dirty = subprocess.run(
-        ["git", "-C", str(root), "status", "--porcelain", "--", "torchrl_em"],
-        capture_output=True,
-        text=True,
-    ).stdout.strip()
-    return head + ("+changes" if dirty else "")
-
-
-def _cpu() -> str:
-    for line in Path("/proc/cpuinfo").read_text().splitlines():
-        if line.startswith("model name"):
-            return f"{line.split(':', 1)[1].strip()} x{os.cpu_count()}"
-    return "unknown"
 
 
 def _variants(items: list[str]) -> list[tuple[str, dict]]:
@@ -93,7 +80,7 @@ def main() -> None:
     seeds = [int(s) for s in args.seeds.split(",")]
     results = Path(args.results or f"benchmarks/_work/solve_{args.env}.json")
     known = presets_for()
-    commit, cpu = _commit(), _cpu()
+    commit, cpu = checkout_commit(), cpu_name()
 
     cases = []
     for algo in args.algos.split(","):

@@ -15,7 +15,6 @@ from __future__ import annotations
 import argparse
 import csv
 import os
-import platform
 import subprocess
 import sys
 import tempfile
@@ -23,6 +22,9 @@ import time
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(Path(__file__).parent))
+from common import checkout_commit, cpu_name  # noqa: E402
+
 OUT = ROOT / "benchmarks" / "results" / "engine-equivalence" / "rows.csv"
 FIELDS = [
     "algo",
@@ -39,31 +41,6 @@ FIELDS = [
     "load",
     "seconds",
 ]
-
-
-def _commit(tree: Path) -> str:
-    out = subprocess.run(
-        ["git", "-C", str(tree), "rev-parse", "--short", "HEAD"],
-        capture_output=True,
-        text=True,
-        check=True,
-    ).stdout.strip()
-    dirty = subprocess.run(
-        ["git", "-C", str(tree), "status", "--porcelain", "--", "torchrl_em"],
-        capture_output=True,
-        text=True,
-    ).stdout.strip()
-    return out + ("+changes" if dirty else "")
-
-
-def _cpu() -> str:
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                return f"{line.split(':', 1)[1].strip()} x{os.cpu_count()}"
-    except OSError:
-        pass
-    return platform.processor() or platform.machine()
 
 
 def _presets() -> list[tuple[str, str, str]]:
@@ -112,7 +89,7 @@ def main() -> None:
     parser.add_argument("--only", nargs="*", help="algo:task:preset entries (default: all)")
     args = parser.parse_args()
     presets = [tuple(item.split(":")) for item in args.only] if args.only else _presets()
-    new_commit = _commit(ROOT)
+    new_commit = checkout_commit(ROOT)
     with tempfile.TemporaryDirectory() as tmp:
         old_tree = Path(tmp) / "old"
         subprocess.run(
@@ -120,7 +97,7 @@ def main() -> None:
             check=True,
         )
         try:
-            old_commit = _commit(old_tree)
+            old_commit = checkout_commit(old_tree)
             OUT.parent.mkdir(parents=True, exist_ok=True)
             new_file = not OUT.exists()
             with OUT.open("a", newline="") as f:
@@ -170,7 +147,7 @@ def main() -> None:
                         first_difference=str(difference)[:300],
                         old_commit=old_commit,
                         new_commit=new_commit,
-                        cpu=_cpu(),
+                        cpu=cpu_name(),
                         load=round(os.getloadavg()[0], 1),
                         seconds=round(time.perf_counter() - t0, 1),
                     )

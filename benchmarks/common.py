@@ -4,7 +4,10 @@ from __future__ import annotations
 
 import contextlib
 import json
+import os
+import platform
 import statistics
+import subprocess
 import time
 from pathlib import Path
 
@@ -12,6 +15,7 @@ import gymnasium as gym
 import numpy as np
 
 from torchrl_em.envs.make import _make_gym_env, env_spec
+from torchrl_em.training.provenance import cpu_model
 
 
 def _value(text: str):
@@ -73,6 +77,23 @@ def run_seeds(name: str, seeds, run_one, results_path: Path) -> dict:
         results_path.write_text(json.dumps(results, indent=2))
         print(f"{key}: {results[key]}")
     return {k: v for k, v in results.items() if k.startswith(name + "/")}
+
+
+def checkout_commit(tree: Path | None = None) -> str:
+    """The short commit of the checkout ``tree`` (default: this one), ``+changes`` when
+    the package's files differ from it: the provenance of a benchmark row."""
+    tree = tree or Path(__file__).resolve().parents[1]
+    git = ["git", "-C", str(tree)]
+    head = subprocess.run([*git, "rev-parse", "--short", "HEAD"], capture_output=True, text=True)
+    dirty = subprocess.run(
+        [*git, "status", "--porcelain", "--", "torchrl_em"], capture_output=True, text=True
+    )
+    return head.stdout.strip() + ("+changes" if dirty.stdout.strip() else "")
+
+
+def cpu_name() -> str:
+    """The CPU model and core count, for a benchmark row."""
+    return f"{cpu_model() or platform.machine()} x{os.cpu_count()}"
 
 
 def median_or_none(values):

@@ -250,8 +250,12 @@ SUPPORTED_POLICIES = (
 
 def check_supported_policy(dist: D.Distribution) -> None:
     """Raise a clear ``TypeError`` unless ``dist`` is a policy distribution the algorithms
-    support: categorical (the paper) or Gaussian (:func:`gaussian_parameters`), for which
-    the state KL (eq. 13) has a closed form and its Hessian a Gauss-Newton product."""
+    support, those whose state KL (eq. 13) has a closed form and its Hessian a
+    Gauss-Newton product: ``Categorical`` (the paper's softmax policies; a plain
+    ``TensorDictModule`` writing logits gives one), ``OneHotCategorical`` (torch's or
+    TorchRL's), and the diagonal Gaussians of :func:`gaussian_parameters`: ``Normal``,
+    ``Independent(Normal)`` (TorchRL's ``IndependentNormal``) and TorchRL's ``TanhNormal``
+    (whose KL is exactly that of its pre-tanh Normal)."""
     if isinstance(dist, (D.Categorical, D.OneHotCategorical)):
         return
     if gaussian_parameters(dist) is not None:

@@ -106,13 +106,10 @@ class LEMLoss(LossModule):
     ``reference_log_prob`` (per step, ``[mu, T]``); when absent the current policy's
     log-probs, detached, stand in (the loss is then evaluated at ``theta' = theta``).
 
-    Supported action distributions, those whose state KL (eq. 13)
-    :mod:`torchrl_em.functional.policy` computes in closed form (any other raises
-    ``TypeError``, :func:`~torchrl_em.functional.policy.check_supported_policy`):
-    ``Categorical`` (the paper's softmax policies; a plain ``TensorDictModule`` writing
-    logits gives one), ``OneHotCategorical`` (torch's or TorchRL's), and the diagonal
-    Gaussians ``Normal``, ``Independent(Normal)`` (TorchRL's ``IndependentNormal``) and
-    TorchRL's ``TanhNormal`` (whose KL is exactly that of its pre-tanh Normal).
+    Supported action distributions: ``Categorical``, ``OneHotCategorical``, ``Normal``,
+    ``IndependentNormal`` and ``TanhNormal`` (those of
+    :func:`~torchrl_em.functional.policy.check_supported_policy`; any other raises
+    ``TypeError``).
 
     Args:
         actor_network: a TensorDict actor over one of those distributions: a TorchRL

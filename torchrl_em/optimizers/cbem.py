@@ -88,13 +88,10 @@ class CBEM(TensorKeysMixin):
     ``T`` steps) has no gradient; it is skipped (``skipped=True``) and the parameters are
     left untouched.
 
-    Supported action distributions, those whose state KL (eq. 13)
-    :mod:`torchrl_em.functional.policy` computes in closed form (any other raises
-    ``TypeError``, :func:`~torchrl_em.functional.policy.check_supported_policy`):
-    ``Categorical`` (the paper's softmax policies; a plain ``TensorDictModule`` writing
-    logits gives one), ``OneHotCategorical`` (torch's or TorchRL's), and the diagonal
-    Gaussians ``Normal``, ``Independent(Normal)`` (TorchRL's ``IndependentNormal``) and
-    TorchRL's ``TanhNormal`` (whose KL is exactly that of its pre-tanh Normal).
+    Supported action distributions: ``Categorical``, ``OneHotCategorical``, ``Normal``,
+    ``IndependentNormal`` and ``TanhNormal`` (those of
+    :func:`~torchrl_em.functional.policy.check_supported_policy`; any other raises
+    ``TypeError``).
 
     Args:
         actor: a TensorDict actor over one of those distributions (a TorchRL

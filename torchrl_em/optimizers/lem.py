@@ -105,13 +105,10 @@ class LEM:
     (``shared_gradient=True``); only the KL of each try needs a forward. ``epochs > 1``
     (later steps are at ``theta' != theta``) runs the loss per step.
 
-    Supported action distributions, those whose state KL (eq. 13)
-    :mod:`torchrl_em.functional.policy` computes in closed form (any other raises
-    ``TypeError``, :func:`~torchrl_em.functional.policy.check_supported_policy`):
-    ``Categorical`` (the paper's softmax policies; a plain ``TensorDictModule`` writing
-    logits gives one), ``OneHotCategorical`` (torch's or TorchRL's), and the diagonal
-    Gaussians ``Normal``, ``Independent(Normal)`` (TorchRL's ``IndependentNormal``) and
-    TorchRL's ``TanhNormal`` (whose KL is exactly that of its pre-tanh Normal).
+    Supported action distributions: ``Categorical``, ``OneHotCategorical``, ``Normal``,
+    ``IndependentNormal`` and ``TanhNormal`` (those of
+    :func:`~torchrl_em.functional.policy.check_supported_policy`; any other raises
+    ``TypeError``).
 
     The batch's keys are the loss's (``loss_module.set_keys(...)``); a ``critic`` reads
     its own (``critic.set_keys(...)``).

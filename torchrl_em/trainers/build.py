@@ -34,7 +34,6 @@ from torchrl_em.trainers.algorithms import (
 )
 from torchrl_em.trainers.collection import make_collector, publish_weights, statistics_source
 from torchrl_em.training.algorithms import build_algorithm, make_critic
-from torchrl_em.training.interrupts import signals_blocked_in_children
 
 __all__ = ["TRAINERS", "make_trainer"]
 
@@ -87,9 +86,8 @@ def make_trainer(
     if config.algo in TRAINERS:  # built before the collector, in the RNG order of the CLI
         episode_kwargs = _episode_settings(config, actor, obs_dim)
     env = collector = None
-    if collect:
-        with signals_blocked_in_children(workers > 1 or async_collection):
-            env, collector = make_collector(config, actor, workers, async_collection)
+    if collect:  # workers ignore SIGINT/SIGTERM (InterruptProofFactory): this process stops them
+        env, collector = make_collector(config, actor, workers, async_collection)
     common = dict(
         collector=collector,
         total_frames=config.iterations * config.batch_steps,

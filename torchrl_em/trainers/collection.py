@@ -5,8 +5,6 @@ from __future__ import annotations
 
 import contextlib
 import copy
-import multiprocessing
-import signal
 
 import torch
 from torchrl.collectors import Collector
@@ -14,6 +12,7 @@ from torchrl.collectors import Collector
 from torchrl_em.config.schema import TrainConfig
 from torchrl_em.envs.collection import COLLECTOR_OPTIONS, collection_policy
 from torchrl_em.envs.make import env_factory, make_env
+from torchrl_em.training.interrupts import InterruptProofFactory
 
 __all__ = [
     "make_collector",
@@ -22,24 +21,6 @@ __all__ = [
     "statistics_source",
     "torch_threads",
 ]
-
-
-class _InterruptProofFactory:
-    """An env factory for collector workers that first makes its worker ignore SIGINT
-    and SIGTERM: a Ctrl-C in a terminal (sent to the whole process group) or a SIGTERM to
-    every process then stops only the main process, which finishes its iteration, saves
-    and shuts the workers down (a worker that took the signal would exit mid-batch and
-    leave the main process waiting). Picklable, as spawned workers need."""
-
-    def __init__(self, factory) -> None:
-        self.factory = factory
-
-    def __call__(self):
-        if multiprocessing.parent_process() is not None:  # in a worker, not in this process
-            with contextlib.suppress(ValueError):  # not the worker's main thread
-                for number in (signal.SIGINT, signal.SIGTERM):
-                    signal.signal(number, signal.SIG_IGN)
-        return self.factory()
 
 
 def make_collector(config: TrainConfig, policy, workers: int = 1, async_collection: bool = False):
@@ -94,7 +75,7 @@ def _worker_env_factory(config: TrainConfig):
         num_envs=config.num_envs,
         max_steps=config.max_steps,
         normalize_observations=config.normalize_observations,
-        wrapper=_InterruptProofFactory,
+        wrapper=InterruptProofFactory,
     )
 
 

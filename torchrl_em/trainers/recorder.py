@@ -54,7 +54,7 @@ from torchrl_em.training.loggers import RowLogger
 from torchrl_em.training.metrics import MetricsWriter, SolveTracker, update_status
 from torchrl_em.training.run_dir import CHECKPOINT_FILE
 
-__all__ = ["RunRecorder", "greedy_return"]
+__all__ = ["RunRecorder", "check_record_options", "greedy_return"]
 
 
 def greedy_return(config: TrainConfig, actor, episodes: int, normalization=None) -> float:
@@ -73,6 +73,21 @@ def greedy_return(config: TrainConfig, actor, episodes: int, normalization=None)
             normalization=normalization,
         )
     return stats.mean
+
+
+def check_record_options(
+    checkpoint_every: int, eval_every: int, eval_episodes: int, out_dir=None
+) -> None:
+    """``ValueError`` for :class:`RunRecorder` options out of range (``train`` checks them
+    before it touches the run directory)."""
+    if checkpoint_every < 0:
+        raise ValueError(f"checkpoint_every must be >= 0, got {checkpoint_every}")
+    if eval_every < 0:
+        raise ValueError(f"eval_every must be >= 0 (0: no greedy evaluation), got {eval_every}")
+    if eval_episodes < 1:
+        raise ValueError(f"eval_episodes must be >= 1, got {eval_episodes}")
+    if checkpoint_every and out_dir is None:
+        raise ValueError("checkpoints need an output directory (out_dir / --out)")
 
 
 class RunRecorder(TrainerHookBase):
@@ -124,14 +139,7 @@ class RunRecorder(TrainerHookBase):
         callback: Callable[[dict], None] | None = None,
         interrupted: InterruptFlag | None = None,
     ) -> None:
-        if checkpoint_every < 0:
-            raise ValueError(f"checkpoint_every must be >= 0, got {checkpoint_every}")
-        if eval_every < 0:
-            raise ValueError(f"eval_every must be >= 0 (0: no greedy evaluation), got {eval_every}")
-        if eval_episodes < 1:
-            raise ValueError(f"eval_episodes must be >= 1, got {eval_episodes}")
-        if checkpoint_every and out_dir is None:
-            raise ValueError("checkpoints need an output directory (out_dir / --out)")
+        check_record_options(checkpoint_every, eval_every, eval_episodes, out_dir)
         self.config = config
         self.out = Path(out_dir) if out_dir is not None else None
         self.stop_when_solved = stop_when_solved
@@ -276,15 +284,12 @@ class RunRecorder(TrainerHookBase):
         env = getattr(trainer, "env", None)
         exact = env is not None
         return {
+            **self.state_dict(),  # iteration, env_steps, rows, tracker
             "config": self.config.to_dict(),
-            "iteration": self.iteration,
-            "env_steps": self.env_steps,
             "elapsed": self.seconds if elapsed is None else elapsed,
             "policy": trainer.policy.state_dict(),
             "update": trainer.update.state_dict(),
             "repository": trainer.repository_hook.repository.state_dict(),
-            "tracker": {"window": list(self.tracker.window), "solved_at": self.tracker.solved_at},
-            "rows": self.rows,
             "rng": torch.get_rng_state(),
             "env": snapshot_env(env) if exact else None,
             "carrier": td_to_plain(trainer.collector._carrier) if exact else None,
@@ -305,10 +310,7 @@ class RunRecorder(TrainerHookBase):
         trainer.update.load_state_dict(state["update"])
         repository = trainer.repository_hook.repository
         repository.load_state_dict(state["repository"])
-        self.tracker.window.extend(state["tracker"]["window"])
-        self.tracker.solved_at = state["tracker"]["solved_at"]
-        self.rows = list(state["rows"])
-        self.monitor.load((row.get("status") for row in self.rows), self.rows)
+        self.load_state_dict(state)  # counters, rows, solve window, status counts
         env = getattr(trainer, "env", None)
         if env is not None and state["env"] is not None:
             # Replay every env copy to its saved state, then put the collector's current
@@ -337,13 +339,13 @@ class RunRecorder(TrainerHookBase):
                     "the checkpoint holds normalisation statistics but the run does not normalise"
                 )
         torch.set_rng_state(state["rng"])
-        self.iteration = state["iteration"]
-        self.env_steps = state["env_steps"]
         self.elapsed = state["elapsed"]
         trainer.collected_frames = self.env_steps
 
     # -- TorchRL's checkpoint protocol (torchrl.trainers.Trainer.save_trainer) ----------
     def state_dict(self) -> dict[str, Any]:
+        """The record: counters, rows and the solve window (:meth:`checkpoint_state` adds
+        what an exact resume needs beyond it)."""
         return {
             "iteration": self.iteration,
             "env_steps": self.env_steps,
@@ -358,3 +360,5 @@ class RunRecorder(TrainerHookBase):
         self.tracker.window.clear()
         self.tracker.window.extend(state_dict["tracker"]["window"])
         self.tracker.solved_at = state_dict["tracker"]["solved_at"]
+        self.monitor = UpdateMonitor()  # the restored rows' counts, once
+        self.monitor.load((row.get("status") for row in self.rows), self.rows)

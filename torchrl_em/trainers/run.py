@@ -26,7 +26,7 @@ from torchrl_em.data.validate import check_memory, run_memory_bytes
 from torchrl_em.envs.make import NORMALIZATION_FILE, env_spec, make_env
 from torchrl_em.trainers.build import make_trainer
 from torchrl_em.trainers.collection import publish_weights, shutdown_collector
-from torchrl_em.trainers.recorder import RunRecorder
+from torchrl_em.trainers.recorder import RunRecorder, check_record_options
 from torchrl_em.training.checkpoint import (
     CheckpointError,
     check_resume_environments,
@@ -151,12 +151,6 @@ def train(
     config.validate()
     if workers < 1:
         raise ValueError(f"workers must be >= 1, got {workers}")
-    if checkpoint_every < 0:
-        raise ValueError(f"checkpoint_every must be >= 0, got {checkpoint_every}")
-    if eval_every < 0:
-        raise ValueError(f"eval_every must be >= 0 (0: no greedy evaluation), got {eval_every}")
-    if eval_episodes < 1:
-        raise ValueError(f"eval_episodes must be >= 1, got {eval_episodes}")
     if not (isinstance(update_threads, int) and update_threads >= 1):
         raise ValueError(f"update_threads must be an integer >= 1, got {update_threads!r}")
     if async_collection and config.algo in ("trpo", "reinforce"):
@@ -176,7 +170,8 @@ def train(
             f"({workers} x {config.num_envs})"
         )
     out = Path(out_dir) if out_dir is not None else None
-    if (checkpoint_every or resume) and out is None:
+    check_record_options(checkpoint_every, eval_every, eval_episodes, out)
+    if resume and out is None:
         raise ValueError("checkpoints need an output directory (out_dir / --out)")
     if overwrite and out is None:
         raise ValueError("overwrite needs an output directory (out_dir / --out)")

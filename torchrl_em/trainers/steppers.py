@@ -105,23 +105,25 @@ class EpisodeRepositoryHook(TrainerHookBase):
         self.consumes = consumes
         self.history: list[dict] = []
         self._latest: TensorDictBase | None = None
+        self._latest_returns: torch.Tensor | None = None
         self._trainer: Trainer | None = None
 
-    @property
-    def latest(self) -> TensorDictBase | None:
-        """The episodes the latest batch completed (``[n, T]``), or ``None``."""
-        return self._latest
-
     def latest_returns(self) -> torch.Tensor:
-        """Undiscounted returns of the episodes the latest batch completed (maybe empty)."""
-        episodes = self._latest
-        if episodes is None:
-            return torch.empty(0)
-        return undiscounted_returns(episodes.get(REWARD_KEY), episodes.get(MASK_KEY))
+        """Undiscounted returns of the episodes the latest batch completed (maybe empty;
+        computed once per batch)."""
+        if self._latest_returns is None:
+            episodes = self._latest
+            self._latest_returns = (
+                torch.empty(0)
+                if episodes is None
+                else undiscounted_returns(episodes.get(REWARD_KEY), episodes.get(MASK_KEY))
+            )
+        return self._latest_returns
 
     def extend(self, batch: TensorDictBase) -> TensorDictBase:
         """``batch_process``: store the episodes ``batch`` completes; return ``batch``."""
         self._latest = self.repository.extend(batch)
+        self._latest_returns = None
         return batch
 
     def sample(self, batch: TensorDictBase) -> TensorDictBase:

@@ -1,7 +1,7 @@
 """Ctrl-C (SIGINT) and SIGTERM during training: finish the iteration, save, then stop.
 
 Inside :func:`deferred_interrupts` the first SIGINT or SIGTERM only sets a flag; the
-training loop checks it after each iteration, writes ``policy.pt`` and a checkpoint of
+trainer's :class:`~torchrl_em.trainers.RunRecorder` checks it after each iteration, writes ``policy.pt`` and a checkpoint of
 that iteration (so ``--resume`` continues exactly where it stopped), and raises
 :class:`TrainingInterrupted`. A second signal interrupts at once (plain
 ``KeyboardInterrupt``, nothing saved beyond the last checkpoint).
@@ -10,6 +10,7 @@ that iteration (so ``--resume`` continues exactly where it stopped), and raises
 from __future__ import annotations
 
 import contextlib
+import multiprocessing
 import signal
 import sys
 import threading
@@ -50,22 +51,24 @@ class InterruptFlag:
         return self.signal_number is not None
 
 
-@contextlib.contextmanager
-def signals_blocked_in_children(enabled: bool = True) -> Iterator[None]:
-    """Block SIGINT and SIGTERM while worker processes start, so that they inherit the
-    block: a Ctrl-C in a terminal (sent to the whole process group) or a SIGTERM to every
-    process then reaches only this one, which stops the run cleanly and shuts the workers
-    down (TorchRL's shutdown ends with SIGKILL for a worker that does not exit). A signal
-    arriving meanwhile is delivered here once the block is lifted."""
-    if not enabled or not hasattr(signal, "pthread_sigmask"):
-        yield
-        return
-    signals = set(EXIT_CODES)
-    previous = signal.pthread_sigmask(signal.SIG_BLOCK, signals)
-    try:
-        yield
-    finally:
-        signal.pthread_sigmask(signal.SIG_SETMASK, previous)
+class InterruptProofFactory:
+    """An env factory for collector workers that first makes its worker ignore SIGINT
+    and SIGTERM: a Ctrl-C in a terminal (sent to the whole process group) or a SIGTERM to
+    every process then stops only the main process, which finishes its iteration, saves
+    and shuts the workers down (a worker that took the signal would exit mid-batch and
+    leave the main process waiting). Spawned workers start with no signal blocked, so the
+    worker itself has to do it. Picklable, as spawned workers need; called in the main
+    process (e.g. by TorchRL's ``EnvCreator`` for a probe) it changes nothing."""
+
+    def __init__(self, factory) -> None:
+        self.factory = factory
+
+    def __call__(self):
+        if multiprocessing.parent_process() is not None:  # in a worker
+            with contextlib.suppress(ValueError):  # not the worker's main thread
+                for number in EXIT_CODES:
+                    signal.signal(number, signal.SIG_IGN)
+        return self.factory()
 
 
 @contextlib.contextmanager
