@@ -129,6 +129,7 @@ def test_a_recorder_checkpoint_resumes_exactly(tmp_path, normalize):
         return recorder, trainer
 
     full, full_trainer = run(tmp_path / "full")
+    assert sum(r["status"] == "accepted" for r in full.rows) >= 4  # updates were exercised
     cut, _ = run(tmp_path / "cut", iterations=4)
     assert cut.iteration == 4 and len(cut.rows) == 4
     resumed, resumed_trainer = run(tmp_path / "cut", restore=tmp_path / "cut" / "checkpoint.pt")
