@@ -85,3 +85,22 @@ def test_the_online_network_is_the_one_collecting():
 
 def test_state_dict_round_trip_resumes_identically(resume_check):
     resume_check(preset("dqn", "cartpole", dqn=dict(learning_starts=1000, gradient_steps=20)))
+
+
+def test_unwritten_buffer_slots_are_zeros_so_a_checkpoint_stays_finite():
+    # Freed NaN memory is what a fresh allocation of the same size often gets back; a
+    # buffer allocated with ``torch.empty`` would then checkpoint NaN it never stored.
+    config = preset("dqn", "cartpole")
+    env = make_env("cartpole", num_envs=2, seed=0)
+    _, (batch,) = collect(config, build_algorithm(config, env), 1)
+    for _ in range(5):
+        update = DQN(make_qvalue_actor(env), buffer_size=2000)
+        transitions = batch.numel()
+        junk = torch.full((2000, 4), float("nan"))
+        del junk
+        update.step(batch)
+        stored = TensorDict(update.state_dict()["buffer"]["_storage"]["_storage"], [2000])
+        assert 0 < transitions < 2000
+        for value in stored.values(True, True):
+            assert torch.isfinite(value.float()).all()
+            assert (value[transitions:] == 0).all()

@@ -51,6 +51,19 @@ def epsilon_greedy(qvalue_actor: QValueActor, epsilon: float = 0.1) -> TensorDic
     return TensorDictSequential(qvalue_actor, explore)
 
 
+class ZeroFilledStorage(LazyTensorStorage):
+    """``LazyTensorStorage`` whose slots not yet written hold zeros.
+
+    ``LazyTensorStorage`` allocates its capacity with ``torch.empty``, so until the buffer
+    fills, its ``state_dict`` carries uninitialised memory, which may read as NaN and make
+    a sound checkpoint look damaged.
+    """
+
+    def _init(self, data) -> None:
+        super()._init(data)
+        self._storage.zero_()
+
+
 class DQN:
     """DQN: replay buffer, ``DQNLoss`` (TD(0) target from a target network), Adam.
 
@@ -107,7 +120,7 @@ class DQN:
         )
         self.optimizer = torch.optim.Adam(self.loss.parameters(), lr=lr)
         self.buffer = ReplayBuffer(
-            storage=LazyTensorStorage(buffer_size), sampler=RandomSampler(), batch_size=batch_size
+            storage=ZeroFilledStorage(buffer_size), sampler=RandomSampler(), batch_size=batch_size
         )
         self.gradient_steps = gradient_steps
         self.learning_starts = learning_starts
