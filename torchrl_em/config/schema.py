@@ -509,6 +509,13 @@ class TrainConfig(Section):
         label="mu",
     )
     capacity: int | None = setting(None, "repository size in episodes, FIFO; none: mu", low=2)
+    min_new_episodes: int = setting(
+        0,
+        "update only once this many episodes have ended since the last update; 0: after "
+        "every batch (Algorithm 1)",
+        low=0,
+        beyond_paper=True,
+    )
     max_steps: int | None = setting(
         None, "T: the episode cap; none: the task's limit", low=1, label="max_steps (T)"
     )
@@ -553,6 +560,11 @@ class TrainConfig(Section):
         if self.capacity is not None and self.capacity < self.mu:
             raise ValueError(
                 f"mu ({self.mu}) is larger than the repository capacity ({self.capacity})"
+            )
+        if self.min_new_episodes > self.repository_capacity:
+            raise ValueError(
+                f"min_new_episodes ({self.min_new_episodes}) is larger than the repository "
+                f"capacity ({self.repository_capacity}): no update would ever run"
             )
 
     def validate(self) -> None:

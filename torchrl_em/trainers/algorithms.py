@@ -73,6 +73,9 @@ class EpisodeTrainer(Trainer):
         capacity (int, optional): size of the default repository in episodes (default mu).
         max_steps (int, optional): ``T``, the episode cap; needed for the default repository.
         min_episodes (int): skip updates until ``D`` holds this many episodes (default 2).
+        min_new_episodes (int): beyond the paper (default 0: an update after every batch):
+            skip updates until this many episodes have ended since the last one
+            (:class:`~torchrl_em.trainers.EpisodeRepositoryHook`).
         consumes (str): ``"episodes"`` (default): the update gets ``mu`` whole episodes
             drawn from ``D``; ``"batch"``: the collector's raw batch (the baselines; ``D``
             then only records the returns of the episodes that finished).
@@ -105,6 +108,7 @@ class EpisodeTrainer(Trainer):
         capacity: int | None = None,
         max_steps: int | None = None,
         min_episodes: int = 2,
+        min_new_episodes: int = 0,
         consumes: str = "episodes",
         update_threads: int = 1,
         publish_weights=None,
@@ -154,7 +158,12 @@ class EpisodeTrainer(Trainer):
         self.policy = policy
         self.stepper = stepper
         self.repository_hook = register_episode_repository(
-            self, repository, mu=mu, min_episodes=min_episodes, consumes=consumes
+            self,
+            repository,
+            mu=mu,
+            min_episodes=min_episodes,
+            min_new_episodes=min_new_episodes,
+            consumes=consumes,
         )
         # As OnPolicyTrainer: push the new weights to the collector after each batch, for
         # multi-process and Ray collectors. An in-process Collector runs this very module;

@@ -94,6 +94,7 @@ def make_trainer(
         mu=config.mu,
         capacity=config.repository_capacity,
         max_steps=config.max_steps,
+        min_new_episodes=config.min_new_episodes,
         seed=None,  # seeded above; Trainer.seed would reseed the collector's env
         update_threads=update_threads,
     )

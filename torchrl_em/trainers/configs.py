@@ -99,6 +99,8 @@ class EpisodeTrainerConfig(TrainerConfig):
         mu, capacity, max_steps, min_episodes: the repository ``D`` (episodes per update,
             size, ``T``: ``null`` reads the env's time limit, episodes before the first
             update).
+        min_new_episodes: beyond the paper, skip updates until this many episodes ended
+            since the last one (0: an update after every batch).
         progress_bar, seed, log_interval, save_trainer_interval, save_trainer_file,
         checkpoint, frame_skip: as in ``torchrl.trainers.Trainer``.
     """
@@ -113,6 +115,7 @@ class EpisodeTrainerConfig(TrainerConfig):
     capacity: Optional[int] = None  # noqa: UP045 (OmegaConf)
     max_steps: Optional[int] = None  # noqa: UP045 (OmegaConf)
     min_episodes: int = 2
+    min_new_episodes: int = 0
     progress_bar: bool = True
     seed: int | None = None
     log_interval: int = 0

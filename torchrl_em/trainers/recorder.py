@@ -290,6 +290,7 @@ class RunRecorder(TrainerHookBase):
             "policy": trainer.policy.state_dict(),
             "update": trainer.update.state_dict(),
             "repository": trainer.repository_hook.repository.state_dict(),
+            "new_episodes": trainer.repository_hook.new_episodes,  # min_new_episodes' count
             "rng": torch.get_rng_state(),
             "env": snapshot_env(env) if exact else None,
             "carrier": td_to_plain(trainer.collector._carrier) if exact else None,
@@ -310,6 +311,7 @@ class RunRecorder(TrainerHookBase):
         trainer.update.load_state_dict(state["update"])
         repository = trainer.repository_hook.repository
         repository.load_state_dict(state["repository"])
+        trainer.repository_hook.new_episodes = int(state.get("new_episodes", 0))
         self.load_state_dict(state)  # counters, rows, solve window, status counts
         env = getattr(trainer, "env", None)
         if env is not None and state["env"] is not None:

@@ -65,6 +65,13 @@ class EpisodeRepositoryHook(TrainerHookBase):
             Fewer are drawn while the repository holds fewer.
         min_episodes (int): skip the update until the repository holds this many
             episodes (>= 2: the updates subtract a batch mean). Default 2.
+        min_new_episodes (int): beyond the paper (0, the paper: an update after every
+            batch): skip the update until this many episodes have been completed since
+            the last one, so that no stored episode steers more than about
+            ``capacity / min_new_episodes`` updates. Algorithm 1 updates after every
+            batch, and with a small repository and long episodes (CartPole's recommended
+            CBEM preset: 5 episodes, 96 steps per batch) each episode then steers 6-8
+            successive steps of size ``delta`` in nearly the same direction.
 
     Attributes:
         history (list[dict]): one entry per collected batch that completed an episode:
@@ -85,6 +92,7 @@ class EpisodeRepositoryHook(TrainerHookBase):
         *,
         mu: int,
         min_episodes: int = 2,
+        min_new_episodes: int = 0,
         consumes: Literal["episodes", "batch"] = "episodes",
     ) -> None:
         if consumes not in ("episodes", "batch"):
@@ -99,9 +107,16 @@ class EpisodeRepositoryHook(TrainerHookBase):
             raise ValueError(
                 f"min_episodes must lie in [2, capacity={repository.capacity}], got {min_episodes}"
             )
+        if not (isinstance(min_new_episodes, int) and 0 <= min_new_episodes <= repository.capacity):
+            raise ValueError(
+                f"min_new_episodes must be an integer in [0, capacity={repository.capacity}], "
+                f"got {min_new_episodes!r}"
+            )
         self.repository = repository
         self.mu = mu
         self.min_episodes = min_episodes
+        self.min_new_episodes = min_new_episodes
+        self.new_episodes = 0  # completed since the last update
         self.consumes = consumes
         self.history: list[dict] = []
         self._latest: TensorDictBase | None = None
@@ -124,17 +139,21 @@ class EpisodeRepositoryHook(TrainerHookBase):
         """``batch_process``: store the episodes ``batch`` completes; return ``batch``."""
         self._latest = self.repository.extend(batch)
         self._latest_returns = None
+        if self._latest is not None:
+            self.new_episodes += self._latest.shape[0]
         return batch
 
     def sample(self, batch: TensorDictBase) -> TensorDictBase:
         """``process_optim_batch``: ``mu`` whole episodes ``[mu, T]``; while the repository
-        holds fewer than ``min_episodes``, ``StopIteration``, which makes the Trainer skip
-        the optimization step (a ``None`` would hand the stepper the raw batch). With
+        holds fewer than ``min_episodes``, or fewer than ``min_new_episodes`` episodes
+        ended since the last update, ``StopIteration``, which makes the Trainer skip the
+        optimization step (a ``None`` would hand the stepper the raw batch). With
         ``consumes="batch"`` (PPO, DQN, REINFORCE): the collector's batch itself."""
         if self.consumes == "batch":
             return batch
-        if len(self.repository) < self.min_episodes:
+        if len(self.repository) < self.min_episodes or self.new_episodes < self.min_new_episodes:
             raise StopIteration
+        self.new_episodes = 0
         return self.repository.sample(self.mu)
 
     def log(self, batch: TensorDictBase) -> dict[str, Any] | None:
@@ -153,10 +172,15 @@ class EpisodeRepositoryHook(TrainerHookBase):
         }
 
     def state_dict(self) -> dict[str, Any]:
-        return {"mu": self.mu, "repository": self.repository.state_dict()}
+        return {
+            "mu": self.mu,
+            "repository": self.repository.state_dict(),
+            "new_episodes": self.new_episodes,
+        }
 
     def load_state_dict(self, state_dict: dict[str, Any]) -> None:
         self.repository.load_state_dict(state_dict["repository"])
+        self.new_episodes = int(state_dict.get("new_episodes", 0))
 
     def register(self, trainer: Trainer, name: str = "episode_repository") -> None:
         """Install :meth:`extend`, :meth:`sample` and :meth:`log` on ``trainer``."""
@@ -282,12 +306,19 @@ def register_episode_repository(
     *,
     mu: int,
     min_episodes: int = 2,
+    min_new_episodes: int = 0,
     consumes: Literal["episodes", "batch"] = "episodes",
 ) -> EpisodeRepositoryHook:
     """Register an :class:`EpisodeRepositoryHook` on ``trainer`` and return it.
 
     Equivalent to ``EpisodeRepositoryHook(repository, mu=mu).register(trainer)``.
     """
-    hook = EpisodeRepositoryHook(repository, mu=mu, min_episodes=min_episodes, consumes=consumes)
+    hook = EpisodeRepositoryHook(
+        repository,
+        mu=mu,
+        min_episodes=min_episodes,
+        min_new_episodes=min_new_episodes,
+        consumes=consumes,
+    )
     hook.register(trainer)
     return hook
