@@ -68,7 +68,10 @@ def test_the_baselines_run_on_the_same_trainer(algo):
 
 
 def _untimed(rows):
-    return [{k: v for k, v in r.items() if not k.endswith("seconds")} for r in rows]
+    """The rows without their timings, NaN as a string (so that equal rows compare equal)."""
+    return [
+        {k: "nan" if v != v else v for k, v in r.items() if not k.endswith("seconds")} for r in rows
+    ]
 
 
 @pytest.mark.parametrize("algo", ["lem", "cbem", "ppo"])
@@ -106,12 +109,24 @@ def test_the_command_line_and_a_python_trainer_write_the_same_metrics(tmp_path, 
     assert [r["iteration"] for r in recorder.rows] == list(range(1, 7))
 
 
-@pytest.mark.parametrize("normalize", [False, True])
-def test_a_recorder_checkpoint_resumes_exactly(tmp_path, normalize):
+@pytest.mark.parametrize(
+    "algo, normalize, min_new",
+    [("lem", False, 0), ("lem", True, 0), ("cbem", False, 5)],
+    ids=["lem", "lem-normalized", "cbem-min-new-episodes"],
+)
+def test_a_recorder_checkpoint_resumes_exactly(tmp_path, algo, normalize, min_new):
     """The recorder's stop, checkpoint and restore, driven from Python: a run cut after
     its checkpoint at iteration 4 and resumed ends as the uncut run does; with
-    ``normalize_observations`` the normaliser's running statistics too."""
-    config = preset("lem", "cartpole", seed=6, iterations=8, normalize_observations=normalize)
+    ``normalize_observations`` the normaliser's running statistics too, with
+    ``min_new_episodes`` the count of episodes since the last update."""
+    config = preset(
+        algo,
+        "cartpole",
+        seed=6,
+        iterations=8,
+        normalize_observations=normalize,
+        min_new_episodes=min_new,
+    )
 
     def run(out, iterations=None, restore=None):
         trainer = make_trainer(config, progress_bar=False)
@@ -132,6 +147,10 @@ def test_a_recorder_checkpoint_resumes_exactly(tmp_path, normalize):
     assert sum(r["status"] == "accepted" for r in full.rows) >= 4  # updates were exercised
     cut, _ = run(tmp_path / "cut", iterations=4)
     assert cut.iteration == 4 and len(cut.rows) == 4
+    counted = torch.load(tmp_path / "cut" / "checkpoint.pt", weights_only=False)["new_episodes"]
+    assert (counted > 0) == (min_new > 0)  # a count mid-way was carried over
+    if min_new:
+        assert "waiting" in [r["status"] for r in full.rows[1:]]  # updates were held back
     resumed, resumed_trainer = run(tmp_path / "cut", restore=tmp_path / "cut" / "checkpoint.pt")
     assert resumed.iteration == full.iteration == 8
     assert _untimed(resumed.rows) == _untimed(full.rows)
@@ -153,8 +172,9 @@ def test_a_normalising_run_saves_its_statistics_and_evaluates_greedily_with_them
     saved = torch.load(tmp_path / "run" / "normalization.pt", weights_only=True)
     assert saved["count"].item() >= 3 * config.batch_steps
     assert math.isfinite(result.rows[-1]["greedy_mean"])
-    plain = train(preset("lem", "cartpole", seed=1, iterations=3), out_dir=tmp_path / "plain",
-                  progress=False)
+    plain = train(
+        preset("lem", "cartpole", seed=1, iterations=3), out_dir=tmp_path / "plain", progress=False
+    )
     assert not (tmp_path / "plain" / "normalization.pt").exists()
     assert [r["mean_return"] for r in plain.rows] != [r["mean_return"] for r in result.rows]
 

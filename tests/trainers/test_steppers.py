@@ -168,10 +168,48 @@ def test_hook_skips_the_update_until_the_repository_holds_two_episodes():
     assert hook.history[-1]["episodes"] == 1
 
 
+def test_min_new_episodes_skips_updates_until_enough_episodes_ended_since_the_last():
+    repository = EpisodeRepository(capacity=4, max_steps=7)
+    hook = EpisodeRepositoryHook(repository, mu=2, min_new_episodes=2)
+    batches = [
+        make_trajectories(mu=1, T=7, seed=s).exclude(("collector", "mask")) for s in range(5)
+    ]
+    ran = []
+    for batch in batches:  # one episode per batch
+        hook.extend(batch)
+        try:
+            ran.append(hook.sample(batch).shape[0])
+        except StopIteration:
+            ran.append(None)
+    assert ran == [None, 2, None, 2, None]  # after episodes 2 and 4; 5 is one new
+    assert hook.new_episodes == 1
+    state = hook.state_dict()
+    fresh = EpisodeRepositoryHook(
+        EpisodeRepository(capacity=4, max_steps=7), mu=2, min_new_episodes=2
+    )
+    fresh.load_state_dict(state)
+    assert fresh.new_episodes == 1 and len(fresh.repository) == 4
+    every = EpisodeRepositoryHook(EpisodeRepository(capacity=4, max_steps=7), mu=2)
+    for batch in batches[:2]:
+        every.extend(batch)
+    every.sample(batches[1])
+    every.sample(batches[1])  # the default (0): an update after every batch, new or not
+
+
+def test_min_new_episodes_above_the_capacity_is_refused_before_training():
+    from torchrl_em import preset
+
+    with pytest.raises(ValueError, match=r"min_new_episodes \(6\) is larger than the repository"):
+        preset("cbem", "cartpole", min_new_episodes=6)
+    assert preset("cbem", "cartpole", min_new_episodes=5).min_new_episodes == 5
+
+
 @pytest.mark.parametrize(
     "kwargs, message",
     [
         (dict(mu=1), "mu must be >= 2"),
+        (dict(mu=10, min_new_episodes=21), "min_new_episodes must be an integer in"),
+        (dict(mu=10, min_new_episodes=-1), "min_new_episodes must be an integer in"),
         (dict(mu=30), r"mu \(30\) is larger than the repository capacity \(20\)"),
         (dict(mu=10, min_episodes=1), "min_episodes must lie in"),
     ],
