@@ -22,6 +22,7 @@ from __future__ import annotations
 import argparse
 import csv
 import functools
+import math
 import os
 import sys
 from pathlib import Path
@@ -43,9 +44,10 @@ from torchrl_em import preset, train  # noqa: E402
 from torchrl_em.config.presets import presets_for  # noqa: E402
 
 
-def _variants(items: list[str]) -> list[tuple[str, dict]]:
-    """``["critic4:lem.value_epochs=4,lem.value_minibatches=8"]`` -> named overrides."""
-    variants = [("preset", {})]
+def _variants(items: list[str], with_preset: bool = True) -> list[tuple[str, dict]]:
+    """``["critic4:lem.value_epochs=4,lem.value_minibatches=8"]`` -> named overrides,
+    after the preset itself unless ``with_preset`` is false."""
+    variants = [("preset", {})] if with_preset else []
     for item in items:
         label, _, settings = item.partition(":")
         variants.append((label, parse_overrides(settings.split(",")) if settings else {}))
@@ -66,6 +68,11 @@ def main() -> None:
         action="append",
         default=[],
         help="LABEL:key=value,... preset overrides run beside the preset",
+    )
+    parser.add_argument(
+        "--no-preset",
+        action="store_true",
+        help="run the variants only (the preset's runs are known, e.g. from another cache)",
     )
     parser.add_argument("--update-threads", type=int, default=1)
     parser.add_argument(
@@ -89,7 +96,8 @@ def main() -> None:
                 print(f"{algo} has no preset {name!r} on {args.env}: skipped")
                 continue
             cases += [
-                (algo, name, label, overrides) for label, overrides in _variants(args.variant)
+                (algo, name, label, overrides)
+                for label, overrides in _variants(args.variant, not args.no_preset)
             ]
 
     def run_one(seed, algo, name, overrides):
@@ -111,6 +119,7 @@ def main() -> None:
             "update_seconds": sum(r["update_seconds"] for r in rows) / len(rows),
             "collect_seconds": sum(r["collect_seconds"] for r in rows) / len(rows),
             "best_avg100": max(r["avg100"] for r in rows),
+            "last_avg100": rows[-1]["avg100"],
             "num_envs": config.num_envs,
             "max_steps": config.max_steps,
             "commit": commit,
@@ -153,7 +162,11 @@ def main() -> None:
                 median_or_none([r["collect_seconds"] for r in runs]),
                 raw,
                 limited,
-                [r["solved_steps"] for r in runs],
+                [
+                    r["solved_steps"]
+                    or f"best {r['best_avg100']:.0f} last {r.get('last_avg100', math.nan):.0f}"
+                    for r in runs
+                ],
             )
         )
         if args.csv:
