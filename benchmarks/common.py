@@ -19,6 +19,9 @@ from torchrl_em.training.provenance import cpu_model
 
 
 def _value(text: str):
+    words = {"true": True, "false": False, "none": None}
+    if text.lower() in words:
+        return words[text.lower()]
     for kind in (int, float):
         with contextlib.suppress(ValueError):
             return kind(text)
@@ -27,7 +30,8 @@ def _value(text: str):
 
 def parse_overrides(items) -> dict:
     """``["num_envs=100", "cbem.hessian_subsample=5"]`` -> ``preset`` overrides; a dotted
-    name sets a field of that algorithm's config section. Values are int, float or str."""
+    name sets a field of that algorithm's config section. Values are true / false / none,
+    int, float or str."""
     overrides: dict = {}
     for item in items:
         name, value = item.split("=")

@@ -132,13 +132,30 @@ bipedalwalker-continuous-t200:
     return_transform: shift
 hopper:
   default:
-    description: 'untuned (beyond the paper): Table I''s LunarLander settings on this task'
-    source: not tuned
-    iterations: 125
-    batch_steps: 8000
-    mu: 8
+    description: 'beyond the paper: LunarLander''s recipe (per-step GAE credit with ranked advantages,
+      a 32-episode repository, b = 2048 on 16 copies, 4 epochs x 16 minibatches, adaptive lambda start),
+      64x64 networks, gamma 0.99, 1M env steps'
+    source: 'an in-sample probe on tuning seed 1000 at 1M env steps: best / last 100-episode mean 2,256
+      / 1,830, where the former untuned preset (trajectory returns, b = 8000) reached 343 / 330 at 1.6M
+      (benchmarks/results/hopper/runs.csv, seed_role tuning)'
+    iterations: 489
+    batch_steps: 2048
+    mu: 32
+    capacity: 32
+    num_envs: 16
     hidden: [64, 64]
-    return_transform: shift
+    delta: 0.003415523241485134
+    lr: 0.0008715336856386281
+    epochs: 4
+    minibatches: 16
+    adapt_lambda: 3.0
+    lambda_init: 0.04778381441994374
+    lambda_scale: returns
+    return_transform: rank
+    credit: gae
+    gae_lambda: 0.95
+    value_lr: 0.0077
+    value_epochs: 10
 halfcheetah:
   default:
     description: 'untuned (beyond the paper): Table I''s LunarLander settings on this task'
