@@ -54,6 +54,51 @@ def _variants(items: list[str], with_preset: bool = True) -> list[tuple[str, dic
     return variants
 
 
+def append_results_rows(path, args, cases, seeds, cached, key_of, command, cpu) -> None:
+    """One row per run in the schema of ``benchmarks/results/TASK/runs.csv`` (its header
+    read from the file), numbered after its last ``run_id``; a variant's overrides go to
+    ``flags``."""
+    with path.open(newline="") as f:
+        reader = csv.DictReader(f)
+        header, ids = reader.fieldnames, [int(r["run_id"]) for r in reader]
+    next_id = max(ids, default=-1) + 1
+    with path.open("a", newline="") as f:
+        writer = csv.DictWriter(f, fieldnames=header)
+        for algo, name, label, overrides in cases:
+            for seed in seeds:
+                r = cached[f"{key_of(algo, name, label)}/seed{seed}"]
+                solved = r["solved_steps"] is not None
+                row = {
+                    "run_id": next_id,
+                    "task": args.env,
+                    "algo": algo,
+                    "preset": name,
+                    "variant": "" if label == "preset" else label,
+                    "flags": command + (f" (variant {label}: {overrides})" if overrides else ""),
+                    "collection": "async" if args.async_collection else "sync",
+                    "seed": seed,
+                    "seed_role": args.seed_role,
+                    "solved": str(solved).lower(),
+                    "env_steps_to_solve": r["solved_steps"] if solved else "",
+                    "seconds_to_solve": round(r["solved_seconds"], 1) if solved else "",
+                    "best_avg100": round(r["best_avg100"], 2),
+                    "last_avg100": round(r["last_avg100"], 2) if "last_avg100" in r else "",
+                    "env_steps_total": r["env_steps"],
+                    "seconds_total": round(r["seconds"], 1),
+                    "budget_env_steps": r.get("budget", ""),
+                    "max_steps": r["max_steps"],
+                    "stopped_by_hand": "false",
+                    "commit": r["commit"],
+                    "cpu": cpu,
+                    "torch_threads": 1,
+                    "update_threads": args.update_threads,
+                    "machine_shared": str(r["load"] > 1.5).lower(),
+                    "machine_note": f"2-core machine, load {r['load']} at the run's end",
+                }
+                writer.writerow({k: row.get(k, "") for k in header})
+                next_id += 1
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(
         description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
@@ -82,6 +127,11 @@ def main() -> None:
     )
     parser.add_argument("--results", default=None, help="resumable cache (JSON)")
     parser.add_argument("--csv", default=None, help="append one row per run to this CSV")
+    parser.add_argument(
+        "--runs-csv",
+        default=None,
+        help="also append one row per run to a results table (benchmarks/results/TASK/runs.csv)",
+    )
     args = parser.parse_args()
     torch.set_num_threads(1)
     seeds = [int(s) for s in args.seeds.split(",")]
@@ -118,6 +168,7 @@ def main() -> None:
             "iterations": len(rows),
             "update_seconds": sum(r["update_seconds"] for r in rows) / len(rows),
             "collect_seconds": sum(r["collect_seconds"] for r in rows) / len(rows),
+            "budget": config.iterations * config.batch_steps,
             "best_avg100": max(r["avg100"] for r in rows),
             "last_avg100": rows[-1]["avg100"],
             "num_envs": config.num_envs,
@@ -221,6 +272,10 @@ def main() -> None:
                             r["load"],
                         ]
                     )
+
+    if args.runs_csv:
+        command = "bench_solve.py " + " ".join(sys.argv[1:])
+        append_results_rows(Path(args.runs_csv), args, cases, seeds, cached, key_of, command, cpu)
 
     print(f"\n{args.env}, {args.seed_role} seeds {args.seeds}; CPU {cpu}")
     print(
