@@ -8,14 +8,16 @@ cartpole:
     iterations: 400
     batch_steps: 200
     delta: 0.003
-  mu10:
-    description: the default with 10 trajectories per update instead of 5
-    source: 'chosen by hand on tuning seeds 1000-1011 (10/12 solved against 8/12); fresh seeds 330-359:
-      28/30 against the default''s 27/30, no better'
+  mu5:
+    description: the default with 5 trajectories per update instead of 10 (the recommended preset until
+      tuning seeds showed it stalls more often)
+    source: 'best trial (26) of `torchrl-em tune --algo cbem --env cartpole --trials 30 --budget 50000
+      --seeds 1000,1001,1002,1003`, then 3/5 further tuning seeds 1004-1008; fresh seeds 300-359: 50/60
+      solved, median 0.754x PPO default''s env steps; 400-429: 20/30 (benchmarks/results/cartpole/runs.csv)'
     iterations: 521
     batch_steps: 96
-    mu: 10
-    capacity: 10
+    mu: 5
+    capacity: 5
     gamma: 1.0
     num_envs: 4
     delta: 0.0035246790509054736

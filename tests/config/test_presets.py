@@ -80,11 +80,11 @@ def test_unknown_and_renamed_presets_say_what_to_use():
     with pytest.raises(ValueError, match=r"known: \['default', 'paper'\]"):
         preset("lem", "cartpole", "fastest")
     with pytest.raises(ValueError, match="now --env cartpole --preset default"):
-        preset("cbem", "cartpole", "optuna-4seeds")
+        preset("cbem", "cartpole", "optuna-4seeds-mu10")
     with pytest.raises(ValueError, match="now --env lunarlander --preset default"):
         preset("lem", "lunarlander", "gae-T1000-rank-fast")
-    with pytest.raises(ValueError, match="benchmarks/configs/cbem.yaml"):
-        preset("cbem", "cartpole", "optuna-4seeds-mu10")
+    with pytest.raises(ValueError, match="mu5 in --preset-file benchmarks/configs/cbem.yaml"):
+        preset("cbem", "cartpole", "optuna-4seeds")
 
 
 def test_every_former_name_maps_to_a_preset_that_exists(tmp_path):
@@ -176,7 +176,7 @@ def test_presets_table_marks_the_default_and_describes_each(capsys):
 
 def test_preset_changes_are_the_differences_from_the_schema():
     changes = preset_changes("cbem", "cartpole", "default")
-    assert changes["mu"] == 5 and changes["capacity"] == 5 and changes["gamma"] == 1.0
+    assert changes["mu"] == 10 and changes["capacity"] == 10 and changes["gamma"] == 1.0
     assert "seed" not in changes
     assert preset_changes("lem", "cartpole", "paper") == {}
 

@@ -7,15 +7,16 @@ cartpole:
     description: 'Table I: b = 800, mu = 20, hidden 32x32, 200 iterations; delta 0.0001'
     source: the paper, Table I
   default:
-    description: b = 96 on 4 copies, a 5-episode repository, delta 3.5e-3, fisher_damping 3.2, noise 7.4,
+    description: b = 96 on 4 copies, a 10-episode repository, delta 3.5e-3, fisher_damping 3.2, noise 7.4,
       undiscounted returns
-    source: 'best trial (26) of `torchrl-em tune --algo cbem --env cartpole --trials 30 --budget 50000
-      --seeds 1000,1001,1002,1003`, then 3/5 further tuning seeds 1004-1008; fresh seeds 300-359: 50/60
-      solved, median 0.754x PPO default''s env steps (benchmarks/results/cartpole/runs.csv)'
+    source: 'the best trial (26) of `torchrl-em tune --algo cbem --env cartpole --trials 30 --budget 50000
+      --seeds 1000,1001,1002,1003` with 10 trajectories per update instead of its 5: tuning seeds 1000-1023
+      22/24 solved against 17/24, 2000-2029 26/30 against 21/30 (medians of the solved 27,168 / 26,400
+      env steps); reporting seeds in benchmarks/results/cartpole/runs.csv'
     iterations: 521
     batch_steps: 96
-    mu: 5
-    capacity: 5
+    mu: 10
+    capacity: 10
     gamma: 1.0
     num_envs: 4
     delta: 0.0035246790509054736
