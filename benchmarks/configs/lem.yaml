@@ -124,3 +124,14 @@ pendulum:
     batch_steps: 4000
     num_envs: 20
     return_transform: shift
+hopper:
+  trajectory:
+    description: 'untuned: Table I''s LunarLander settings on Hopper (whole-trajectory returns, shifted),
+      b = 8000, mu = 8, 64x64, 1M env steps (Hopper''s default until the GAE recipe replaced it)'
+    source: not tuned; reporting seed 0 at 1M env steps 240 (benchmarks/results/hopper/runs.csv); tuning
+      seeds 1000-1002 at 1.6M 343 / 343 / 333 (benchmarks/results/normalization/summary-lem-hopper.csv)
+    iterations: 125
+    batch_steps: 8000
+    mu: 8
+    hidden: [64, 64]
+    return_transform: shift
