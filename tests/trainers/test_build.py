@@ -126,6 +126,7 @@ def test_a_recorder_checkpoint_resumes_exactly(tmp_path, algo, normalize, min_ne
         iterations=8,
         normalize_observations=normalize,
         min_new_episodes=min_new,
+        **(dict(mu=5, capacity=5) if min_new else {}),  # short of 5 new episodes at the cut
     )
 
     def run(out, iterations=None, restore=None):

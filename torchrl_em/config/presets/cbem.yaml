@@ -12,7 +12,8 @@ cartpole:
     source: 'the best trial (26) of `torchrl-em tune --algo cbem --env cartpole --trials 30 --budget 50000
       --seeds 1000,1001,1002,1003` with 10 trajectories per update instead of its 5: tuning seeds 1000-1023
       22/24 solved against 17/24, 2000-2029 26/30 against 21/30 (medians of the solved 27,168 / 26,400
-      env steps); reporting seeds in benchmarks/results/cartpole/runs.csv'
+      env steps); reporting seeds 330-359 28/30, 430-459 21/30 (the former 5-trajectory default 27/30,
+      20/30; PPO 30/30 on 430-459), benchmarks/results/cartpole/runs.csv'
     iterations: 521
     batch_steps: 96
     mu: 10
