@@ -24,25 +24,14 @@ def _parse_value(info, flag: str):
             return None
         try:
             if info.kind is bool:
-                return {
-                    "true": True,
-                    "1": True,
-                    "yes": True,
-                    "false": False,
-                    "0": False,
-                    "no": False,
-                }[text.lower()]
+                return {"true": True, "1": True, "yes": True, "false": False, "0": False,
+                        "no": False}[text.lower()]
             if info.kind is tuple:
                 return tuple(int(h) for h in text.split(","))
             return info.kind(text)
         except (ValueError, KeyError):
-            what = {
-                bool: "true or false",
-                tuple: "comma-separated integers",
-                int: "an integer",
-                float: "a number",
-                str: "a string",
-            }[info.kind]
+            what = {bool: "true or false", tuple: "comma-separated integers", int: "an integer",
+                    float: "a number", str: "a string"}[info.kind]
             raise argparse.ArgumentTypeError(f"{flag} takes {what}, got {text!r}") from None
 
     return parse

@@ -107,19 +107,13 @@ def _write(tmp_path, text, name="lem.yaml"):
     "text, message",
     [
         ("cartpole:\n  x:\n    source: s\n", "needs a one-line 'description'"),
-        (
-            "cartpole:\n  x:\n    description: d\n    source: s\n    kernel: fisher\n",
-            "'kernel' is not a setting of lem",
-        ),
-        (
-            "cartpole:\n  x:\n    description: d\n    source: s\n    delta: 1e-3\n",
-            "delta must be a number",
-        ),
+        ("cartpole:\n  x:\n    description: d\n    source: s\n    kernel: fisher\n",
+         "'kernel' is not a setting of lem"),
+        ("cartpole:\n  x:\n    description: d\n    source: s\n    delta: 1e-3\n",
+         "delta must be a number"),
         ("pong:\n  x:\n    description: d\n    source: s\n", "unknown env 'pong'"),
-        (
-            "cartpole:\n  x:\n    description: d\n    source: s\n    base: y\n",
-            "base 'y' is not another preset",
-        ),
+        ("cartpole:\n  x:\n    description: d\n    source: s\n    base: y\n",
+         "base 'y' is not another preset"),
         ("cartpole:\n  x:\n    description: d\n    source: s\n    mu: 1\n", "mu must be >= 2"),
         ("cartpole: [1, 2]\n", "expected a mapping preset name"),
         ("cartpole:\n  x: {description: d\n", "cannot read presets file"),
@@ -145,12 +139,8 @@ def test_a_preset_file_adds_presets_with_a_base(tmp_path):
 
 def test_preset_entry_round_trips(tmp_path):
     text = preset_entry(
-        "cbem",
-        "cartpole",
-        "trial-3",
-        {"mu": 10, "cbem": {"delta": 3e-3, "value_hidden": (8,)}},
-        description="d",
-        source="s",
+        "cbem", "cartpole", "trial-3", {"mu": 10, "cbem": {"delta": 3e-3, "value_hidden": (8,)}},
+        description="d", source="s",
     )
     path = _write(tmp_path, text, "cbem.yaml")
     config = preset("cbem", "cartpole", "trial-3", preset_file=path)

@@ -44,10 +44,7 @@ def test_python_cli_and_hydra_agree_on_every_default(algo):
         hydra_fields = {f.name: f for f in dataclasses.fields(hydra)}
     defaults = dataclasses.asdict(ALGO_CONFIGS[algo]())
     flags, cli = algorithm_flags(), _cli_defaults(algo)
-    helps = {
-        a.dest: a.help
-        for a in build_parser()._subparsers._group_actions[0].choices["train"]._actions
-    }
+    helps = {a.dest: a.help for a in build_parser()._subparsers._group_actions[0].choices["train"]._actions}
     walked = 0
     for name, default in defaults.items():
         info = setting_info(ALGO_CONFIGS[algo])[name]

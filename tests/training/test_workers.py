@@ -74,16 +74,7 @@ def test_two_worker_run_killed_interrupted_resumed_and_a_finished_resume_exits(t
     import time
 
     run = tmp_path / "run"
-    command = [
-        sys.executable,
-        "-m",
-        "torchrl_em.cli",
-        "train",
-        "--preset",
-        "paper",
-        "--workers",
-        "2",
-    ]
+    command = [sys.executable, "-m", "torchrl_em.cli", "train", "--preset", "paper", "--workers", "2"]
     command += ["--iterations", "16", "--checkpoint-every", "3", "--seed", "1"]  # 16: not 3k
     command += ["--no-progress", "--out", str(run)]
 

@@ -32,12 +32,7 @@ def test_random_draws_build_valid_configs(algo, env):
 def test_beyond_paper_space_draws_each_credit_and_builds_valid_configs():
     study = optuna.create_study(sampler=optuna.samplers.RandomSampler(seed=1))
     settings = TuneSettings(
-        algo="lem",
-        env="lunarlander-t200",
-        trials=1,
-        budget=10_000,
-        progress=False,
-        beyond_paper=True,
+        algo="lem", env="lunarlander-t200", trials=1, budget=10_000, progress=False, beyond_paper=True
     )
     credits = []
     for _ in range(30):
@@ -56,18 +51,11 @@ def test_beyond_paper_space_draws_each_credit_and_builds_valid_configs():
 def test_cbem_beyond_paper_space_draws_segments_and_ranks():
     study = optuna.create_study(sampler=optuna.samplers.RandomSampler(seed=2))
     settings = TuneSettings(
-        algo="cbem",
-        env="lunarlander-t200",
-        trials=1,
-        budget=10_000,
-        progress=False,
-        beyond_paper=True,
+        algo="cbem", env="lunarlander-t200", trials=1, budget=10_000, progress=False, beyond_paper=True
     )
     seen = set()
     for _ in range(40):
-        config = preset(
-            "cbem", "lunarlander-t200", "paper", **trial_overrides(study.ask(), settings)
-        )
+        config = preset("cbem", "lunarlander-t200", "paper", **trial_overrides(study.ask(), settings))
         seen.add((config.cbem.credit, config.cbem.return_transform))
         if config.cbem.credit == "gae":
             assert config.cbem.segment_length in (10, 25, 50, 100)
@@ -82,17 +70,11 @@ def test_cbem_beyond_paper_space_draws_segments_and_ranks():
 def test_trpo_beyond_paper_space_draws_the_rank_transform():
     study = optuna.create_study(sampler=optuna.samplers.RandomSampler(seed=3))
     beyond = TuneSettings(
-        algo="trpo",
-        env="lunarlander-t200",
-        trials=1,
-        budget=10_000,
-        progress=False,
-        beyond_paper=True,
+        algo="trpo", env="lunarlander-t200", trials=1, budget=10_000, progress=False, beyond_paper=True
     )
     seen = [
-        preset(
-            "trpo", "lunarlander-t200", "paper", **trial_overrides(study.ask(), beyond)
-        ).trpo.return_transform
+        preset("trpo", "lunarlander-t200", "paper", **trial_overrides(study.ask(), beyond))
+        .trpo.return_transform
         for _ in range(20)
     ]
     assert set(seen) == {None, "rank"}
