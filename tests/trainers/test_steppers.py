@@ -200,8 +200,8 @@ def test_min_new_episodes_above_the_capacity_is_refused_before_training():
     from torchrl_em import preset
 
     with pytest.raises(ValueError, match=r"min_new_episodes \(6\) is larger than the repository"):
-        preset("cbem", "cartpole", min_new_episodes=6)
-    assert preset("cbem", "cartpole", min_new_episodes=5).min_new_episodes == 5
+        preset("cbem", "cartpole", mu=5, capacity=5, min_new_episodes=6)
+    assert preset("cbem", "cartpole", mu=5, capacity=5, min_new_episodes=5).min_new_episodes == 5
 
 
 @pytest.mark.parametrize(
