@@ -3,6 +3,8 @@
 import multiprocessing
 import signal
 
+import pytest
+
 from torchrl_em.training.interrupts import EXIT_CODES, InterruptProofFactory
 
 
@@ -16,7 +18,19 @@ def _in_worker(factory, results) -> None:
     results.put((before, built, _ignored()))
 
 
-def test_a_worker_ignores_the_signals_and_the_main_process_keeps_its_handlers():
+@pytest.fixture
+def default_handlers():
+    """The signals at their default handlers, as in a terminal (a job started in the
+    background by a non-interactive shell inherits SIGINT ignored), restored after."""
+    saved = {number: signal.getsignal(number) for number in EXIT_CODES}
+    for number in EXIT_CODES:
+        signal.signal(number, signal.SIG_DFL)
+    yield
+    for number, handler in saved.items():
+        signal.signal(number, handler)
+
+
+def test_a_worker_ignores_the_signals_and_the_main_process_keeps_its_handlers(default_handlers):
     factory = InterruptProofFactory(dict)  # any picklable zero-argument env factory
     assert not any(_ignored())
     assert factory() == {}  # called here (as EnvCreator's probe is): nothing changes
