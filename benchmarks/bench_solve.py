@@ -39,6 +39,7 @@ from common import (  # noqa: E402
     raw_vector_env_fps,
     run_seeds,
 )
+from report_runs import write_rows  # noqa: E402
 
 from torchrl_em import preset, train  # noqa: E402
 from torchrl_em.config.presets import presets_for  # noqa: E402
@@ -54,22 +55,16 @@ def _variants(items: list[str], with_preset: bool = True) -> list[tuple[str, dic
     return variants
 
 
-def append_results_rows(path, args, cases, seeds, cached, key_of, command, cpu) -> None:
-    """One row per run in the schema of ``benchmarks/results/TASK/runs.csv`` (its header
-    read from the file), numbered after its last ``run_id``; a variant's overrides go to
-    ``flags``."""
-    with path.open(newline="") as f:
-        reader = csv.DictReader(f)
-        header, ids = reader.fieldnames, [int(r["run_id"]) for r in reader]
-    next_id = max(ids, default=-1) + 1
-    with path.open("a", newline="") as f:
-        writer = csv.DictWriter(f, fieldnames=header)
-        for algo, name, label, overrides in cases:
-            for seed in seeds:
-                r = cached[f"{key_of(algo, name, label)}/seed{seed}"]
-                solved = r["solved_steps"] is not None
-                row = {
-                    "run_id": next_id,
+def results_rows(args, cases, seeds, cached, key_of, command, cpu) -> list[dict]:
+    """One row per run in the columns of ``benchmarks/results/TASK/runs.csv`` (written
+    by :func:`report_runs.write_rows`); a variant's overrides go to ``flags``."""
+    rows = []
+    for algo, name, label, overrides in cases:
+        for seed in seeds:
+            r = cached[f"{key_of(algo, name, label)}/seed{seed}"]
+            solved = r["solved_steps"] is not None
+            rows.append(
+                {
                     "task": args.env,
                     "algo": algo,
                     "preset": name,
@@ -95,8 +90,8 @@ def append_results_rows(path, args, cases, seeds, cached, key_of, command, cpu) 
                     "machine_shared": str(r["load"] > 1.5).lower(),
                     "machine_note": f"2-core machine, load {r['load']} at the run's end",
                 }
-                writer.writerow({k: row.get(k, "") for k in header})
-                next_id += 1
+            )
+    return rows
 
 
 def main() -> None:
@@ -275,7 +270,8 @@ def main() -> None:
 
     if args.runs_csv:
         command = "bench_solve.py " + " ".join(sys.argv[1:])
-        append_results_rows(Path(args.runs_csv), args, cases, seeds, cached, key_of, command, cpu)
+        rows = results_rows(args, cases, seeds, cached, key_of, command, cpu)
+        write_rows(Path(args.runs_csv), rows)
 
     print(f"\n{args.env}, {args.seed_role} seeds {args.seeds}; CPU {cpu}")
     print(

@@ -145,6 +145,21 @@ def task_name(env: str, max_steps: int) -> str:
     return f"{env.removesuffix('-t200')}-t{max_steps}"
 
 
+def write_rows(csv_path: Path, rows: list[dict]) -> None:
+    """Append ``rows`` to a task's ``runs.csv``, numbered after its last ``run_id``, in
+    its columns (``RUN_FIELDS``; a column a row lacks stays empty) and line endings."""
+    with open(csv_path, newline="") as f:
+        ending = "\r\n" if f.readline().endswith("\r\n") else "\n"
+        f.seek(0)
+        next_id = max((int(r["run_id"]) for r in csv.DictReader(f)), default=-1) + 1
+    for row in rows:
+        row["run_id"] = next_id
+        next_id += 1
+    with open(csv_path, "a", newline="") as f:
+        writer = csv.DictWriter(f, RUN_FIELDS, restval="", lineterminator=ending)
+        writer.writerows(rows)
+
+
 def append_rows(csv_path: Path, run_dirs: list[Path], fields: dict[str, str]) -> list[dict]:
     """Append one :func:`run_row` per run folder to ``csv_path`` (a task's ``runs.csv``),
     ``fields`` filling the columns a run folder cannot tell (preset, variant, machine
@@ -153,9 +168,7 @@ def append_rows(csv_path: Path, run_dirs: list[Path], fields: dict[str, str]) ->
     if unknown:
         raise SystemExit(f"--set: unknown columns {sorted(unknown)}; columns are {RUN_FIELDS}")
     with open(csv_path, newline="") as f:
-        old = list(csv.DictReader(f))
-    next_id = max((int(r["run_id"]) for r in old), default=-1) + 1
-    known = {r["source_dir"] for r in old}
+        known = {r["source_dir"] for r in csv.DictReader(f)}
     rows = []
     for run_dir in run_dirs:
         if str(run_dir) in known:
@@ -166,11 +179,8 @@ def append_rows(csv_path: Path, run_dirs: list[Path], fields: dict[str, str]) ->
             raise SystemExit(f"{run_dir} is task {row['task']}, not {csv_path.parent.name}")
         row.update(fields)
         row["batch"] = row["batch"] or str(run_dir.parent)
-        row["run_id"] = next_id
-        next_id += 1
         rows.append(row)
-    with open(csv_path, "a", newline="") as f:
-        csv.DictWriter(f, RUN_FIELDS, lineterminator="\n").writerows(rows)
+    write_rows(csv_path, rows)
     curves = csv_path.parent / "curves.csv"
     new = not curves.exists()
     with open(curves, "a", newline="") as f:

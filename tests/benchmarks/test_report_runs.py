@@ -95,3 +95,16 @@ def test_append_rows(rr, tmp_path):
         rr.append_rows(task / "runs.csv", runs[:1], {})
     with pytest.raises(SystemExit, match="unknown columns"):
         rr.append_rows(task / "runs.csv", [], {"presett": "x"})
+
+
+@pytest.mark.parametrize("ending", ["\n", "\r\n"])
+def test_write_rows_numbers_after_the_last_run_and_keeps_the_line_endings(rr, tmp_path, ending):
+    path = tmp_path / "runs.csv"
+    path.write_bytes((",".join(rr.RUN_FIELDS) + ending + "7" + "," * 29 + ending).encode())
+    rr.write_rows(path, [{"algo": "lem", "seed": 3}, {"algo": "ppo", "seed": 4}])
+    text = path.read_bytes().decode()
+    assert text.count(ending) == 4 and (ending == "\r\n" or "\r" not in text)
+    with path.open(newline="") as f:
+        rows = list(csv.DictReader(f))
+    assert [(r["run_id"], r["algo"], r["seed"]) for r in rows[1:]] == [("8", "lem", "3"), ("9", "ppo", "4")]
+    assert rows[1]["preset"] == ""

@@ -68,10 +68,10 @@ class EpisodeRepositoryHook(TrainerHookBase):
         min_new_episodes (int): beyond the paper (0, the paper: an update after every
             batch): skip the update until this many episodes have been completed since
             the last one, so that no stored episode steers more than about
-            ``capacity / min_new_episodes`` updates. Algorithm 1 updates after every
-            batch, and with a small repository and long episodes (CartPole's recommended
-            CBEM preset: 5 episodes, 96 steps per batch) each episode then steers 6-8
-            successive steps of size ``delta`` in nearly the same direction.
+            ``capacity / min_new_episodes`` updates (Algorithm 1 updates after every
+            batch: with a small repository and long episodes each episode then steers
+            many successive steps of size ``delta``). On CBEM's CartPole stalls it did
+            not help (benchmarks/results/cbem-stalls).
 
     Attributes:
         history (list[dict]): one entry per collected batch that completed an episode:
@@ -107,7 +107,9 @@ class EpisodeRepositoryHook(TrainerHookBase):
             raise ValueError(
                 f"min_episodes must lie in [2, capacity={repository.capacity}], got {min_episodes}"
             )
-        if not (isinstance(min_new_episodes, int) and 0 <= min_new_episodes <= repository.capacity):
+        if isinstance(min_new_episodes, bool) or not (
+            isinstance(min_new_episodes, int) and 0 <= min_new_episodes <= repository.capacity
+        ):
             raise ValueError(
                 f"min_new_episodes must be an integer in [0, capacity={repository.capacity}], "
                 f"got {min_new_episodes!r}"

@@ -1,8 +1,9 @@
 """Ctrl-C (SIGINT) and SIGTERM during training: finish the iteration, save, then stop.
 
 Inside :func:`deferred_interrupts` the first SIGINT or SIGTERM only sets a flag; the
-trainer's :class:`~torchrl_em.trainers.RunRecorder` checks it after each iteration, writes ``policy.pt`` and a checkpoint of
-that iteration (so ``--resume`` continues exactly where it stopped), and raises
+trainer's :class:`~torchrl_em.trainers.RunRecorder` checks it after each iteration,
+writes ``policy.pt`` and a checkpoint of that iteration (so ``--resume`` continues
+exactly where it stopped), and raises
 :class:`TrainingInterrupted`. A second signal interrupts at once (plain
 ``KeyboardInterrupt``, nothing saved beyond the last checkpoint).
 """
