@@ -68,6 +68,7 @@ def results_rows(args, cases, seeds, cached, key_of, command, cpu) -> list[dict]
                     "task": args.env,
                     "algo": algo,
                     "preset": name,
+                    "preset_file": args.preset_file or "",
                     "variant": "" if label == "preset" else label,
                     "flags": command + (f" (variant {label}: {overrides})" if overrides else ""),
                     "collection": "async" if args.async_collection else "sync",
@@ -101,6 +102,11 @@ def main() -> None:
     parser.add_argument("--env", default="cartpole")
     parser.add_argument("--algos", default="lem")
     parser.add_argument("--presets", default="default")
+    parser.add_argument(
+        "--preset-file",
+        default=None,
+        help="a presets YAML beside the package's (e.g. benchmarks/configs/lem.yaml)",
+    )
     parser.add_argument("--seeds", default="0,1,2,3,4")
     parser.add_argument("--seed-role", default="reporting", choices=["reporting", "tuning"])
     parser.add_argument(
@@ -131,7 +137,7 @@ def main() -> None:
     torch.set_num_threads(1)
     seeds = [int(s) for s in args.seeds.split(",")]
     results = Path(args.results or f"benchmarks/_work/solve_{args.env}.json")
-    known = presets_for()
+    known = presets_for(args.preset_file)
     commit, cpu = checkout_commit(), cpu_name()
 
     cases = []
@@ -146,7 +152,9 @@ def main() -> None:
             ]
 
     def run_one(seed, algo, name, overrides):
-        config = preset(algo, args.env, name, seed=seed, **overrides)
+        config = preset(
+            algo, args.env, name, seed=seed, preset_file=args.preset_file, **overrides
+        )
         result = train(
             config,
             progress=False,

@@ -135,3 +135,27 @@ hopper:
     mu: 8
     hidden: [64, 64]
     return_transform: shift
+halfcheetah:
+  gae:
+    description: 'beyond the paper: Hopper''s default recipe on HalfCheetah (per-step GAE credit with
+      ranked advantages, a 32-episode repository, b = 2048 on 16 copies, 4 epochs x 16 minibatches,
+      adaptive lambda start), 64x64 networks, 1M env steps'
+    source: not tuned on this task; Hopper's default (torchrl_em/config/presets/lem.yaml)
+    iterations: 489
+    batch_steps: 2048
+    mu: 32
+    capacity: 32
+    num_envs: 16
+    hidden: [64, 64]
+    delta: 0.003415523241485134
+    lr: 0.0008715336856386281
+    epochs: 4
+    minibatches: 16
+    adapt_lambda: 3.0
+    lambda_init: 0.04778381441994374
+    lambda_scale: returns
+    return_transform: rank
+    credit: gae
+    gae_lambda: 0.95
+    value_lr: 0.0077
+    value_epochs: 10
