@@ -83,6 +83,46 @@ def test_lem_with_gae_credit_updates_policy_and_critic_within_delta():
     assert "critic" in state and "value_network" in state["critic"]
 
 
+def _fitted(max_states, td, mask, target, seed=0):
+    torch.manual_seed(seed)
+    critic = ValueBaseline(
+        make_value_network(4, (16,)), lr=1e-2, epochs=3, minibatches=4, max_states=max_states
+    )
+    steps = []
+    critic.optimizer.register_step_post_hook(lambda *_: steps.append(1))
+    seen = []
+    network = critic.value_network.module
+    network.register_forward_hook(lambda _m, inputs, _o: seen.append(inputs[0].shape[0]))
+    torch.manual_seed(seed + 1)
+    critic.fit(td, mask, target)
+    return critic, len(steps), seen[:-1]  # the last forward is the final MSE
+
+
+def test_max_states_caps_each_pass_and_is_exact_when_the_batch_fits():
+    td = _td()
+    mask = td["collector", "mask"]
+    n = int(mask.sum())
+    _, target = ValueBaseline(make_value_network(4, (16,))).advantages(td, mask)
+    full, full_steps, full_rows = _fitted(None, td, mask, target)
+    assert full_steps == 12 and sum(full_rows) == 3 * n
+    for cap in (n, n + 5):  # the batch fits: the same draws, the same parameters
+        same, _, rows = _fitted(cap, td, mask, target)
+        assert rows == full_rows
+        for p, q in zip(
+            same.value_network.parameters(), full.value_network.parameters(), strict=True
+        ):
+            assert torch.equal(p, q)
+    cap = n // 3
+    capped, steps, rows = _fitted(cap, td, mask, target)
+    assert steps == 12 and sum(rows) == 3 * cap  # a third of the states per pass
+    assert any(
+        not torch.equal(p, q)
+        for p, q in zip(
+            capped.value_network.parameters(), full.value_network.parameters(), strict=True
+        )
+    )
+
+
 def test_critic_and_credit_must_match():
     actor = make_actor()
     with pytest.raises(ValueError, match="needs a learned baseline"):
@@ -100,6 +140,8 @@ def test_critic_and_credit_must_match():
         (dict(gae_lambda=1.5), "gae_lambda"),
         (dict(lr=0.0), "value_lr"),
         (dict(minibatches=0), "value_minibatches"),
+        (dict(max_states=0), "value_max_states"),
+        (dict(max_states=True), "value_max_states"),
     ],
 )
 def test_bad_critic_settings_raise(kwargs, message):

@@ -60,6 +60,12 @@ def _gae_critic(name: str):
             "Adam steps per V(s) pass, each on 1/n of the states, 1 to ~64",
             dict(low=1),
         ),
+        "value_max_states": (
+            None,
+            "states per V(s) pass, drawn afresh (e.g. 4096: a fit's cost then stops growing "
+            "with the repository); none: all",
+            dict(low=1),
+        ),
         "value_hidden": (
             None,
             "widths of credit gae's V(s), e.g. 64,64; none: the policy's hidden",
@@ -163,6 +169,7 @@ class LEMConfig(Section):
     value_lr: float = _gae_critic("value_lr")
     value_epochs: int = _gae_critic("value_epochs")
     value_minibatches: int = _gae_critic("value_minibatches")
+    value_max_states: int | None = _gae_critic("value_max_states")
     value_hidden: tuple[int, ...] | None = _gae_critic("value_hidden")
     entropy_coeff: float = setting(
         0.0,
@@ -290,6 +297,7 @@ class CBEMConfig(Section):
     value_lr: float = _gae_critic("value_lr")
     value_epochs: int = _gae_critic("value_epochs")
     value_minibatches: int = _gae_critic("value_minibatches")
+    value_max_states: int | None = _gae_critic("value_max_states")
     value_hidden: tuple[int, ...] | None = _gae_critic("value_hidden")
     gram_precision: str = setting(
         "float64",

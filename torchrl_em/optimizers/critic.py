@@ -50,6 +50,12 @@ class ValueBaseline(TensorKeysMixin):
         lr (float): Adam learning rate of the value network (> 0).
         epochs (int): passes over the batch's valid states per fit (>= 0).
         minibatches (int): Adam steps per pass, each on a random 1/n of the states (>= 1).
+        max_states (int, optional): beyond the paper, the states of one pass: at most this
+            many, drawn afresh each pass (the first ``max_states`` of its permutation);
+            ``None`` (default): all. A fit then costs at most ``epochs * max_states``
+            states however many the batch holds (a 32-episode repository of 1000-step
+            episodes holds ~30,000); a batch of at most ``max_states`` states is fitted
+            exactly as without it.
         hidden: widths of the default value network.
 
     Attributes:
@@ -90,6 +96,7 @@ class ValueBaseline(TensorKeysMixin):
         lr: float = 1e-3,
         epochs: int = 5,
         minibatches: int = 16,
+        max_states: int | None = None,
         hidden: Sequence[int] = (32, 32),
     ) -> None:
         if not 0 < gamma <= 1:
@@ -100,11 +107,14 @@ class ValueBaseline(TensorKeysMixin):
             raise ValueError(f"value_lr must be positive and finite, got {lr}")
         if epochs < 0 or minibatches < 1:
             raise ValueError("value_epochs must be >= 0 and value_minibatches >= 1")
+        if max_states is not None and (isinstance(max_states, bool) or max_states < 1):
+            raise ValueError(f"value_max_states must be >= 1 or None, got {max_states!r}")
         self.gamma = gamma
         self.gae_lambda = gae_lambda
         self.lr = lr
         self.epochs = epochs
         self.minibatches = minibatches
+        self.max_states = max_states
         self.hidden = tuple(hidden)
         self.value_network = None
         if value_network is not None:
@@ -209,12 +219,14 @@ class ValueBaseline(TensorKeysMixin):
         self, trajectories: TensorDictBase, mask: torch.Tensor, value_target: torch.Tensor
     ) -> torch.Tensor:
         """``epochs`` passes of minibatch Adam on ``(V(s) - target)^2`` over the valid
-        states; returns the final full-batch MSE."""
+        states (at most ``max_states`` of them per pass); returns the final full-batch
+        MSE."""
         self.ensure_network(trajectories)
         states = trajectories.select(*self.value_network.in_keys)[mask]  # [N]
         target = value_target[mask]  # [N, 1]
         n = states.shape[0]
-        size = max(1, math.ceil(n / self.minibatches))
+        per_pass = n if self.max_states is None else min(n, self.max_states)
+        size = max(1, math.ceil(per_pass / self.minibatches))
         network = self.value_network
         value_key = self.tensor_keys.value
         if (
@@ -235,8 +247,8 @@ class ValueBaseline(TensorKeysMixin):
                 return self._read_values(network(td.copy()))  # [n, 1]
 
         for _ in range(self.epochs):
-            order = torch.randperm(n)
-            for start in range(0, n, size):
+            order = torch.randperm(n)[:per_pass]
+            for start in range(0, per_pass, size):
                 index = order[start : start + size]
                 self.optimizer.zero_grad(set_to_none=True)
                 loss = (value(states[index]) - target[index]).pow(2).mean()

@@ -38,6 +38,7 @@ def make_critic(
         lr=settings.value_lr,
         epochs=settings.value_epochs,
         minibatches=settings.value_minibatches,
+        max_states=settings.value_max_states,
         hidden=widths,
     )
 
@@ -87,7 +88,14 @@ def build_lem_update(
 #: ``LEMConfig`` fields that configure :class:`LEMLoss` (see :func:`make_lem_loss`).
 LEM_LOSS_SETTINGS = ("return_transform", "credit", "entropy_coeff", "psi")
 #: Fields of the learned ``V(s)`` (:func:`make_critic`), shared by LEM's and CBEM's configs.
-CRITIC_SETTINGS = ("gae_lambda", "value_lr", "value_epochs", "value_minibatches", "value_hidden")
+CRITIC_SETTINGS = (
+    "gae_lambda",
+    "value_lr",
+    "value_epochs",
+    "value_minibatches",
+    "value_max_states",
+    "value_hidden",
+)
 
 
 def build_cbem_update(
