@@ -18,6 +18,11 @@ Code paths (switches the library keeps for this comparison):
   the packed valid states and the standard categorical actor's network called directly
   (the defaults).
 
+``--value-max-states K`` adds a third path, ``capped``: the new path with the critic's
+``value_max_states = K`` (beyond the paper; it changes numerics once the batch holds more
+than K valid states, so its ``same`` column compares nothing and its outcomes are
+checked by ``bench_solve.py --variant``).
+
 With ``--solve-seeds`` it then trains each preset to its solve threshold on those seeds
 with each path (``--stop-when-solved``) and prints wall seconds, env steps to solve and
 the env-limited time (env steps / the raw gymnasium rate of the same env copies,
@@ -58,6 +63,7 @@ DEFAULT_RUNS = "lem:lunarlander:default,cbem:lunarlander:default"
 PATHS = {
     "old": dict(trim=False, packed=False, lean=False),
     "new": dict(trim=True, packed=True, lean=True),
+    "capped": dict(trim=True, packed=True, lean=True),  # + the critic's value_max_states
 }
 
 
@@ -67,6 +73,13 @@ def set_path(path: str, repository: EpisodeRepository | None = None) -> None:
     policy_module.LEAN_ACTORS = switches["lean"]
     if repository is not None:
         repository.trim = switches["trim"]
+
+
+def set_critic_cap(update, path: str, cap: int | None, preset_cap: int | None) -> None:
+    """The ``capped`` path's ``value_max_states``; the preset's own on the others."""
+    critic = getattr(update, "critic", None)
+    if critic is not None:
+        critic.max_states = cap if path == "capped" else preset_cap
 
 
 def _policy(update):
@@ -132,19 +145,23 @@ def kept_states(config, states: list[int]) -> tuple[object, int, list[dict]]:
     return captured["update"], captured["repository"].capacity, snapshots
 
 
-def time_paths(config, update, capacity: int, snapshots, repeats: int) -> list[dict]:
-    """One row per (state, repeat, path): update seconds and whether the paths agree."""
+def time_paths(
+    config, update, capacity: int, snapshots, repeats: int, paths=("old", "new"), cap=None
+) -> list[dict]:
+    """One row per (state, repeat, path): update seconds and whether old and new agree."""
     rows = []
+    preset_cap = getattr(getattr(update, "critic", None), "max_states", None)
     for snap in snapshots:
         repository = EpisodeRepository(capacity, config.max_steps)
         repository.buffer.extend(snap["stored"])
         mask = snap["stored"].get(("collector", "mask"))
         for r in range(repeats):
-            order = ("old", "new") if r % 2 == 0 else ("new", "old")
+            order = paths[r % len(paths) :] + paths[: r % len(paths)]  # each goes first in turn
             results = {}
             for path in order:
                 _restore(update, snap)
                 set_path(path, repository)
+                set_critic_cap(update, path, cap, preset_cap)
                 torch.manual_seed(1000 + r)
                 t0, c0 = time.perf_counter(), time.process_time()
                 out = update.step(repository.sample(config.mu))
@@ -154,7 +171,7 @@ def time_paths(config, update, capacity: int, snapshots, repeats: int) -> list[d
             same = all(
                 torch.equal(a, b) for a, b in zip(results["old"][1], results["new"][1], strict=True)
             ) and torch.equal(results["old"][2]["kl"], results["new"][2]["kl"])
-            for path in PATHS:
+            for path in paths:
                 rows.append(
                     {
                         "iteration": snap["iteration"],
@@ -170,6 +187,7 @@ def time_paths(config, update, capacity: int, snapshots, repeats: int) -> list[d
                     }
                 )
     set_path("new")
+    set_critic_cap(update, "new", cap, preset_cap)
     return rows
 
 
@@ -225,13 +243,17 @@ def update_table(run, algo, env, name, overrides, states, args, prov) -> list[di
         algo, env, name, **{**overrides, "iterations": max(states), "seed": args.seed}
     )
     update, capacity, snapshots = kept_states(config, states)
-    rows = time_paths(config, update, capacity, snapshots, args.repeats)
+    cap = args.value_max_states
+    paths = ("old", "new", "capped") if cap is not None else ("old", "new")
+    rows = time_paths(config, update, capacity, snapshots, args.repeats, paths, cap)
     print(f"\n### {run} (seed {args.seed}; {args.repeats} timed updates per state and path)")
+    capped = cap is not None
     print(
         "| iteration | env steps | valid steps N | T_max | old s | new s | old / new "
         "| old CPU s | new CPU s | old / new (CPU) | same result |"
+        + (f" capped ({cap}) CPU s | old / capped (CPU) |" if capped else "")
     )
-    print("|---" * 11 + "|")
+    print("|---" * (13 if capped else 11) + "|")
     for it in states:
         here = [r for r in rows if r["iteration"] == it]
         if not here:
@@ -242,10 +264,16 @@ def update_table(run, algo, env, name, overrides, states, args, prov) -> list[di
         new_cpu = statistics.median(r["update_cpu_seconds"] for r in here if r["path"] == "new")
         same = all(r["same_result"] for r in here)
         h = here[0]
+        extra = ""
+        if capped:
+            capped_cpu = statistics.median(
+                r["update_cpu_seconds"] for r in here if r["path"] == "capped"
+            )
+            extra = f" {capped_cpu:.3f} | {old_cpu / capped_cpu:.2f} |"
         print(
             f"| {it} | {h['env_steps']} | {h['valid_steps']} | {h['t_max']} | {old:.3f} | "
             f"{new:.3f} | {old / new:.2f} | {old_cpu:.3f} | {new_cpu:.3f} | "
-            f"{old_cpu / new_cpu:.2f} | {same} |"
+            f"{old_cpu / new_cpu:.2f} | {same} |" + extra
         )
     for key in ("update_seconds", "update_cpu_seconds"):
         old = statistics.median(r[key] for r in rows if r["path"] == "old")
@@ -266,6 +294,12 @@ def main() -> None:
     )
     parser.add_argument("--repeats", type=int, default=3, help="timed updates per state/path")
     parser.add_argument("--seed", type=int, default=0, help="seed of the training run")
+    parser.add_argument(
+        "--value-max-states",
+        type=int,
+        default=None,
+        help="add the path 'capped': the new one with the critic's value_max_states",
+    )
     parser.add_argument("--solve-seeds", default="", help="seeds to train to the solve (slow)")
     parser.add_argument(
         "--solve-paths",
