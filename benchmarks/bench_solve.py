@@ -14,7 +14,9 @@ to change outcomes, or to change them).
         --variant critic4:lem.value_epochs=4 --csv benchmarks/results/profile/solve_wall.csv
 
 Results are cached per run (``--results``, JSON): a rerun resumes where it stopped.
-``--csv`` appends one row per run with its provenance (commit, CPU, load).
+``--csv`` appends one row per run with its provenance (commit, CPU, load);
+``--runs-csv`` appends rows to a task's results table and the reporting runs' curves
+(the 100-episode mean over env steps, thinned) to the ``curves.csv`` beside it.
 """
 
 from __future__ import annotations
@@ -39,7 +41,7 @@ from common import (  # noqa: E402
     raw_vector_env_fps,
     run_seeds,
 )
-from report_runs import write_rows  # noqa: E402
+from report_runs import thin_points, write_curves, write_rows  # noqa: E402
 
 from torchrl_em import preset, train  # noqa: E402
 from torchrl_em.config.presets import presets_for  # noqa: E402
@@ -152,9 +154,7 @@ def main() -> None:
             ]
 
     def run_one(seed, algo, name, overrides):
-        config = preset(
-            algo, args.env, name, seed=seed, preset_file=args.preset_file, **overrides
-        )
+        config = preset(algo, args.env, name, seed=seed, preset_file=args.preset_file, **overrides)
         result = train(
             config,
             progress=False,
@@ -178,6 +178,13 @@ def main() -> None:
             "max_steps": config.max_steps,
             "commit": commit,
             "load": round(os.getloadavg()[0], 1),
+            "curve": thin_points(
+                [
+                    (r["env_steps"], round(r["avg100"], 1))
+                    for r in rows
+                    if math.isfinite(r["avg100"])
+                ]
+            ),
         }
 
     def key_of(algo, name, label):
@@ -280,6 +287,12 @@ def main() -> None:
         command = "bench_solve.py " + " ".join(sys.argv[1:])
         rows = results_rows(args, cases, seeds, cached, key_of, command, cpu)
         write_rows(Path(args.runs_csv), rows)
+        curves = [  # runs cached before curves were kept have none
+            cached[f"{key_of(algo, name, label)}/seed{seed}"].get("curve", [])
+            for algo, name, label, _ in cases
+            for seed in seeds
+        ]
+        write_curves(Path(args.runs_csv), rows, curves)
 
     print(f"\n{args.env}, {args.seed_role} seeds {args.seeds}; CPU {cpu}")
     print(

@@ -66,7 +66,16 @@ RUN_FIELDS = [
     "batch",
     "source_dir",
 ]  # the columns of benchmarks/results/<task>/runs.csv
-CURVE_FIELDS = ["run_id", "algo", "preset", "seed", "env_steps", "avg100"]
+CURVE_FIELDS = [
+    "run_id",
+    "algo",
+    "preset",
+    "preset_file",
+    "former_preset",
+    "seed",
+    "env_steps",
+    "avg100",
+]
 
 
 def _number(text: str) -> float:
@@ -147,7 +156,12 @@ def task_name(env: str, max_steps: int) -> str:
 
 def write_rows(csv_path: Path, rows: list[dict]) -> None:
     """Append ``rows`` to a task's ``runs.csv``, numbered after its last ``run_id``, in
-    its columns (``RUN_FIELDS``; a column a row lacks stays empty) and line endings."""
+    its columns (``RUN_FIELDS``; a column a row lacks stays empty) and line endings; a
+    new file gets the header and CRLF endings, as the published tables have."""
+    if not csv_path.exists():
+        csv_path.parent.mkdir(parents=True, exist_ok=True)
+        with open(csv_path, "w", newline="") as f:
+            csv.DictWriter(f, RUN_FIELDS, lineterminator="\r\n").writeheader()
     with open(csv_path, newline="") as f:
         ending = "\r\n" if f.readline().endswith("\r\n") else "\n"
         f.seek(0)
@@ -181,27 +195,42 @@ def append_rows(csv_path: Path, run_dirs: list[Path], fields: dict[str, str]) ->
         row["batch"] = row["batch"] or str(run_dir.parent)
         rows.append(row)
     write_rows(csv_path, rows)
+    write_curves(csv_path, rows, [curve_points(run_dir) for run_dir in run_dirs])
+    return rows
+
+
+def write_curves(csv_path: Path, rows: list[dict], points: list[list[tuple]]) -> None:
+    """Append the curve of each reporting run of ``rows`` (numbered by :func:`write_rows`;
+    ``points[i]`` the (env steps, 100-episode mean) of ``rows[i]``) to the ``curves.csv``
+    beside a task's ``runs.csv``, in that file's columns and line endings."""
     curves = csv_path.parent / "curves.csv"
+    fields, ending = CURVE_FIELDS, "\n"
+    if curves.exists():
+        with open(curves, newline="") as f:
+            header = f.readline()
+        ending = "\r\n" if header.endswith("\r\n") else "\n"
+        fields = next(csv.reader([header]))
     new = not curves.exists()
     with open(curves, "a", newline="") as f:
-        writer = csv.DictWriter(f, CURVE_FIELDS, lineterminator="\n")
+        writer = csv.DictWriter(f, fields, restval="", extrasaction="ignore", lineterminator=ending)
         if new:
             writer.writeheader()
-        for row, run_dir in zip(rows, run_dirs, strict=True):
+        for row, run_points in zip(rows, points, strict=True):
             if row["seed_role"] != "reporting":
                 continue
-            for steps, avg in curve_points(run_dir):
+            for steps, avg in run_points:
                 writer.writerow(
                     dict(
                         run_id=row["run_id"],
                         algo=row["algo"],
                         preset=row["preset"],
+                        preset_file=row.get("preset_file", ""),
+                        former_preset=row.get("former_preset", ""),
                         seed=row["seed"],
                         env_steps=steps,
                         avg100=avg,
                     )
                 )
-    return rows
 
 
 def curve_points(run_dir: Path, max_points: int = 120) -> list[tuple[int, float]]:
@@ -213,6 +242,11 @@ def curve_points(run_dir: Path, max_points: int = 120) -> list[tuple[int, float]
             for r in csv.DictReader(f)
             if not math.isnan(_number(r["avg100"]))
         ]
+    return thin_points(points, max_points)
+
+
+def thin_points(points: list[tuple], max_points: int = 120) -> list[tuple]:
+    """At most ``max_points`` evenly spaced entries of ``points``, the last always kept."""
     if len(points) <= max_points:
         return points
     step = (len(points) - 1) / (max_points - 1)

@@ -108,3 +108,28 @@ def test_write_rows_numbers_after_the_last_run_and_keeps_the_line_endings(rr, tm
         rows = list(csv.DictReader(f))
     assert [(r["run_id"], r["algo"], r["seed"]) for r in rows[1:]] == [("8", "lem", "3"), ("9", "ppo", "4")]
     assert rows[1]["preset"] == ""
+
+
+def test_write_rows_starts_a_new_table_and_curves_keep_the_files_columns(rr, tmp_path):
+    path = tmp_path / "halfcheetah" / "runs.csv"
+    rows = [
+        {"algo": "lem", "preset": "gae", "seed": 0, "seed_role": "reporting"},
+        {"algo": "lem", "preset": "gae", "seed": 1000, "seed_role": "tuning"},
+    ]
+    rr.write_rows(path, rows)
+    with path.open(newline="") as f:
+        assert f.readline().endswith("\r\n")  # a new table: header, CRLF
+        f.seek(0)
+        assert [r["run_id"] for r in csv.DictReader(f)] == ["0", "1"]
+    curves = path.parent / "curves.csv"
+    curves.write_bytes(b"run_id,algo,seed,env_steps,avg100\r\n")  # an older file's columns
+    rr.write_curves(path, rows, [[(100, 1.5), (200, 2.5)], [(100, 9.0)]])
+    text = curves.read_bytes().decode()
+    assert text.count("\r\n") == 3 and "\n" not in text.replace("\r\n", "")
+    with curves.open(newline="") as f:
+        points = list(csv.DictReader(f))
+    assert [(p["run_id"], p["env_steps"], p["avg100"]) for p in points] == [
+        ("0", "100", "1.5"),
+        ("0", "200", "2.5"),
+    ]  # the tuning run draws no curve
+    assert rr.thin_points(list(range(10)), 4) == [0, 3, 6, 9]
