@@ -16,6 +16,7 @@ from torchrl.modules import IndependentNormal, TanhNormal
 from torchrl_em import train
 from torchrl_em.envs import ENVS, make_env
 from torchrl_em.functional import policy_distribution
+from torchrl_em.functional.policy import gaussian_parameters
 from torchrl_em.models import make_actor
 from torchrl_em.training import PRESETS, preset
 from torchrl_em.training.algorithms import build_algorithm
@@ -78,6 +79,33 @@ def test_every_trajectory_algorithm_and_ppo_build_a_gaussian_policy_on_pendulum(
         assert type(dist) is expected, algo
         if expected is TanhNormal:  # squashed onto Pendulum's [-2, 2]
             assert float(dist.high.max()) == 2.0 and float(dist.low.min()) == -2.0
+
+
+@pytest.mark.parametrize("algo", ["lem", "ppo"])
+def test_the_log_std_settings_reach_the_policy(algo):
+    """``log_std`` / ``init_log_std`` build the Gaussian's scale; the defaults keep a
+    state-independent sigma of 1 (rllab's), and a discrete task ignores both."""
+    env = make_env("pendulum", num_envs=2)
+    td = env.reset()
+    td2 = td.clone()
+    td2["observation"] = td["observation"] + 1.0  # other states
+
+    def scales(config):
+        policy = build_algorithm(config, env).policy
+        return [gaussian_parameters(policy_distribution(policy, x))[1].exp() for x in (td, td2)]
+
+    default = scales(preset(algo, "pendulum", seed=0))
+    torch.testing.assert_close(default[0], torch.ones_like(default[0]))
+    assert torch.equal(default[0], default[1])  # one vector for every state
+    low = scales(preset(algo, "pendulum", seed=0, init_log_std=-2.0))
+    torch.testing.assert_close(low[0], torch.full_like(low[0], math.exp(-2.0)))
+    state = scales(preset(algo, "pendulum", seed=0, log_std="state_dependent"))
+    assert not torch.allclose(state[0], state[1])  # a function of the state
+    with pytest.raises(ValueError, match="log_std"):
+        preset(algo, "pendulum", log_std="per_state")
+    cartpole = make_env("cartpole", num_envs=2)
+    policy = build_algorithm(preset("lem", "cartpole", log_std="state_dependent"), cartpole).policy
+    assert policy_distribution(policy, cartpole.reset()).logits.shape[-1] == 2
 
 
 def test_continuous_tasks_have_defaults_and_no_paper_presets():

@@ -534,6 +534,21 @@ class TrainConfig(Section):
         low=1,
         label="hidden sizes",
     )
+    log_std: str = setting(
+        "state_independent",
+        "continuous actions: the Gaussian's log-std, state_independent (one learned vector, "
+        "rllab's) or state_dependent (a second output of the policy network)",
+        choices=("state_independent", "state_dependent"),
+        beyond_paper=True,
+    )
+    init_log_std: float = setting(
+        0.0,
+        "continuous actions: the initial state-independent log-std (0: sigma 1; SB3 zoo's "
+        "MuJoCo PPO -2)",
+        low=-20,
+        high=2,
+        beyond_paper=True,
+    )
     num_envs: int = setting(
         8, "environment copies stepped together; must divide batch_steps", low=1
     )
@@ -559,6 +574,12 @@ class TrainConfig(Section):
 
             self.max_steps = env_spec(self.env).max_steps
         super().__post_init__()
+
+    @property
+    def policy_settings(self) -> dict:
+        """The keyword arguments of :func:`torchrl_em.models.make_actor` beyond ``hidden``
+        (used for continuous actions only)."""
+        return dict(log_std=self.log_std, init_log_std=self.init_log_std)
 
     def check_together(self) -> None:
         if self.batch_steps % self.num_envs:

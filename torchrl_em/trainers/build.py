@@ -80,7 +80,8 @@ def make_trainer(
             actor = algorithm.policy
         else:
             obs_dim = probe.observation_spec["observation"].shape[-1]
-            actor = make_actor(probe, config.hidden)  # categorical, or Gaussian for torques
+            # categorical, or Gaussian for torques
+            actor = make_actor(probe, config.hidden, **config.policy_settings)
     finally:
         probe.close()
     if config.algo in TRAINERS:  # built before the collector, in the RNG order of the CLI

@@ -96,6 +96,8 @@ class EpisodeTrainerConfig(TrainerConfig):
             ``null``: a tanh MLP of ``hidden`` widths built from the env's specs
             (categorical, or Gaussian for continuous actions).
         hidden: tanh hidden sizes of the default policy (Table I: 32x32 CartPole, 150x150).
+        log_std, init_log_std: beyond the paper, the default Gaussian policy's log-std
+            (continuous actions; as ``torchrl-em train --log-std / --init-log-std``).
         mu, capacity, max_steps, min_episodes: the repository ``D`` (episodes per update,
             size, ``T``: ``null`` reads the env's time limit, episodes before the first
             update).
@@ -111,6 +113,8 @@ class EpisodeTrainerConfig(TrainerConfig):
     logger: Any = None
     actor_network: Any = None
     hidden: list[int] = field(default_factory=lambda: [32, 32])
+    log_std: str = TrainConfig.log_std
+    init_log_std: float = TrainConfig.init_log_std
     mu: int = 20
     capacity: Optional[int] = None  # noqa: UP045 (OmegaConf)
     max_steps: Optional[int] = None  # noqa: UP045 (OmegaConf)
@@ -227,7 +231,7 @@ def time_limit(env) -> int | None:
     return None
 
 
-def _default_actor(env: EnvBase, hidden: tuple[int, ...]):
+def _default_actor(env: EnvBase, hidden: tuple[int, ...], **gaussian):
     """A tanh-MLP policy for ``env``'s action spec: categorical over integer actions,
     one-hot categorical over a one-hot spec (TorchRL's ``GymEnv`` default), Gaussian over
     continuous ones."""
@@ -250,18 +254,20 @@ def _default_actor(env: EnvBase, hidden: tuple[int, ...]):
             return_log_prob=True,
             spec=spec,
         )
-    return make_actor(env, hidden)
+    return make_actor(env, hidden, **gaussian)
 
 
 def _policy_and_collector(kwargs: dict, actor=None):
-    """Pop ``env``, ``collector``, ``hidden``, ``actor_network``; return (actor, collector
-    running it). ``max_steps: null`` becomes the env's time limit."""
+    """Pop ``env``, ``collector``, ``hidden``, ``log_std``, ``init_log_std``,
+    ``actor_network``; return (actor, collector running it). ``max_steps: null`` becomes
+    the env's time limit."""
     probe = _env_probe(kwargs.pop("env"))
     collector, hidden = kwargs.pop("collector"), kwargs.pop("hidden")
+    gaussian = dict(log_std=kwargs.pop("log_std"), init_log_std=kwargs.pop("init_log_std"))
     actor = kwargs.pop("actor_network", None) if actor is None else actor
     try:
         if actor is None:
-            actor = _default_actor(probe, tuple(hidden))
+            actor = _default_actor(probe, tuple(hidden), **gaussian)
         if kwargs.get("max_steps") is None:
             kwargs["max_steps"] = time_limit(probe)
             if kwargs["max_steps"] is None:

@@ -176,11 +176,13 @@ class Algorithm:
 
 def _on_categorical_actor(build_update: Callable[[TrainConfig, object, EnvBase], object]):
     """Builder of a trajectory algorithm whose update trains the paper's softmax policy, or
-    for a continuous-action env a Gaussian one (``Normal``, state-independent log-std, the
-    env clipping its samples: :func:`~torchrl_em.models.make_gaussian_actor`)."""
+    for a continuous-action env a Gaussian one (``Normal``, its log-std as the run's
+    ``log_std`` / ``init_log_std`` say, the env clipping its samples:
+    :func:`~torchrl_em.models.make_gaussian_actor`)."""
 
     def build(config: TrainConfig, env: EnvBase) -> Algorithm:
-        actor = make_actor(env, config.hidden)  # categorical or Gaussian, from the action spec
+        # categorical or Gaussian, from the action spec
+        actor = make_actor(env, config.hidden, **config.policy_settings)
         return Algorithm(policy=actor, update=build_update(config, actor, env))
 
     return build
@@ -190,7 +192,7 @@ def build_reinforce(config: TrainConfig, env: EnvBase) -> Algorithm:
     """REINFORCE with a value baseline on the collector's batch (on-policy; see
     :mod:`torchrl_em.baselines.reinforce` for why not the episode repository)."""
     settings = config.reinforce
-    actor = make_actor(env, config.hidden)
+    actor = make_actor(env, config.hidden, **config.policy_settings)
     critic = make_state_value_network(env, settings.value_hidden or config.hidden)
     update = Reinforce(
         actor,
@@ -230,7 +232,7 @@ def build_ppo(config: TrainConfig, env: EnvBase) -> Algorithm:
     """PPO with GAE on the collector's batch; continuous actions get TorchRL's usual
     ``TanhNormal`` actor squashed onto the action bounds."""
     settings = config.ppo
-    actor = make_actor(env, config.hidden, distribution="tanh_normal")
+    actor = make_actor(env, config.hidden, distribution="tanh_normal", **config.policy_settings)
     critic = make_state_value_network(env, settings.value_hidden or config.hidden)
     update = PPO(
         actor,
