@@ -134,3 +134,9 @@ def test_a_flag_shared_by_algorithms_parses_the_same_for_each():
     assert len(shared) >= 10
     for name, per in shared.items():
         assert len({(info.kind, info.optional) for info in per.values()}) == 1, name
+
+
+def test_max_samples_needs_minibatches():
+    with pytest.raises(ValueError, match="needs minibatches > 1"):
+        LEMConfig(max_samples=4096).validate()
+    LEMConfig(max_samples=4096, minibatches=16).validate()

@@ -121,6 +121,9 @@ def test_diverging_update_is_rolled_back():
         (dict(max_tries=0), "max_tries"),
         (dict(on_failure="retry"), "on_failure"),
         (dict(minibatches=0), "minibatches"),
+        (dict(minibatches=2, max_samples=1), "max_samples"),
+        (dict(minibatches=2, max_samples=True), "max_samples"),
+        (dict(max_samples=100), "max_samples needs minibatches"),
     ],
 )
 def test_bad_settings_raise(kwargs, message):
@@ -289,16 +292,25 @@ def test_bad_bound_settings_raise(kwargs, message):
         LEM(loss, torch.optim.Adam(loss.parameters()), **kwargs)
 
 
-@pytest.mark.parametrize("credit", ["trajectory", "reward_to_go"])
-def test_minibatches_step_on_each_random_part_of_the_samples(credit):
+@pytest.mark.parametrize(
+    "credit, cap",
+    [("trajectory", None), ("reward_to_go", None), ("reward_to_go", 12), ("reward_to_go", 10**6)],
+)
+def test_minibatches_step_on_each_random_part_of_the_samples(credit, cap):
     """minibatches=k: k SGD steps per epoch, each the loss gradient of 1/k of the samples
-    (trajectories, or valid steps), drawn by one randperm per epoch."""
+    (trajectories, or valid steps), drawn by one randperm per epoch; ``max_samples`` the
+    first of that permutation (all of it when the batch fits)."""
     actor, td = _setup()
     reference = copy.deepcopy(actor)
     kwargs = dict(credit=credit, return_transform="shift")
     loss = LEMLoss(actor, **kwargs)
     lem = LEM(
-        loss, torch.optim.SGD(loss.parameters(), lr=0.05), delta=10.0, epochs=2, minibatches=3
+        loss,
+        torch.optim.SGD(loss.parameters(), lr=0.05),
+        delta=10.0,
+        epochs=2,
+        minibatches=3,
+        max_samples=cap,
     )
     torch.manual_seed(7)
     out = lem.step(td)
@@ -320,10 +332,12 @@ def test_minibatches_step_on_each_random_part_of_the_samples(credit):
     )
     n = returns.shape[0]
     assert n >= 10  # 10 trajectories, or every valid step
+    if cap == 12:
+        assert n > 2 * cap  # the cap binds
     torch.manual_seed(7)
     steps = 0
     for _ in range(2):
-        for index in torch.randperm(n).tensor_split(3):
+        for index in torch.randperm(n)[: cap or n].tensor_split(3):
             opt.zero_grad()
             ref_loss(samples[index], lmbda=out["lambda"].item(), returns=returns[index])[
                 "loss_lem"

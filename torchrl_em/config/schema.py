@@ -115,6 +115,13 @@ class LEMConfig(Section):
         low=1,
         beyond_paper=True,
     )
+    max_samples: int | None = setting(
+        None,
+        "with minibatches > 1: samples per epoch, drawn afresh (e.g. 8192: an epoch's cost "
+        "then stops growing with the repository); none: all",
+        low=2,
+        beyond_paper=True,
+    )
     adapt_lr: float | None = setting(
         None,
         "factor (e.g. 1.5) of a KL-adaptive learning rate: lr / F after a step over delta, "
@@ -185,6 +192,11 @@ class LEMConfig(Section):
     )
 
     def check_together(self) -> None:
+        if self.max_samples is not None and self.minibatches == 1:
+            raise ValueError(
+                "max_samples caps the samples of an epoch's minibatches: it needs "
+                "minibatches > 1 (--minibatches 16)"
+            )
         if self.psi == "baseline" and self.credit != "gae":
             raise ValueError(
                 "psi='baseline' anchors LEM's targets at a zero advantage of the learned "

@@ -72,7 +72,10 @@ class LEM:
     or valid steps with per-step credit; eq. 25's mean is then the minibatch's), as PPO
     does: more steps per pass over the repository, so fewer ``epochs`` for the same
     progress. The KL check and the bound stay on the whole batch. The first step then
-    is a minibatch's, so the shared first-step gradient is not used.
+    is a minibatch's, so the shared first-step gradient is not used. ``max_samples=m``
+    passes over at most ``m`` samples per epoch (drawn afresh each epoch), so an epoch's
+    cost stops growing with the repository (32 episodes of 1000 steps are ~30,000 valid
+    steps); a batch of at most ``m`` samples is updated exactly as without it.
 
     **KL-adaptive learning rate (beyond the paper).** Under Adam the step length is set by
     the learning rate, and ``delta`` only caps it: on LunarLander the tuned preset's
@@ -143,6 +146,8 @@ class LEM:
             False runs the loss per try (the reference path; same numbers).
         minibatches (int): optimizer steps per epoch, each on a random ``1/minibatches``
             of the samples (>= 1; 1 is the paper's full-batch step). See above.
+        max_samples (int): with ``minibatches > 1``, the samples of one epoch: at most
+            this many, drawn afresh each epoch (``None``, default: all). See above.
         adapt_lr (float): the factor of the KL-adaptive learning rate (> 1), or ``None``
             (default: the optimizer's rate is left alone). See above.
         lr_bounds (tuple): ``(lowest, highest)`` learning rate ``adapt_lr`` may set.
@@ -174,6 +179,7 @@ class LEM:
         max_backtracks: int = 20,
         shared_gradient: bool = True,
         minibatches: int = 1,
+        max_samples: int | None = None,
         adapt_lr: float | None = None,
         lr_bounds: tuple[float, float] = (1e-5, 1e-1),
         adapt_lambda: float | None = None,
@@ -202,6 +208,10 @@ class LEM:
             raise ValueError(f"max_backtracks must be >= 1, got {max_backtracks}")
         if minibatches < 1:
             raise ValueError(f"minibatches must be >= 1, got {minibatches}")
+        if max_samples is not None and (isinstance(max_samples, bool) or max_samples < 2):
+            raise ValueError(f"max_samples must be >= 2 or None, got {max_samples!r}")
+        if max_samples is not None and minibatches == 1:
+            raise ValueError("max_samples needs minibatches > 1 (the paper's full batch has none)")
         if adapt_lr is not None and not (adapt_lr > 1 and math.isfinite(adapt_lr)):
             raise ValueError(f"adapt_lr must be a finite factor > 1 or None, got {adapt_lr}")
         if adapt_lambda is not None and not (adapt_lambda > 1 and math.isfinite(adapt_lambda)):
@@ -238,6 +248,7 @@ class LEM:
         self.max_backtracks = max_backtracks
         self.shared_gradient = shared_gradient
         self.minibatches = minibatches
+        self.max_samples = max_samples
         self.adapt_lr = adapt_lr
         self.lr_bounds = (float(low), float(high))
         self.adapt_lambda = adapt_lambda
@@ -518,12 +529,16 @@ class LEM:
         return trajectories.select(*in_keys, keys.action, keys.reference_log_prob)[mask]
 
     def _batches(self, n: int) -> list[torch.Tensor | None]:
-        """One epoch's minibatch indices into ``n`` samples (``[None]``: the whole batch).
-        Each minibatch holds at least 2 samples (eq. 25 takes their mean)."""
-        k = min(self.minibatches, n // 2)
+        """One epoch's minibatch indices into ``n`` samples (``[None]``: the whole batch),
+        over at most ``max_samples`` of them. Each minibatch holds at least 2 samples (eq.
+        25 takes their mean)."""
+        m = n if self.max_samples is None else min(n, self.max_samples)
+        k = min(self.minibatches, m // 2)
         if k <= 1:
-            return [None]
-        return list(torch.randperm(n).tensor_split(k))
+            if m == n:
+                return [None]
+            return [torch.randperm(n)[:m]]
+        return list(torch.randperm(n)[:m].tensor_split(k))
 
     def _take_steps(self, samples, returns, lmbda: float, *, first_step, baseline) -> float:
         """``epochs`` optimizer steps (times ``minibatches``) on the LEM loss at
