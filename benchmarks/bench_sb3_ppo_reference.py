@@ -1,7 +1,11 @@
-"""The wall-time reference of LunarLander, measured on this machine: a mature PPO
-(stable-baselines3 with rl-baselines3-zoo's LunarLander-v3 hyperparameters) until it
-solves LunarLander-v3 (1000-step limit; a mean of 200 over the last 100 training
-episodes, the criterion of ``torchrl-em train --stop-when-solved``).
+"""The mature-PPO reference, measured on this machine: stable-baselines3 with
+rl-baselines3-zoo's hyperparameters (``hyperparams/ppo.yml``). On LunarLander
+(``--task lunarlander``, the default) until it solves LunarLander-v3 (1000-step limit; a
+mean of 200 over the last 100 training episodes, the criterion of ``torchrl-em train
+--stop-when-solved``); on Hopper-v5 and HalfCheetah-v5 (``--task hopper``,
+``--task halfcheetah``: the zoo's tuned Hopper-v3 / HalfCheetah-v3 settings, with its
+``VecNormalize`` of observations and rewards) for the whole budget, reporting the best
+and the last 100-training-episode means (raw rewards), as the task's ``runs.csv`` does.
 
 Wall seconds only compare on one machine (an earlier machine measured 134-156 s and
 771k-893k env steps), so this script reruns the reference where the others run.
@@ -11,6 +15,14 @@ library); install it in a separate environment beside the CPU torch wheel::
     python -m venv sb3 && sb3/bin/pip install torch==2.13.0 && \
         sb3/bin/pip install stable-baselines3 "gymnasium[box2d]"
     sb3/bin/python benchmarks/bench_sb3_ppo_reference.py --seeds 0,1,2 --out DIR
+    sb3/bin/pip install "gymnasium[mujoco]" && sb3/bin/python \
+        benchmarks/bench_sb3_ppo_reference.py --task halfcheetah --seeds 0,1,2 --threads 1 --out DIR
+
+On a 2-core machine with other jobs, pass ``--threads 1``: torch's default of one thread
+per core slows SB3's small updates down many times over when the cores are busy. A
+finished seed's JSON is read back on a rerun (the runs resume seed by seed); the MuJoCo
+settings update 20 (HalfCheetah) or 5 (Hopper) epochs of 256x256 networks every 512 env
+steps, about an hour per 1M env steps on one core of this machine.
 
 Writes ``DIR/seed<S>.json`` per seed (env steps and wall seconds to solve, or the best
 100-episode mean when unsolved) and prints a Markdown table. Seeds are replicates of
@@ -36,62 +48,126 @@ ZOO_LUNARLANDER = dict(
     n_epochs=4,
     ent_coef=0.01,
 )
-N_ENVS = 16
+#: rl-baselines3-zoo, hyperparams/ppo.yml, the tuned Hopper-v3 and HalfCheetah-v3 entries
+#: (``normalize: true``, one env; policy_kwargs below).
+ZOO_HOPPER = dict(
+    batch_size=32,
+    n_steps=512,
+    gamma=0.999,
+    learning_rate=9.80828e-05,
+    ent_coef=0.00229519,
+    clip_range=0.2,
+    n_epochs=5,
+    gae_lambda=0.99,
+    max_grad_norm=0.7,
+    vf_coef=0.835671,
+)
+ZOO_HALFCHEETAH = dict(
+    batch_size=64,
+    n_steps=512,
+    gamma=0.98,
+    learning_rate=2.0633e-05,
+    ent_coef=0.000401762,
+    clip_range=0.1,
+    n_epochs=20,
+    gae_lambda=0.92,
+    max_grad_norm=0.8,
+    vf_coef=0.58096,
+)
+#: task -> (gymnasium id, zoo settings, n_envs, VecNormalize, MuJoCo policy_kwargs, solve
+#: threshold or None: run the whole budget)
+TASKS = {
+    "lunarlander": ("LunarLander-v3", ZOO_LUNARLANDER, 16, False, False, 200.0),
+    "hopper": ("Hopper-v5", ZOO_HOPPER, 1, True, True, None),
+    "halfcheetah": ("HalfCheetah-v5", ZOO_HALFCHEETAH, 1, True, True, None),
+}
 BUDGET = 1_000_000
-SOLVED_AT = 200.0
 
 
-def run(seed: int, budget: int, threads: int | None) -> dict:
+def run(seed: int, budget: int, threads: int | None, task: str = "lunarlander") -> dict:
     import torch
     from stable_baselines3 import PPO
     from stable_baselines3.common.callbacks import BaseCallback
     from stable_baselines3.common.env_util import make_vec_env
+    from stable_baselines3.common.vec_env import VecNormalize
 
+    gym_id, settings, n_envs, normalize, mujoco, solved_at = TASKS[task]
     if threads:
         torch.set_num_threads(threads)
 
-    class StopWhenSolved(BaseCallback):
-        """Stops at the first step where the last 100 training episodes average 200."""
+    class Track(BaseCallback):
+        """The 100-training-episode mean: its best, its curve at each rollout's end, and
+        (with a threshold) a stop at the first step where it reaches it."""
 
         def __init__(self, start: float):
             super().__init__()
             self.start = start
             self.solved_at: tuple[int, float] | None = None
             self.best = float("-inf")
+            self.curve: list[tuple[int, float]] = []
 
-        def _on_step(self) -> bool:
+        def _mean(self) -> float | None:
             buffer = self.model.ep_info_buffer
             if len(buffer) < 100:
+                return None
+            return statistics.fmean(info["r"] for info in buffer)
+
+        def _on_step(self) -> bool:
+            if solved_at is None:
                 return True
-            mean = statistics.fmean(info["r"] for info in buffer)
+            mean = self._mean()
+            if mean is None:
+                return True
             self.best = max(self.best, mean)
-            if mean >= SOLVED_AT:
+            if mean >= solved_at:
                 self.solved_at = (self.num_timesteps, time.perf_counter() - self.start)
                 return False
             return True
 
+        def _on_rollout_end(self) -> None:
+            mean = self._mean()
+            if mean is not None:
+                self.best = max(self.best, mean)
+                self.curve.append((int(self.num_timesteps), round(mean, 1)))
+
     start = time.perf_counter()
-    env = make_vec_env("LunarLander-v3", n_envs=N_ENVS, seed=seed)
-    model = PPO("MlpPolicy", env, seed=seed, device="cpu", verbose=0, **ZOO_LUNARLANDER)
-    callback = StopWhenSolved(start)
+    env = make_vec_env(gym_id, n_envs=n_envs, seed=seed)
+    if normalize:  # the zoo's normalize: true (its gamma the algorithm's)
+        env = VecNormalize(env, gamma=settings["gamma"])
+    kwargs = dict(settings)
+    if mujoco:
+        kwargs["policy_kwargs"] = dict(
+            log_std_init=-2,
+            ortho_init=False,
+            activation_fn=torch.nn.ReLU,
+            net_arch=dict(pi=[256, 256], vf=[256, 256]),
+        )
+    model = PPO("MlpPolicy", env, seed=seed, device="cpu", verbose=0, **kwargs)
+    callback = Track(start)
     model.learn(total_timesteps=budget, callback=callback)
     wall = time.perf_counter() - start
     env.close()
+    last = callback._mean()
     return {
+        "task": task,
+        "gym_id": gym_id,
         "seed": seed,
         "solved": callback.solved_at is not None,
         "env_steps_to_solve": callback.solved_at[0] if callback.solved_at else None,
         "wall_seconds_to_solve": callback.solved_at[1] if callback.solved_at else None,
-        "best_100_episode_mean": callback.best,
+        "best_100_episode_mean": None if last is None else max(callback.best, last),
+        "last_100_episode_mean": last,
         "env_steps": int(model.num_timesteps),
         "wall_seconds": wall,
         "torch_threads": torch.get_num_threads(),
-        "hyperparameters": {**ZOO_LUNARLANDER, "n_envs": N_ENVS},
+        "hyperparameters": {**settings, "n_envs": n_envs, "normalize": normalize},
+        "curve": callback.curve,
     }
 
 
 def main(argv=None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--task", default="lunarlander", choices=sorted(TASKS))
     parser.add_argument("--seeds", default="0,1,2")
     parser.add_argument("--budget", type=int, default=BUDGET, help="env steps per seed")
     parser.add_argument(
@@ -109,21 +185,32 @@ def main(argv=None) -> None:
     )
     rows = []
     for seed in (int(s) for s in args.seeds.split(",")):
-        result = run(seed, args.budget, args.threads)
+        path = args.out / f"seed{seed}.json"
+        if path.exists():  # resumable: a finished seed is read back
+            rows.append(json.loads(path.read_text()))
+            continue
+        result = run(seed, args.budget, args.threads, args.task)
         result["versions"] = {
             "stable_baselines3": stable_baselines3.__version__,
             "torch": torch.__version__,
         }
-        (args.out / f"seed{seed}.json").write_text(json.dumps(result, indent=2) + "\n")
+        path.write_text(json.dumps(result, indent=2) + "\n")
         rows.append(result)
-        print(json.dumps(result))
-    print("\n| seed | solved | env steps to solve | wall s to solve | best 100-episode mean |")
-    print("|---|---|---|---|---|")
+        print(json.dumps({k: v for k, v in result.items() if k != "curve"}))
+    print(
+        "\n| seed | solved | env steps to solve | wall s to solve | best 100-episode mean "
+        "| last 100-episode mean | wall s |"
+    )
+    print("|---|---|---|---|---|---|---|")
     for r in rows:
         steps = f"{r['env_steps_to_solve']:,}" if r["solved"] else "-"
         wall = f"{r['wall_seconds_to_solve']:.0f}" if r["solved"] else "-"
+        last = r.get("last_100_episode_mean")
+        best = r["best_100_episode_mean"]
         print(
-            f"| {r['seed']} | {r['solved']} | {steps} | {wall} | {r['best_100_episode_mean']:.0f} |"
+            f"| {r['seed']} | {r['solved']} | {steps} | {wall} | "
+            f"{'-' if best is None else f'{best:.0f}'} | {'-' if last is None else f'{last:.0f}'} "
+            f"| {r['wall_seconds']:.0f} |"
         )
 
 
