@@ -22,7 +22,8 @@ On a 2-core machine with other jobs, pass ``--threads 1``: torch's default of on
 per core slows SB3's small updates down many times over when the cores are busy. A
 finished seed's JSON is read back on a rerun (the runs resume seed by seed); the MuJoCo
 settings update 20 (HalfCheetah) or 5 (Hopper) epochs of 256x256 networks every 512 env
-steps, about an hour per 1M env steps on one core of this machine.
+steps: HalfCheetah's first 1,024 env steps took 8.7 s on a 2-core machine busy with three
+other jobs, i.e. about 2 hours per 1M env steps there.
 
 Writes ``DIR/seed<S>.json`` per seed (env steps and wall seconds to solve, or the best
 100-episode mean when unsolved) and prints a Markdown table. Seeds are replicates of
