@@ -65,6 +65,10 @@ def results_rows(args, cases, seeds, cached, key_of, command, cpu) -> list[dict]
         for seed in seeds:
             r = cached[f"{key_of(algo, name, label)}/seed{seed}"]
             solved = r["solved_steps"] is not None
+            best, note = r["best_avg100"], ""
+            if not math.isfinite(best) and r.get("curve"):  # cached by an older version
+                best = max(avg for _, avg in r["curve"])
+                note = "; best_avg100 read off the thinned curve (a lower bound)"
             rows.append(
                 {
                     "task": args.env,
@@ -79,7 +83,7 @@ def results_rows(args, cases, seeds, cached, key_of, command, cpu) -> list[dict]
                     "solved": str(solved).lower(),
                     "env_steps_to_solve": r["solved_steps"] if solved else "",
                     "seconds_to_solve": round(r["solved_seconds"], 1) if solved else "",
-                    "best_avg100": round(r["best_avg100"], 2),
+                    "best_avg100": round(best, 2),
                     "last_avg100": round(r["last_avg100"], 2) if "last_avg100" in r else "",
                     "env_steps_total": r["env_steps"],
                     "seconds_total": round(r["seconds"], 1),
@@ -91,7 +95,7 @@ def results_rows(args, cases, seeds, cached, key_of, command, cpu) -> list[dict]
                     "torch_threads": 1,
                     "update_threads": args.update_threads,
                     "machine_shared": str(r["load"] > 1.5).lower(),
-                    "machine_note": f"2-core machine, load {r['load']} at the run's end",
+                    "machine_note": f"2-core machine, load {r['load']} at the run's end{note}",
                 }
             )
     return rows
@@ -172,7 +176,10 @@ def main() -> None:
             "update_seconds": sum(r["update_seconds"] for r in rows) / len(rows),
             "collect_seconds": sum(r["collect_seconds"] for r in rows) / len(rows),
             "budget": config.iterations * config.batch_steps,
-            "best_avg100": max(r["avg100"] for r in rows),
+            # before the first episode ends the mean is NaN (1000-step episodes)
+            "best_avg100": max(
+                (r["avg100"] for r in rows if math.isfinite(r["avg100"])), default=math.nan
+            ),
             "last_avg100": rows[-1]["avg100"],
             "num_envs": config.num_envs,
             "max_steps": config.max_steps,
