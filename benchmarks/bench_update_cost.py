@@ -18,10 +18,11 @@ Code paths (switches the library keeps for this comparison):
   the packed valid states and the standard categorical actor's network called directly
   (the defaults).
 
-``--value-max-states K`` adds a third path, ``capped``: the new path with the critic's
-``value_max_states = K`` (beyond the paper; it changes numerics once the batch holds more
-than K valid states, so its ``same`` column compares nothing and its outcomes are
-checked by ``bench_solve.py --variant``).
+``--value-max-states K`` (and ``--max-samples M``) adds a third path, ``capped``: the new
+path with the critic's ``value_max_states = K`` (and LEM's ``max_samples = M``), beyond
+the paper; they change numerics once the batch holds more than K (M) valid states, so
+the ``same`` column compares old and new only and the capped path's outcomes are checked
+by ``bench_solve.py --variant``.
 
 With ``--solve-seeds`` it then trains each preset to its solve threshold on those seeds
 with each path (``--stop-when-solved``) and prints wall seconds, env steps to solve and
@@ -75,11 +76,25 @@ def set_path(path: str, repository: EpisodeRepository | None = None) -> None:
         repository.trim = switches["trim"]
 
 
-def set_critic_cap(update, path: str, cap: int | None, preset_cap: int | None) -> None:
-    """The ``capped`` path's ``value_max_states``; the preset's own on the others."""
+def caps_of(update) -> dict:
+    """The update's own ``value_max_states`` / ``max_samples`` (where it has them)."""
+    caps = {}
     critic = getattr(update, "critic", None)
     if critic is not None:
-        critic.max_states = cap if path == "capped" else preset_cap
+        caps["value_max_states"] = critic.max_states
+    if isinstance(update, LEM):
+        caps["max_samples"] = update.max_samples
+    return caps
+
+
+def set_caps(update, path: str, cap: dict, preset_caps: dict) -> None:
+    """The ``capped`` path's caps (those given), the preset's own on the other paths."""
+    chosen = {**preset_caps, **{k: v for k, v in cap.items() if v is not None}}
+    caps = chosen if path == "capped" else preset_caps
+    if "value_max_states" in caps:
+        update.critic.max_states = caps["value_max_states"]
+    if "max_samples" in caps:
+        update.max_samples = caps["max_samples"]
 
 
 def _policy(update):
@@ -150,7 +165,8 @@ def time_paths(
 ) -> list[dict]:
     """One row per (state, repeat, path): update seconds and whether old and new agree."""
     rows = []
-    preset_cap = getattr(getattr(update, "critic", None), "max_states", None)
+    cap = cap or {}
+    preset_caps = caps_of(update)
     for snap in snapshots:
         repository = EpisodeRepository(capacity, config.max_steps)
         repository.buffer.extend(snap["stored"])
@@ -161,7 +177,7 @@ def time_paths(
             for path in order:
                 _restore(update, snap)
                 set_path(path, repository)
-                set_critic_cap(update, path, cap, preset_cap)
+                set_caps(update, path, cap, preset_caps)
                 torch.manual_seed(1000 + r)
                 t0, c0 = time.perf_counter(), time.process_time()
                 out = update.step(repository.sample(config.mu))
@@ -187,7 +203,7 @@ def time_paths(
                     }
                 )
     set_path("new")
-    set_critic_cap(update, "new", cap, preset_cap)
+    set_caps(update, "new", cap, preset_caps)
     return rows
 
 
@@ -243,15 +259,16 @@ def update_table(run, algo, env, name, overrides, states, args, prov) -> list[di
         algo, env, name, **{**overrides, "iterations": max(states), "seed": args.seed}
     )
     update, capacity, snapshots = kept_states(config, states)
-    cap = args.value_max_states
-    paths = ("old", "new", "capped") if cap is not None else ("old", "new")
+    cap = dict(value_max_states=args.value_max_states, max_samples=args.max_samples)
+    capped = any(v is not None for v in cap.values())
+    paths = ("old", "new", "capped") if capped else ("old", "new")
     rows = time_paths(config, update, capacity, snapshots, args.repeats, paths, cap)
     print(f"\n### {run} (seed {args.seed}; {args.repeats} timed updates per state and path)")
-    capped = cap is not None
+    label = ", ".join(f"{k} {v}" for k, v in cap.items() if v is not None)
     print(
         "| iteration | env steps | valid steps N | T_max | old s | new s | old / new "
         "| old CPU s | new CPU s | old / new (CPU) | same result |"
-        + (f" capped ({cap}) CPU s | old / capped (CPU) |" if capped else "")
+        + (f" capped ({label}) CPU s | old / capped (CPU) |" if capped else "")
     )
     print("|---" * (13 if capped else 11) + "|")
     for it in states:
@@ -299,6 +316,9 @@ def main() -> None:
         type=int,
         default=None,
         help="add the path 'capped': the new one with the critic's value_max_states",
+    )
+    parser.add_argument(
+        "--max-samples", type=int, default=None, help="LEM's max_samples on the path 'capped'"
     )
     parser.add_argument("--solve-seeds", default="", help="seeds to train to the solve (slow)")
     parser.add_argument(
