@@ -61,7 +61,7 @@ TASK_TITLE = {
     "pendulum": "Pendulum-v1 (T = 200, gymnasium's limit)",
     "lunarlander-continuous-t200": "LunarLanderContinuous-v3, T = 200",
     "hopper": "Hopper-v5 (T = 1000, gymnasium's limit)",
-    "halfcheetah": "HalfCheetah-v5",
+    "halfcheetah": "HalfCheetah-v5 (T = 1000, gymnasium's limit)",
 }
 # Per task, the group (preset, variant, collection) of each algorithm that the headline
 # table, the figures and docs/results.md lead with; PPO's is the reference.
@@ -96,6 +96,7 @@ HEADLINE = {
         "ppo": ("default", "", "sync"),
     },
     "hopper": {"lem": ("default", "", "sync"), "ppo": ("default", "", "sync")},
+    "halfcheetah": {"lem": ("gae", "", "sync"), "ppo": ("default", "", "sync")},
 }
 
 INT_FIELDS = (
