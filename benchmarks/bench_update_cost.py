@@ -122,6 +122,13 @@ def _fingerprint(update) -> list[torch.Tensor]:
     return [p.detach().clone() for m in modules for p in m.parameters()]
 
 
+def _agree(a: tuple, b: tuple) -> bool:
+    """Two timed updates ``(seconds, parameters, diagnostics, cpu)`` ended at the same
+    parameters and KL, bit for bit."""
+    same = all(torch.equal(x, y) for x, y in zip(a[1], b[1], strict=True))
+    return same and torch.equal(a[2]["kl"], b[2]["kl"])
+
+
 def kept_states(config, states: list[int]) -> tuple[object, int, list[dict]]:
     """Train ``config`` for ``max(states)`` iterations; the update object, the capacity
     and a snapshot at each iteration of ``states``."""
@@ -184,9 +191,10 @@ def time_paths(
                 seconds = time.perf_counter() - t0
                 cpu = time.process_time() - c0
                 results[path] = (seconds, _fingerprint(update), out, cpu)
-            same = all(
-                torch.equal(a, b) for a, b in zip(results["old"][1], results["new"][1], strict=True)
-            ) and torch.equal(results["old"][2]["kl"], results["new"][2]["kl"])
+
+            same = _agree(results["old"], results["new"])
+            # the caps bind only beyond their sizes: below them the capped path is the new one
+            capped_same = _agree(results["new"], results["capped"]) if "capped" in results else None
             for path in paths:
                 rows.append(
                     {
@@ -200,6 +208,7 @@ def time_paths(
                         "update_seconds": results[path][0],
                         "update_cpu_seconds": results[path][3],
                         "same_result": same,
+                        "capped_same_as_new": capped_same,
                     }
                 )
     set_path("new")
@@ -268,9 +277,9 @@ def update_table(run, algo, env, name, overrides, states, args, prov) -> list[di
     print(
         "| iteration | env steps | valid steps N | T_max | old s | new s | old / new "
         "| old CPU s | new CPU s | old / new (CPU) | same result |"
-        + (f" capped ({label}) CPU s | old / capped (CPU) |" if capped else "")
+        + (f" capped ({label}) CPU s | old / capped (CPU) | capped = new |" if capped else "")
     )
-    print("|---" * (13 if capped else 11) + "|")
+    print("|---" * (14 if capped else 11) + "|")
     for it in states:
         here = [r for r in rows if r["iteration"] == it]
         if not here:
@@ -286,7 +295,8 @@ def update_table(run, algo, env, name, overrides, states, args, prov) -> list[di
             capped_cpu = statistics.median(
                 r["update_cpu_seconds"] for r in here if r["path"] == "capped"
             )
-            extra = f" {capped_cpu:.3f} | {old_cpu / capped_cpu:.2f} |"
+            capped_same = all(r["capped_same_as_new"] for r in here)
+            extra = f" {capped_cpu:.3f} | {old_cpu / capped_cpu:.2f} | {capped_same} |"
         print(
             f"| {it} | {h['env_steps']} | {h['valid_steps']} | {h['t_max']} | {old:.3f} | "
             f"{new:.3f} | {old / new:.2f} | {old_cpu:.3f} | {new_cpu:.3f} | "
