@@ -204,7 +204,7 @@ def write_curves(csv_path: Path, rows: list[dict], points: list[list[tuple]]) ->
     ``points[i]`` the (env steps, 100-episode mean) of ``rows[i]``) to the ``curves.csv``
     beside a task's ``runs.csv``, in that file's columns and line endings."""
     curves = csv_path.parent / "curves.csv"
-    fields, ending = CURVE_FIELDS, "\n"
+    fields, ending = CURVE_FIELDS, "\r\n"  # a new file: CRLF, as the published tables
     if curves.exists():
         with open(curves, newline="") as f:
             header = f.readline()

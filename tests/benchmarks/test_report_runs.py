@@ -133,3 +133,8 @@ def test_write_rows_starts_a_new_table_and_curves_keep_the_files_columns(rr, tmp
         ("0", "200", "2.5"),
     ]  # the tuning run draws no curve
     assert rr.thin_points(list(range(10)), 4) == [0, 3, 6, 9]
+    curves.unlink()  # a new curves file: the published files' header and CRLF
+    rr.write_curves(path, rows[:1], [[(100, 1.5)]])
+    with curves.open(newline="") as f:
+        header = f.readline()
+    assert header == ",".join(rr.CURVE_FIELDS) + "\r\n"
