@@ -585,26 +585,37 @@ def _update_cost_section(path: Path) -> list[str]:
         "Each kept training state restored and updated on each path with the same seed, "
         "alternating which path goes first; medians over the repeats. CPU seconds are "
         "this process's (wall seconds on a shared machine wait for a core). `same` says "
-        "whether both paths ended at the same parameters and KL, bit for bit.",
+        "whether both paths ended at the same parameters and KL, bit for bit. Where a "
+        "run has the `capped` path (`--value-max-states`, `--max-samples`: the new path "
+        "with the critic's `value_max_states` and LEM's `max_samples`, beyond the paper, "
+        "which change numerics once the batch outgrows them), its CPU seconds and the "
+        "ratio to the old path follow.",
         "",
-        "| run | iteration | valid steps N | T_max | old CPU s | new CPU s | old / new "
-        "| old wall s | new wall s | same |",
-        "|---" * 10 + "|",
+        "| run | commit | iteration | valid steps N | T_max | old CPU s | new CPU s | old / new "
+        "| old wall s | new wall s | same | capped CPU s | old / capped |",
+        "|---" * 13 + "|",
     ]
     updates = [r for r in rows if r["kind"] == "update"]
-    keys = sorted({(r["run"], int(r["iteration"])) for r in updates}, key=lambda k: k)
-    for run, iteration in keys:
-        here = [r for r in updates if r["run"] == run and int(r["iteration"]) == iteration]
+    keys = sorted({(r["run"], r["commit"], int(r["iteration"])) for r in updates})
+    for run, commit, iteration in keys:
+        here = [
+            r
+            for r in updates
+            if (r["run"], r["commit"], int(r["iteration"])) == (run, commit, iteration)
+        ]
 
         def med(path, key, here=here):
-            return statistics.median(float(r[key]) for r in here if r["path"] == path)
+            values = [float(r[key]) for r in here if r["path"] == path]
+            return statistics.median(values) if values else None
 
         old, new = med("old", "update_cpu_seconds"), med("new", "update_cpu_seconds")
+        capped = med("capped", "update_cpu_seconds")
         same = all(r["same_result"] == "True" for r in here)
+        tail = f"{capped:.3f} | {old / capped:.2f} |" if capped is not None else " | |"
         lines.append(
-            f"| {run} | {iteration} | {here[0]['valid_steps']} | {here[0]['t_max']} | "
+            f"| {run} | {commit} | {iteration} | {here[0]['valid_steps']} | {here[0]['t_max']} | "
             f"{old:.3f} | {new:.3f} | {old / new:.2f} | {med('old', 'update_seconds'):.3f} | "
-            f"{med('new', 'update_seconds'):.3f} | {same} |"
+            f"{med('new', 'update_seconds'):.3f} | {same} | " + tail
         )
     solves = [r for r in rows if r["kind"] == "solve"]
     if solves:
