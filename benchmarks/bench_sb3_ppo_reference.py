@@ -50,30 +50,32 @@ ZOO_LUNARLANDER = dict(
     ent_coef=0.01,
 )
 #: rl-baselines3-zoo, hyperparams/ppo.yml, the tuned Hopper-v3 and HalfCheetah-v3 entries
-#: (``normalize: true``, one env; policy_kwargs below).
+#: (``normalize: true``, one env; policy_kwargs in :func:`run`), in these columns:
+ZOO_MUJOCO_KEYS = (
+    "batch_size",
+    "n_steps",
+    "gamma",
+    "learning_rate",
+    "ent_coef",
+    "clip_range",
+    "n_epochs",
+    "gae_lambda",
+    "max_grad_norm",
+    "vf_coef",
+)
 ZOO_HOPPER = dict(
-    batch_size=32,
-    n_steps=512,
-    gamma=0.999,
-    learning_rate=9.80828e-05,
-    ent_coef=0.00229519,
-    clip_range=0.2,
-    n_epochs=5,
-    gae_lambda=0.99,
-    max_grad_norm=0.7,
-    vf_coef=0.835671,
+    zip(
+        ZOO_MUJOCO_KEYS,
+        (32, 512, 0.999, 9.80828e-05, 0.00229519, 0.2, 5, 0.99, 0.7, 0.835671),
+        strict=True,
+    )
 )
 ZOO_HALFCHEETAH = dict(
-    batch_size=64,
-    n_steps=512,
-    gamma=0.98,
-    learning_rate=2.0633e-05,
-    ent_coef=0.000401762,
-    clip_range=0.1,
-    n_epochs=20,
-    gae_lambda=0.92,
-    max_grad_norm=0.8,
-    vf_coef=0.58096,
+    zip(
+        ZOO_MUJOCO_KEYS,
+        (64, 512, 0.98, 2.0633e-05, 0.000401762, 0.1, 20, 0.92, 0.8, 0.58096),
+        strict=True,
+    )
 )
 #: task -> (gymnasium id, zoo settings, n_envs, VecNormalize, MuJoCo policy_kwargs, solve
 #: threshold or None: run the whole budget)
