@@ -96,7 +96,7 @@ HEADLINE = {
         "ppo": ("default", "", "sync"),
     },
     "hopper": {"lem": ("default", "", "sync"), "ppo": ("default", "", "sync")},
-    "halfcheetah": {"lem": ("gae-norm", "", "sync"), "ppo": ("default", "", "sync")},
+    "halfcheetah": {"lem": ("default", "", "sync"), "ppo": ("default", "", "sync")},
 }
 
 INT_FIELDS = (

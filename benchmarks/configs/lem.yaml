@@ -159,12 +159,3 @@ halfcheetah:
     gae_lambda: 0.95
     value_lr: 0.0077
     value_epochs: 10
-  gae-norm:
-    description: 'beyond the paper: the gae recipe with observations standardised by running statistics
-      and the Gaussian''s log-std started at -1 (sigma 0.37)'
-    source: 'an in-sample probe on tuning seed 1000 at 1M env steps: last 100-episode mean 3,405, where
-      the recipe with normalised observations alone ended at 1,581 (benchmarks/results/halfcheetah/runs.csv,
-      seed_role tuning)'
-    base: gae
-    normalize_observations: true
-    init_log_std: -1.0

@@ -158,10 +158,30 @@ hopper:
     value_epochs: 10
 halfcheetah:
   default:
-    description: 'untuned (beyond the paper): Table I''s LunarLander settings on this task'
-    source: not tuned
-    iterations: 125
-    batch_steps: 8000
-    mu: 8
+    description: 'beyond the paper: Hopper''s recipe (per-step GAE credit with ranked advantages, a
+      32-episode repository, b = 2048 on 16 copies, 4 epochs x 16 minibatches, adaptive lambda start),
+      64x64 networks, observations normalised by running statistics, the Gaussian''s log-std started
+      at -1, 1M env steps'
+    source: 'in-sample probes on tuning seed 1000 at 1M env steps: last 100-episode mean 3,405 (normalised
+      observations alone 1,581); reporting seeds 0-2: 4,182 / 4,399 / 4,669, PPO default 1,630 / 1,472
+      / 1,301 on the same seeds (benchmarks/results/halfcheetah/runs.csv)'
+    iterations: 489
+    batch_steps: 2048
+    mu: 32
+    capacity: 32
+    num_envs: 16
     hidden: [64, 64]
-    return_transform: shift
+    normalize_observations: true
+    init_log_std: -1.0
+    delta: 0.003415523241485134
+    lr: 0.0008715336856386281
+    epochs: 4
+    minibatches: 16
+    adapt_lambda: 3.0
+    lambda_init: 0.04778381441994374
+    lambda_scale: returns
+    return_transform: rank
+    credit: gae
+    gae_lambda: 0.95
+    value_lr: 0.0077
+    value_epochs: 10
