@@ -11,18 +11,24 @@ exact, end at the same parameters (checked and printed: ``same result``).
 Code paths (switches the library keeps for this comparison):
 
 * ``old``: the ``[mu, T]`` batch as stored (``EpisodeRepository(trim=False)``), the
-  trust-region KL on the padded batch (``trust_region.PACKED_STATES = False``) and the
+  trust-region KL on the padded batch (``trust_region.PACKED_STATES = False``), the
   actor evaluated through TorchRL's ``get_dist`` with the LEM loss swapping its
-  parameters in on every call (``policy.LEAN_ACTORS = False``);
+  parameters in on every call (``policy.LEAN_ACTORS = False``), the critic's ``V`` on
+  every next state and a full-batch pass for its ``value_loss``
+  (``critic.SHARED_VALUES = False``) and the per-tensor Adam loop (``foreach=False``,
+  in the update timings);
 * ``new``: the batch cut to its longest episode (``trim=True``, the default), the KL on
-  the packed valid states and the standard categorical actor's network called directly
-  (the defaults).
+  the packed valid states, the standard categorical actor's network called directly,
+  ``V(s_{t+1})`` from the following step's ``V(s)`` and ``value_loss`` from the fit's
+  last pass, Adam's ``foreach`` kernels (the defaults).
 
 ``--value-max-states K`` (and ``--max-samples M``) adds a third path, ``capped``: the new
 path with the critic's ``value_max_states = K`` (and LEM's ``max_samples = M``), beyond
 the paper; they change numerics once the batch holds more than K (M) valid states, so
 the ``same`` column compares old and new only and the capped path's outcomes are checked
-by ``bench_solve.py --variant``.
+by ``bench_solve.py --variant``. ``--fast-tanh`` also gives the capped path the
+``fast_tanh`` networks (:class:`~torchrl_em.models.FastTanh` in place of ``nn.Tanh``,
+swapped in the same networks).
 
 With ``--solve-seeds`` it then trains each preset to its solve threshold on those seeds
 with each path (``--stop-when-solved``) and prints wall seconds, env steps to solve and
@@ -52,9 +58,11 @@ from bench_profile import provenance, resolve_preset  # noqa: E402
 from common import parse_overrides, raw_vector_env_fps  # noqa: E402
 
 import torchrl_em.functional.policy as policy_module
+import torchrl_em.optimizers.critic as critic_module
 import torchrl_em.optimizers.trust_region as trust_region
 from torchrl_em import train
 from torchrl_em.data.episodes import EpisodeRepository
+from torchrl_em.models import FastTanh
 from torchrl_em.optimizers.cbem import CBEM
 from torchrl_em.optimizers.lem import LEM
 from torchrl_em.optimizers.trpo import TRPO
@@ -62,9 +70,10 @@ from torchrl_em.optimizers.trpo import TRPO
 DEFAULT_RUNS = "lem:lunarlander:default,cbem:lunarlander:default"
 #: the switches of each code path
 PATHS = {
-    "old": dict(trim=False, packed=False, lean=False),
-    "new": dict(trim=True, packed=True, lean=True),
-    "capped": dict(trim=True, packed=True, lean=True),  # + the critic's value_max_states
+    "old": dict(trim=False, packed=False, lean=False, shared=False, foreach=False),
+    "new": dict(trim=True, packed=True, lean=True, shared=True, foreach=True),
+    # + the critic's value_max_states
+    "capped": dict(trim=True, packed=True, lean=True, shared=True, foreach=True),
 }
 
 
@@ -72,8 +81,20 @@ def set_path(path: str, repository: EpisodeRepository | None = None) -> None:
     switches = PATHS[path]
     trust_region.PACKED_STATES = switches["packed"]
     policy_module.LEAN_ACTORS = switches["lean"]
+    critic_module.SHARED_VALUES = switches["shared"]
     if repository is not None:
         repository.trim = switches["trim"]
+
+
+def set_foreach(update, path: str) -> None:
+    """Adam's (or SGD's) ``foreach`` kernels on the update's optimizers, as the path says
+    (the same floats either way)."""
+    critic = getattr(update, "critic", None)
+    optimizers = [getattr(update, "optimizer", None), getattr(critic, "optimizer", None)]
+    for optimizer in optimizers:
+        for group in getattr(optimizer, "param_groups", []):
+            if "foreach" in group:
+                group["foreach"] = PATHS[path]["foreach"]
 
 
 def caps_of(update) -> dict:
@@ -84,7 +105,23 @@ def caps_of(update) -> dict:
         caps["value_max_states"] = critic.max_states
     if isinstance(update, LEM):
         caps["max_samples"] = update.max_samples
+    caps["fast_tanh"] = any(isinstance(m, FastTanh) for m in _networks(update))
     return caps
+
+
+def _networks(update):
+    """Every module of the update's policy and critic."""
+    critic = getattr(update, "critic", None)
+    roots = [_policy(update), getattr(critic, "value_network", None)]
+    return [m for root in roots if root is not None for m in root.modules()]
+
+
+def set_fast_tanh(update, fast: bool) -> None:
+    """``FastTanh`` (``fast``) or ``nn.Tanh`` for every tanh layer of the update's networks."""
+    for module in _networks(update):
+        for name, child in module.named_children():
+            if isinstance(child, torch.nn.Tanh | FastTanh):
+                setattr(module, name, FastTanh() if fast else torch.nn.Tanh())
 
 
 def set_caps(update, path: str, cap: dict, preset_caps: dict) -> None:
@@ -95,6 +132,8 @@ def set_caps(update, path: str, cap: dict, preset_caps: dict) -> None:
         update.critic.max_states = caps["value_max_states"]
     if "max_samples" in caps:
         update.max_samples = caps["max_samples"]
+    if "fast_tanh" in caps:
+        set_fast_tanh(update, caps["fast_tanh"])
 
 
 def _policy(update):
@@ -184,6 +223,7 @@ def time_paths(
             for path in order:
                 _restore(update, snap)
                 set_path(path, repository)
+                set_foreach(update, path)
                 set_caps(update, path, cap, preset_caps)
                 torch.manual_seed(1000 + r)
                 t0, c0 = time.perf_counter(), time.process_time()
@@ -212,6 +252,7 @@ def time_paths(
                     }
                 )
     set_path("new")
+    set_foreach(update, "new")
     set_caps(update, "new", cap, preset_caps)
     return rows
 
@@ -268,7 +309,11 @@ def update_table(run, algo, env, name, overrides, states, args, prov) -> list[di
         algo, env, name, **{**overrides, "iterations": max(states), "seed": args.seed}
     )
     update, capacity, snapshots = kept_states(config, states)
-    cap = dict(value_max_states=args.value_max_states, max_samples=args.max_samples)
+    cap = dict(
+        value_max_states=args.value_max_states,
+        max_samples=args.max_samples,
+        fast_tanh=True if args.fast_tanh else None,
+    )
     capped = any(v is not None for v in cap.values())
     paths = ("old", "new", "capped") if capped else ("old", "new")
     rows = time_paths(config, update, capacity, snapshots, args.repeats, paths, cap)
@@ -329,6 +374,9 @@ def main() -> None:
     )
     parser.add_argument(
         "--max-samples", type=int, default=None, help="LEM's max_samples on the path 'capped'"
+    )
+    parser.add_argument(
+        "--fast-tanh", action="store_true", help="FastTanh networks on the path 'capped'"
     )
     parser.add_argument("--solve-seeds", default="", help="seeds to train to the solve (slow)")
     parser.add_argument(

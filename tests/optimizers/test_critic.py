@@ -6,6 +6,7 @@ import pytest
 import torch
 from torchrl.objectives.value import GAE
 
+import torchrl_em.optimizers.critic as critic_module
 from tests.conftest import make_actor, make_trajectories
 from torchrl_em.objectives import LEMLoss
 from torchrl_em.optimizers import LEM, ValueBaseline, make_value_network
@@ -41,6 +42,64 @@ def test_advantages_are_torchrl_gae_standardised_over_valid_steps(truncate):
         ended["next", "terminated"] = ended["next", "done"].clone()
         ended_target = GAE(gamma=0.9, lmbda=0.8, value_network=network)(ended)["value_target"]
         assert not torch.allclose(ended_target[mask], target[mask])
+
+
+def _chained(td):
+    """``td`` whose next observations are the following observations within each
+    episode (as a collector stores them)."""
+    td = td.clone()
+    mask = td["collector", "mask"]
+    follows = mask[:, :-1] & mask[:, 1:] & ~td["next", "done"].squeeze(-1)[:, :-1]
+    td["next", "observation"][:, :-1][follows] = td["observation"][:, 1:][follows]
+    return td
+
+
+@pytest.mark.parametrize("chained, shared", [(True, True), (False, True), (True, False)])
+def test_following_states_lend_their_values_to_the_next_states(chained, shared, monkeypatch):
+    """``V(s_{t+1})`` of a step followed by its episode's next step is that step's
+    ``V(s)``: in float64 the same floats as evaluating every next state, from a forward
+    of about one state per valid step; next observations of their own are evaluated."""
+    td = make_trajectories(mu=8, T=10, seed=3, reward_scale=4.0)
+    td = td.apply(lambda x: x.double() if x.is_floating_point() else x)
+    td = _chained(td) if chained else td
+    monkeypatch.setattr(critic_module, "SHARED_VALUES", shared)  # False: the reference path
+    mask = td["collector", "mask"]
+    torch.manual_seed(0)
+    critic = ValueBaseline(make_value_network(4, (8,)).double(), gamma=0.9, gae_lambda=0.8)
+    rows = []
+    critic.value_network.module.register_forward_hook(
+        lambda _m, inputs, _o: rows.append(inputs[0].shape[0])
+    )
+    value, next_value = critic._state_values(td, mask, critic._estimator_input(td))
+    n = int(mask.sum())
+    with torch.no_grad():
+        states = td["observation"][mask]
+        next_states = td["next", "observation"][mask]
+        expected = critic.value_network.module(torch.cat([states, next_states]))
+    assert torch.equal(value[mask], expected[:n]) and torch.equal(next_value[mask], expected[n:])
+    assert (value[~mask] == 0).all() and (next_value[~mask] == 0).all()
+    episodes = mask.shape[0]
+    # the shortcut was taken, or not
+    assert rows[0] == (n + episodes if chained and shared else 2 * n)
+    assert n > 3 * episodes  # most steps have a following step
+
+
+def test_value_loss_is_the_last_pass_before_each_step():
+    """One full-batch step: ``value_loss`` is the batch's MSE before it."""
+    torch.manual_seed(0)
+    td = _td()
+    mask = td["collector", "mask"]
+    critic = ValueBaseline(make_value_network(4, (8,)), epochs=1, minibatches=1)
+    _, target = critic.advantages(td, mask)
+    with torch.no_grad():
+        before = (critic.value_network(td.copy())["state_value"][mask] - target[mask]).pow(2)
+    loss = critic.fit(td, mask, target)
+    torch.testing.assert_close(loss, before.mean())
+    unfitted = ValueBaseline(critic.value_network, epochs=0)
+    with torch.no_grad():
+        now = (critic.value_network(td.copy())["state_value"][mask] - target[mask]).pow(2)
+    torch.testing.assert_close(unfitted.fit(td, mask, target), now.mean())
+    assert not torch.allclose(now.mean(), before.mean())  # the step changed V
 
 
 def test_fit_reduces_the_value_loss_and_state_round_trips():
@@ -95,7 +154,7 @@ def _fitted(max_states, td, mask, target, seed=0):
     network.register_forward_hook(lambda _m, inputs, _o: seen.append(inputs[0].shape[0]))
     torch.manual_seed(seed + 1)
     critic.fit(td, mask, target)
-    return critic, len(steps), seen[:-1]  # the last forward is the final MSE
+    return critic, len(steps), seen
 
 
 def test_max_states_caps_each_pass_and_is_exact_when_the_batch_fits():

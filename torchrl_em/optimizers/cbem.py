@@ -416,7 +416,7 @@ class CBEM(TensorKeysMixin):
         ``entropy_floor``); with ``max_reuse`` also ``fresh`` (trajectories not yet used
         up) and ``stale`` (skipped: fewer than 2 fresh); with
         ``credit="gae"`` also ``segments`` (their number) and ``value_loss`` (the
-        critic's mean squared error after its fit).
+        critic's mean squared error over its fit's last pass).
         """
         keys = self.tensor_keys
         mask = validate_update_batch(  # [mu, T]

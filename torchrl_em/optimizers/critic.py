@@ -22,6 +22,12 @@ from torchrl_em.objectives.keys import TensorKeysMixin
 
 VALUE_KEY = "state_value"
 
+#: ``V(s_{t+1})`` taken from the following step's ``V(s)`` where they are the same state,
+#: and ``value_loss`` from the fit's last pass (``True``); ``False``, the reference path
+#: kept for benchmarks and tests, evaluates every next state and adds a full-batch pass
+#: for ``value_loss``.
+SHARED_VALUES = True
+
 
 def make_value_network(
     obs_dim: int,
@@ -29,10 +35,14 @@ def make_value_network(
     *,
     observation_key: NestedKey = "observation",
     value_key: NestedKey = VALUE_KEY,
+    fast_tanh: bool = False,
 ) -> TensorDictModule:
-    """A tanh MLP ``V(s)`` from ``observation_key`` writing ``value_key`` (``[..., 1]``)."""
+    """A tanh MLP ``V(s)`` from ``observation_key`` writing ``value_key`` (``[..., 1]``;
+    ``fast_tanh``: :class:`~torchrl_em.models.FastTanh` hidden layers)."""
     return TensorDictModule(
-        tanh_mlp(obs_dim, 1, hidden), in_keys=[observation_key], out_keys=[value_key]
+        tanh_mlp(obs_dim, 1, hidden, fast_tanh=fast_tanh),
+        in_keys=[observation_key],
+        out_keys=[value_key],
     )
 
 
@@ -57,6 +67,8 @@ class ValueBaseline(TensorKeysMixin):
             episodes holds ~30,000); a batch of at most ``max_states`` states is fitted
             exactly as without it.
         hidden: widths of the default value network.
+        fast_tanh (bool): the default value network's hidden layers are
+            :class:`~torchrl_em.models.FastTanh` (beyond the paper).
 
     Attributes:
         tensor_keys: the input keys, renamed with ``set_keys``:
@@ -98,6 +110,7 @@ class ValueBaseline(TensorKeysMixin):
         minibatches: int = 16,
         max_states: int | None = None,
         hidden: Sequence[int] = (32, 32),
+        fast_tanh: bool = False,
     ) -> None:
         if not 0 < gamma <= 1:
             raise ValueError(f"gamma must lie in (0, 1], got {gamma}")
@@ -116,13 +129,15 @@ class ValueBaseline(TensorKeysMixin):
         self.minibatches = minibatches
         self.max_states = max_states
         self.hidden = tuple(hidden)
+        self.fast_tanh = fast_tanh
         self.value_network = None
         if value_network is not None:
             self._set_value_network(value_network)
 
     def _set_value_network(self, value_network: TensorDictModule) -> None:
         self.value_network = value_network
-        self.optimizer = torch.optim.Adam(value_network.parameters(), lr=self.lr)
+        # foreach: the same floats as the per-tensor loop on CPU, in fewer kernel calls
+        self.optimizer = torch.optim.Adam(value_network.parameters(), lr=self.lr, foreach=True)
         # V(s) is evaluated here on the valid states only (see advantages); GAE gets
         # the values and runs its recursion.
         self.gae = GAE(
@@ -145,6 +160,7 @@ class ValueBaseline(TensorKeysMixin):
                 self.hidden,
                 observation_key=keys.observation,
                 value_key=keys.value,
+                fast_tanh=self.fast_tanh,
             )
             self._set_value_network(network.to(observation.device))
 
@@ -156,25 +172,20 @@ class ValueBaseline(TensorKeysMixin):
         ``tensor_keys.terminated``. ``normalize`` standardises the advantages over the
         valid steps. Padding holds 0.
 
-        ``V`` is evaluated on the valid states and their next states only (one forward
-        of ``2N`` states instead of ``2 mu T``: at T = 1000 most of a padded batch is
-        padding); padded positions get ``V = 0``, which the episode ends keep out of
-        every valid step's advantage."""
+        ``V`` is evaluated on the valid states only, and on the next states of the steps
+        whose next state is not the following stored state (episode ends): one forward
+        of about ``N`` states instead of ``2 mu T`` (at T = 1000 most of a padded batch
+        is padding). Where a batch's next observations are not its following
+        observations (a transform that changes them), every next state is evaluated.
+        Padded positions get ``V = 0``, which the episode ends keep out of every valid
+        step's advantage."""
         self.ensure_network(trajectories)
-        in_keys = self.value_network.in_keys
-        states = trajectories.select(*in_keys)[mask]  # [N]
-        next_states = trajectories.get("next").select(*in_keys)[mask]  # [N]
         batch = self._estimator_input(trajectories)  # rewards and episode ends
         estimator = self.gae.tensor_keys
-        n = states.shape[0]
         with torch.no_grad():
-            values = self._read_values(self.value_network(torch.cat([states, next_states])))
-            for key, value in (
-                (estimator.value, values[:n]),
-                (("next", estimator.value), values[n:]),
-            ):
-                full = value.new_zeros(*mask.shape, *value.shape[1:])  # padding: V = 0
-                batch.set(key, full.index_put((mask,), value))
+            value, next_value = self._state_values(trajectories, mask, batch)
+            batch.set(estimator.value, value)
+            batch.set(("next", estimator.value), next_value)
             batch = self.gae(batch)
         advantage = batch.get(estimator.advantage).squeeze(-1)  # [mu, T]
         valid = advantage[mask]
@@ -182,6 +193,35 @@ class ValueBaseline(TensorKeysMixin):
             advantage = (advantage - valid.mean()) / valid.std().clamp_min(1e-8)
         advantage = torch.where(mask, advantage, torch.zeros_like(advantage))
         return advantage, batch.get(estimator.value_target)
+
+    def _state_values(
+        self, trajectories: TensorDictBase, mask: torch.Tensor, batch: TensorDictBase
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        """``V(s_t)`` and ``V(s_{t+1})`` ``[mu, T, 1]`` (0 on padding) from one forward:
+        a valid step followed in its row by a valid step of the same episode takes that
+        step's ``V(s)`` as its ``V(s_{t+1})`` (the same state, so the same value),
+        where the stored next observations are the following observations; only the
+        others' next states are evaluated."""
+        in_keys = self.value_network.in_keys
+        done = batch.get(("next", self.gae.tensor_keys.done)).reshape(mask.shape)
+        follows = mask[:, :-1] & mask[:, 1:] & ~done[:, :-1]  # [mu, T - 1]
+        stored = trajectories.select(*in_keys)
+        stored_next = trajectories.get("next").select(*in_keys)
+        following = stored[:, 1:][follows]
+        preceding = stored_next[:, :-1][follows]
+        if not (SHARED_VALUES and (following == preceding).all()):  # next states of their own
+            follows = torch.zeros_like(follows)
+        own = mask.clone()  # the valid steps whose next state is evaluated
+        own[:, :-1] &= ~follows
+        states = stored[mask]  # [N]
+        next_states = stored_next[own]  # [about one per episode]
+        n = states.shape[0]
+        values = self._read_values(self.value_network(torch.cat([states, next_states])))
+        value = values.new_zeros(*mask.shape, *values.shape[1:])  # padding: V = 0
+        value = value.index_put((mask,), values[:n])
+        next_value = value.new_zeros(value.shape).index_put((own,), values[n:])
+        next_value[:, :-1][follows] = value[:, 1:][follows]
+        return value, next_value
 
     def _read_values(self, output: TensorDictBase) -> torch.Tensor:
         """``V(s)`` ``[n, 1]`` at ``tensor_keys.value`` of the value network's output."""
@@ -219,8 +259,9 @@ class ValueBaseline(TensorKeysMixin):
         self, trajectories: TensorDictBase, mask: torch.Tensor, value_target: torch.Tensor
     ) -> torch.Tensor:
         """``epochs`` passes of minibatch Adam on ``(V(s) - target)^2`` over the valid
-        states (at most ``max_states`` of them per pass); returns the final full-batch
-        MSE."""
+        states (at most ``max_states`` of them per pass); returns the last pass's MSE,
+        each minibatch's taken before its step (as stable-baselines3 logs its value
+        loss; no extra pass over the batch), or with ``epochs=0`` the batch's MSE."""
         self.ensure_network(trajectories)
         states = trajectories.select(*self.value_network.in_keys)[mask]  # [N]
         target = value_target[mask]  # [N, 1]
@@ -248,12 +289,16 @@ class ValueBaseline(TensorKeysMixin):
 
         for _ in range(self.epochs):
             order = torch.randperm(n)[:per_pass]
+            squared_errors = target.new_zeros(())  # of the pass's states, before each step
             for start in range(0, per_pass, size):
                 index = order[start : start + size]
                 self.optimizer.zero_grad(set_to_none=True)
                 loss = (value(states[index]) - target[index]).pow(2).mean()
                 loss.backward()
                 self.optimizer.step()
+                squared_errors += loss.detach() * index.numel()
+        if self.epochs > 0 and SHARED_VALUES:
+            return squared_errors / per_pass
         with torch.no_grad():
             return (value(states) - target).pow(2).mean()
 

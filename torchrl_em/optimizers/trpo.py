@@ -197,8 +197,8 @@ class TRPO(TensorKeysMixin):
 
         Diagnostics: those of :func:`~torchrl_em.optimizers.trust_region_step` (``kl``,
         ``accepted``, ``applied``, ``skipped``, ``backtracks``, ``step_fraction``,
-        ``cg_residual``, ``surrogate_improvement``, ...) and ``value_loss`` (mean squared
-        error after the fit).
+        ``cg_residual``, ``surrogate_improvement``, ...) and ``value_loss`` (the value
+        network's mean squared error over its fit's last pass, :meth:`ValueBaseline.fit`).
         """
         keys = self.tensor_keys
         mask = validate_update_batch(  # [mu, T]
