@@ -26,9 +26,7 @@ Code paths (switches the library keeps for this comparison):
 path with the critic's ``value_max_states = K`` (and LEM's ``max_samples = M``), beyond
 the paper; they change numerics once the batch holds more than K (M) valid states, so
 the ``same`` column compares old and new only and the capped path's outcomes are checked
-by ``bench_solve.py --variant``. ``--fast-tanh`` also gives the capped path the
-``fast_tanh`` networks (:class:`~torchrl_em.models.FastTanh` in place of ``nn.Tanh``,
-swapped in the same networks).
+by ``bench_solve.py --variant``.
 
 With ``--solve-seeds`` it then trains each preset to its solve threshold on those seeds
 with each path (``--stop-when-solved``) and prints wall seconds, env steps to solve and
@@ -62,7 +60,6 @@ import torchrl_em.optimizers.critic as critic_module
 import torchrl_em.optimizers.trust_region as trust_region
 from torchrl_em import train
 from torchrl_em.data.episodes import EpisodeRepository
-from torchrl_em.models import FastTanh
 from torchrl_em.optimizers.cbem import CBEM
 from torchrl_em.optimizers.lem import LEM
 from torchrl_em.optimizers.trpo import TRPO
@@ -105,23 +102,7 @@ def caps_of(update) -> dict:
         caps["value_max_states"] = critic.max_states
     if isinstance(update, LEM):
         caps["max_samples"] = update.max_samples
-    caps["fast_tanh"] = any(isinstance(m, FastTanh) for m in _networks(update))
     return caps
-
-
-def _networks(update):
-    """Every module of the update's policy and critic."""
-    critic = getattr(update, "critic", None)
-    roots = [_policy(update), getattr(critic, "value_network", None)]
-    return [m for root in roots if root is not None for m in root.modules()]
-
-
-def set_fast_tanh(update, fast: bool) -> None:
-    """``FastTanh`` (``fast``) or ``nn.Tanh`` for every tanh layer of the update's networks."""
-    for module in _networks(update):
-        for name, child in module.named_children():
-            if isinstance(child, torch.nn.Tanh | FastTanh):
-                setattr(module, name, FastTanh() if fast else torch.nn.Tanh())
 
 
 def set_caps(update, path: str, cap: dict, preset_caps: dict) -> None:
@@ -132,8 +113,6 @@ def set_caps(update, path: str, cap: dict, preset_caps: dict) -> None:
         update.critic.max_states = caps["value_max_states"]
     if "max_samples" in caps:
         update.max_samples = caps["max_samples"]
-    if "fast_tanh" in caps:
-        set_fast_tanh(update, caps["fast_tanh"])
 
 
 def _policy(update):
@@ -309,11 +288,7 @@ def update_table(run, algo, env, name, overrides, states, args, prov) -> list[di
         algo, env, name, **{**overrides, "iterations": max(states), "seed": args.seed}
     )
     update, capacity, snapshots = kept_states(config, states)
-    cap = dict(
-        value_max_states=args.value_max_states,
-        max_samples=args.max_samples,
-        fast_tanh=True if args.fast_tanh else None,
-    )
+    cap = dict(value_max_states=args.value_max_states, max_samples=args.max_samples)
     capped = any(v is not None for v in cap.values())
     paths = ("old", "new", "capped") if capped else ("old", "new")
     rows = time_paths(config, update, capacity, snapshots, args.repeats, paths, cap)
@@ -374,9 +349,6 @@ def main() -> None:
     )
     parser.add_argument(
         "--max-samples", type=int, default=None, help="LEM's max_samples on the path 'capped'"
-    )
-    parser.add_argument(
-        "--fast-tanh", action="store_true", help="FastTanh networks on the path 'capped'"
     )
     parser.add_argument("--solve-seeds", default="", help="seeds to train to the solve (slow)")
     parser.add_argument(

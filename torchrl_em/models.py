@@ -16,51 +16,13 @@ from torchrl.modules import MLP, IndependentNormal, ProbabilisticActor, QValueAc
 from torchrl_em.data.validate import check_actor_action_spec
 
 
-class _SigmoidTanh(torch.autograd.Function):
-    """``tanh(x) = 2 sigmoid(2x) - 1`` forward, ``tanh``'s own derivative backward."""
-
-    @staticmethod
-    def forward(ctx, x: torch.Tensor) -> torch.Tensor:
-        y = torch.sigmoid(2 * x).mul_(2).sub_(1)
-        ctx.save_for_backward(y)
-        return y
-
-    @staticmethod
-    def backward(ctx, grad: torch.Tensor) -> torch.Tensor:
-        (y,) = ctx.saved_tensors
-        return torch.ops.aten.tanh_backward(grad, y)  # grad * (1 - y^2)
-
-
-class FastTanh(nn.Module):
-    """``tanh`` computed as ``2 sigmoid(2x) - 1``, beyond the paper (``fast_tanh``).
-
-    The same function; its float32 values lie within 2e-7 of ``torch.tanh``'s (absolute),
-    so a run's floats, not its distribution of outcomes, change. On CPUs where
-    ``torch.tanh`` is not vectorised (measured 7 ns per element against 2 for this, one
-    AVX2 core) it is most of the cost of a tanh network's forward pass.
-
-    Examples:
-        >>> import torch
-        >>> from torchrl_em.models import FastTanh
-        >>> x = torch.linspace(-8, 8, 1001)
-        >>> bool((FastTanh()(x) - torch.tanh(x)).abs().max() < 1e-6)
-        True
-    """
-
-    def forward(self, x: torch.Tensor) -> torch.Tensor:
-        return _SigmoidTanh.apply(x)
-
-
-def tanh_mlp(
-    in_features: int, out_features: int, hidden: Sequence[int], *, fast_tanh: bool = False
-) -> MLP:
-    """The paper's network body: tanh hidden layers of widths ``hidden`` (Table I);
-    ``fast_tanh``: :class:`FastTanh` for ``nn.Tanh``."""
+def tanh_mlp(in_features: int, out_features: int, hidden: Sequence[int]) -> MLP:
+    """The paper's network body: tanh hidden layers of widths ``hidden`` (Table I)."""
     return MLP(
         in_features=in_features,
         out_features=out_features,
         num_cells=list(hidden),
-        activation_class=FastTanh if fast_tanh else nn.Tanh,
+        activation_class=nn.Tanh,
     )
 
 
@@ -77,21 +39,15 @@ def _action_count(action_spec, needed_by: str) -> int:
 
 
 def make_categorical_actor(
-    env: EnvBase,
-    hidden: Sequence[int] = (32, 32),
-    *,
-    observation_key="observation",
-    fast_tanh: bool = False,
+    env: EnvBase, hidden: Sequence[int] = (32, 32), *, observation_key="observation"
 ) -> ProbabilisticActor:
     """A ``ProbabilisticActor`` over a categorical distribution for a discrete-action env.
 
-    Writes ``"logits"``, ``"action"`` and the log-prob key (``actor.log_prob_keys``);
-    ``fast_tanh``: :class:`FastTanh` hidden layers.
+    Writes ``"logits"``, ``"action"`` and the log-prob key (``actor.log_prob_keys``).
     """
     action_spec = env.action_spec
     n_actions = _action_count(action_spec, "A categorical policy needs discrete actions")
-    n_obs = env.observation_spec[observation_key].shape[-1]
-    net = tanh_mlp(n_obs, n_actions, hidden, fast_tanh=fast_tanh)
+    net = tanh_mlp(env.observation_spec[observation_key].shape[-1], n_actions, hidden)
     module = TensorDictModule(net, in_keys=[observation_key], out_keys=["logits"])
     actor = ProbabilisticActor(
         module,
@@ -116,7 +72,6 @@ def make_gaussian_actor(
     log_std: str = "state_independent",
     init_log_std: float = 0.0,
     observation_key="observation",
-    fast_tanh: bool = False,
 ) -> ProbabilisticActor:
     """A ``ProbabilisticActor`` over a diagonal Gaussian for a continuous-action env.
 
@@ -140,7 +95,6 @@ def make_gaussian_actor(
             ``NormalParamExtractor`` (``sigma = biased_softplus(.)``, 1 at output 0).
         init_log_std (float): initial ``log sigma`` of the state-independent scale (0.0:
             ``sigma = 1``, which covers Pendulum's ``[-2, 2]`` and ``[-1, 1]`` elsewhere).
-        fast_tanh (bool): :class:`FastTanh` hidden layers (beyond the paper).
     """
     action_spec = env.action_spec
     if _is_discrete(action_spec):
@@ -158,13 +112,11 @@ def make_gaussian_actor(
     n_obs = env.observation_spec[observation_key].shape[-1]
     if log_std == "state_independent":
         net = nn.Sequential(
-            tanh_mlp(n_obs, n_actions, hidden, fast_tanh=fast_tanh),
+            tanh_mlp(n_obs, n_actions, hidden),
             AddStateIndependentNormalScale(n_actions, scale_mapping="exp", init_value=init_log_std),
         )
     else:
-        net = nn.Sequential(
-            tanh_mlp(n_obs, 2 * n_actions, hidden, fast_tanh=fast_tanh), NormalParamExtractor()
-        )
+        net = nn.Sequential(tanh_mlp(n_obs, 2 * n_actions, hidden), NormalParamExtractor())
     module = TensorDictModule(net, in_keys=[observation_key], out_keys=["loc", "scale"])
     if distribution == "normal":
         distribution_class, distribution_kwargs = IndependentNormal, {}
@@ -218,55 +170,35 @@ def action_bounds(action_spec, *, needed_by: str) -> tuple[torch.Tensor, torch.T
 
 
 def make_actor(
-    env: EnvBase,
-    hidden: Sequence[int] = (32, 32),
-    *,
-    observation_key="observation",
-    fast_tanh: bool = False,
-    **gaussian,
+    env: EnvBase, hidden: Sequence[int] = (32, 32), *, observation_key="observation", **gaussian
 ) -> ProbabilisticActor:
     """The policy for ``env``'s action spec: :func:`make_categorical_actor` for discrete
     actions (the paper), :func:`make_gaussian_actor` (with ``gaussian`` keyword
     arguments) for continuous ones."""
     if _is_discrete(env.action_spec):
-        return make_categorical_actor(
-            env, hidden, observation_key=observation_key, fast_tanh=fast_tanh
-        )
-    return make_gaussian_actor(
-        env, hidden, observation_key=observation_key, fast_tanh=fast_tanh, **gaussian
-    )
+        return make_categorical_actor(env, hidden, observation_key=observation_key)
+    return make_gaussian_actor(env, hidden, observation_key=observation_key, **gaussian)
 
 
 def make_qvalue_actor(
-    env: EnvBase,
-    hidden: Sequence[int] = (32, 32),
-    *,
-    observation_key="observation",
-    fast_tanh: bool = False,
+    env: EnvBase, hidden: Sequence[int] = (32, 32), *, observation_key="observation"
 ) -> QValueActor:
     """A greedy ``QValueActor``: a tanh MLP ``Q(s, .)`` and ``action = argmax_a Q(s, a)``.
 
     Writes ``"action_value"`` (``[..., n]``), ``"chosen_action_value"`` (``[..., 1]``) and
     ``"action"`` (an int64 index, like :func:`make_categorical_actor`'s). The DQN baseline
-    wraps it with epsilon-greedy exploration for collection (``fast_tanh``:
-    :class:`FastTanh` hidden layers).
+    wraps it with epsilon-greedy exploration for collection.
     """
     action_spec = env.action_spec_unbatched
     n_actions = _action_count(action_spec, "A Q-network needs a finite action set")
-    n_obs = env.observation_spec[observation_key].shape[-1]
-    net = tanh_mlp(n_obs, n_actions, hidden, fast_tanh=fast_tanh)
+    net = tanh_mlp(env.observation_spec[observation_key].shape[-1], n_actions, hidden)
     return QValueActor(net, in_keys=[observation_key], spec=action_spec)
 
 
 def make_state_value_network(
-    env: EnvBase,
-    hidden: Sequence[int] = (32, 32),
-    *,
-    observation_key="observation",
-    fast_tanh: bool = False,
+    env: EnvBase, hidden: Sequence[int] = (32, 32), *, observation_key="observation"
 ) -> TensorDictModule:
     """A tanh MLP critic ``V(s)`` writing ``"state_value"`` (``[..., 1]``), for the
-    REINFORCE baseline and PPO (``fast_tanh``: :class:`FastTanh` hidden layers)."""
-    n_obs = env.observation_spec[observation_key].shape[-1]
-    net = tanh_mlp(n_obs, 1, hidden, fast_tanh=fast_tanh)
+    REINFORCE baseline and PPO."""
+    net = tanh_mlp(env.observation_spec[observation_key].shape[-1], 1, hidden)
     return TensorDictModule(net, in_keys=[observation_key], out_keys=["state_value"])

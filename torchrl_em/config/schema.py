@@ -546,12 +546,6 @@ class TrainConfig(Section):
         low=1,
         label="hidden sizes",
     )
-    fast_tanh: bool = setting(
-        False,
-        "hidden layers of the policy and the critic compute tanh as 2 sigmoid(2x) - 1: the "
-        "same function (float32 values within 2e-7), about 3x faster on CPU",
-        beyond_paper=True,
-    )
     log_std: str = setting(
         "state_independent",
         "continuous actions: the Gaussian's log-std, state_independent (one learned vector, "
@@ -596,8 +590,8 @@ class TrainConfig(Section):
     @property
     def policy_settings(self) -> dict:
         """The keyword arguments of :func:`torchrl_em.models.make_actor` beyond ``hidden``
-        (``log_std`` and ``init_log_std`` used for continuous actions only)."""
-        return dict(fast_tanh=self.fast_tanh, log_std=self.log_std, init_log_std=self.init_log_std)
+        (used for continuous actions only)."""
+        return dict(log_std=self.log_std, init_log_std=self.init_log_std)
 
     def check_together(self) -> None:
         if self.batch_steps % self.num_envs:

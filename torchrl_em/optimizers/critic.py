@@ -35,14 +35,10 @@ def make_value_network(
     *,
     observation_key: NestedKey = "observation",
     value_key: NestedKey = VALUE_KEY,
-    fast_tanh: bool = False,
 ) -> TensorDictModule:
-    """A tanh MLP ``V(s)`` from ``observation_key`` writing ``value_key`` (``[..., 1]``;
-    ``fast_tanh``: :class:`~torchrl_em.models.FastTanh` hidden layers)."""
+    """A tanh MLP ``V(s)`` from ``observation_key`` writing ``value_key`` (``[..., 1]``)."""
     return TensorDictModule(
-        tanh_mlp(obs_dim, 1, hidden, fast_tanh=fast_tanh),
-        in_keys=[observation_key],
-        out_keys=[value_key],
+        tanh_mlp(obs_dim, 1, hidden), in_keys=[observation_key], out_keys=[value_key]
     )
 
 
@@ -67,8 +63,6 @@ class ValueBaseline(TensorKeysMixin):
             episodes holds ~30,000); a batch of at most ``max_states`` states is fitted
             exactly as without it.
         hidden: widths of the default value network.
-        fast_tanh (bool): the default value network's hidden layers are
-            :class:`~torchrl_em.models.FastTanh` (beyond the paper).
 
     Attributes:
         tensor_keys: the input keys, renamed with ``set_keys``:
@@ -110,7 +104,6 @@ class ValueBaseline(TensorKeysMixin):
         minibatches: int = 16,
         max_states: int | None = None,
         hidden: Sequence[int] = (32, 32),
-        fast_tanh: bool = False,
     ) -> None:
         if not 0 < gamma <= 1:
             raise ValueError(f"gamma must lie in (0, 1], got {gamma}")
@@ -129,7 +122,6 @@ class ValueBaseline(TensorKeysMixin):
         self.minibatches = minibatches
         self.max_states = max_states
         self.hidden = tuple(hidden)
-        self.fast_tanh = fast_tanh
         self.value_network = None
         if value_network is not None:
             self._set_value_network(value_network)
@@ -160,7 +152,6 @@ class ValueBaseline(TensorKeysMixin):
                 self.hidden,
                 observation_key=keys.observation,
                 value_key=keys.value,
-                fast_tanh=self.fast_tanh,
             )
             self._set_value_network(network.to(observation.device))
 

@@ -255,7 +255,6 @@ class LEMTrainer(EpisodeTrainer):
         optimizer: str | torch.optim.Optimizer = LEMConfig.optimizer,
         critic=None,
         gamma: float = 0.99,
-        fast_tanh: bool = False,
         **kwargs,
     ) -> None:
         if isinstance(optimizer, str):
@@ -283,7 +282,6 @@ class LEMTrainer(EpisodeTrainer):
             loss=loss_module,
             optimizer=optimizer,
             critic=critic,
-            fast_tanh=fast_tanh,
         )
         super().__init__(update=update, policy=actor_network, **kwargs)
 
@@ -305,20 +303,12 @@ class CBEMTrainer(EpisodeTrainer):
         critic (ValueBaseline, optional): the ``V(s)`` of the beyond-the-paper
             ``credit="gae"``; default one built from the ``value_*`` settings.
         gamma (float): discount of the trajectory returns (0.99).
-        fast_tanh (bool): the default critic's hidden layers are
-            :class:`~torchrl_em.models.FastTanh` (beyond the paper; False).
     """
 
     _algo_name = "CBEM"
 
     def __init__(
-        self,
-        *,
-        actor_network: torch.nn.Module,
-        critic=None,
-        gamma: float = 0.99,
-        fast_tanh: bool = False,
-        **kwargs,
+        self, *, actor_network: torch.nn.Module, critic=None, gamma: float = 0.99, **kwargs
     ) -> None:
         settings = _settings(kwargs, CBEMConfig)
         update = build_cbem_update(
@@ -327,7 +317,6 @@ class CBEMTrainer(EpisodeTrainer):
             gamma=gamma,
             hidden=policy_widths(actor_network),
             critic=critic,
-            fast_tanh=fast_tanh,
         )
         super().__init__(update=update, policy=actor_network, **kwargs)
 
@@ -345,8 +334,6 @@ class TRPOTrainer(EpisodeTrainer):
         value_network (TensorDictModule, optional): ``V(s)`` writing ``"state_value"``;
             default a tanh MLP of ``value_hidden``.
         gamma (float): discount of the returns (0.99).
-        fast_tanh (bool): the default value network's hidden layers are
-            :class:`~torchrl_em.models.FastTanh` (beyond the paper; False).
     """
 
     _algo_name = "TRPO"
@@ -357,7 +344,6 @@ class TRPOTrainer(EpisodeTrainer):
         actor_network: torch.nn.Module,
         value_network=None,
         gamma: float = 0.99,
-        fast_tanh: bool = False,
         **kwargs,
     ) -> None:
         settings = _settings(kwargs, TRPOConfig)
@@ -367,7 +353,6 @@ class TRPOTrainer(EpisodeTrainer):
             gamma=gamma,
             hidden=policy_widths(actor_network),
             value_network=value_network,
-            fast_tanh=fast_tanh,
         )
         super().__init__(update=update, policy=actor_network, **kwargs)
 

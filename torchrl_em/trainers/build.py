@@ -120,13 +120,9 @@ def _episode_settings(config: TrainConfig, actor, obs_dim: int) -> dict:
     extra = {}
     if config.algo == "trpo":  # built here, as the command line builds it (same RNG draws)
         widths = config.trpo.value_hidden or config.hidden
-        extra["value_network"] = make_value_network(obs_dim, widths, fast_tanh=config.fast_tanh)
+        extra["value_network"] = make_value_network(obs_dim, widths)
     elif config.algo_config.credit == "gae":
         extra["critic"] = make_critic(
-            config.algo_config,
-            gamma=config.gamma,
-            hidden=config.hidden,
-            obs_dim=obs_dim,
-            fast_tanh=config.fast_tanh,
+            config.algo_config, gamma=config.gamma, hidden=config.hidden, obs_dim=obs_dim
         )
     return dict(gamma=config.gamma, actor_network=actor, **settings, **extra)

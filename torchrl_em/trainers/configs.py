@@ -98,8 +98,6 @@ class EpisodeTrainerConfig(TrainerConfig):
         hidden: tanh hidden sizes of the default policy (Table I: 32x32 CartPole, 150x150).
         log_std, init_log_std: beyond the paper, the default Gaussian policy's log-std
             (continuous actions; as ``torchrl-em train --log-std / --init-log-std``).
-        fast_tanh: beyond the paper, :class:`~torchrl_em.models.FastTanh` hidden layers in
-            the default policy and critic (as ``torchrl-em train --fast-tanh``).
         mu, capacity, max_steps, min_episodes: the repository ``D`` (episodes per update,
             size, ``T``: ``null`` reads the env's time limit, episodes before the first
             update).
@@ -117,7 +115,6 @@ class EpisodeTrainerConfig(TrainerConfig):
     hidden: list[int] = field(default_factory=lambda: [32, 32])
     log_std: str = TrainConfig.log_std
     init_log_std: float = TrainConfig.init_log_std
-    fast_tanh: bool = TrainConfig.fast_tanh
     mu: int = 20
     capacity: Optional[int] = None  # noqa: UP045 (OmegaConf)
     max_steps: Optional[int] = None  # noqa: UP045 (OmegaConf)
@@ -234,7 +231,7 @@ def time_limit(env) -> int | None:
     return None
 
 
-def _default_actor(env: EnvBase, hidden: tuple[int, ...], *, fast_tanh=False, **gaussian):
+def _default_actor(env: EnvBase, hidden: tuple[int, ...], **gaussian):
     """A tanh-MLP policy for ``env``'s action spec: categorical over integer actions,
     one-hot categorical over a one-hot spec (TorchRL's ``GymEnv`` default), Gaussian over
     continuous ones."""
@@ -248,9 +245,7 @@ def _default_actor(env: EnvBase, hidden: tuple[int, ...], *, fast_tanh=False, **
     if isinstance(spec, OneHot):
         obs_dim = env.observation_spec["observation"].shape[-1]
         module = TensorDictModule(
-            tanh_mlp(obs_dim, spec.shape[-1], hidden, fast_tanh=fast_tanh),
-            in_keys=["observation"],
-            out_keys=["logits"],
+            tanh_mlp(obs_dim, spec.shape[-1], hidden), in_keys=["observation"], out_keys=["logits"]
         )
         return ProbabilisticActor(
             module,
@@ -259,7 +254,7 @@ def _default_actor(env: EnvBase, hidden: tuple[int, ...], *, fast_tanh=False, **
             return_log_prob=True,
             spec=spec,
         )
-    return make_actor(env, hidden, fast_tanh=fast_tanh, **gaussian)
+    return make_actor(env, hidden, **gaussian)
 
 
 def _policy_and_collector(kwargs: dict, actor=None):
@@ -272,9 +267,7 @@ def _policy_and_collector(kwargs: dict, actor=None):
     actor = kwargs.pop("actor_network", None) if actor is None else actor
     try:
         if actor is None:
-            actor = _default_actor(
-                probe, tuple(hidden), fast_tanh=kwargs.get("fast_tanh", False), **gaussian
-            )
+            actor = _default_actor(probe, tuple(hidden), **gaussian)
         if kwargs.get("max_steps") is None:
             kwargs["max_steps"] = time_limit(probe)
             if kwargs["max_steps"] is None:

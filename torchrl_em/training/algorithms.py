@@ -25,22 +25,14 @@ from torchrl_em.optimizers.trpo import TRPO, make_value_network
 
 
 def make_critic(
-    settings,
-    *,
-    gamma: float,
-    hidden: tuple[int, ...],
-    obs_dim: int | None = None,
-    fast_tanh: bool = False,
+    settings, *, gamma: float, hidden: tuple[int, ...], obs_dim: int | None = None
 ) -> ValueBaseline:
     """The learned ``V(s)`` of a section's ``gae_lambda`` / ``value_*`` settings (LEM's
     and CBEM's beyond-the-paper ``credit="gae"``): built now for ``obs_dim``, or from the
     first batch's observation size when it is ``None``."""
     widths = tuple(settings.value_hidden or hidden)
-    network = None
-    if obs_dim is not None:
-        network = make_value_network(obs_dim, widths, fast_tanh=fast_tanh)
     return ValueBaseline(
-        network,
+        make_value_network(obs_dim, widths) if obs_dim is not None else None,
         gamma=gamma,
         gae_lambda=settings.gae_lambda,
         lr=settings.value_lr,
@@ -48,7 +40,6 @@ def make_critic(
         minibatches=settings.value_minibatches,
         max_states=settings.value_max_states,
         hidden=widths,
-        fast_tanh=fast_tanh,
     )
 
 
@@ -75,17 +66,14 @@ def build_lem_update(
     loss: LEMLoss | None = None,
     optimizer: torch.optim.Optimizer | None = None,
     critic: ValueBaseline | None = None,
-    fast_tanh: bool = False,
 ) -> LEM:
     """LEM (Algorithm 2) from its settings: the loss (or the given ``loss``), the
     optimizer of ``settings.optimizer`` at ``settings.lr`` (or the given one) and, with
-    ``credit="gae"``, the critic (or the given one; ``fast_tanh`` for the one built)."""
+    ``credit="gae"``, the critic (or the given one)."""
     if loss is None:
         loss = make_lem_loss(settings, actor, gamma=gamma)
     if critic is None and settings.credit == "gae":  # beyond the paper: per-step GAE credit
-        critic = make_critic(
-            settings, gamma=gamma, hidden=hidden, obs_dim=obs_dim, fast_tanh=fast_tanh
-        )
+        critic = make_critic(settings, gamma=gamma, hidden=hidden, obs_dim=obs_dim)
     if optimizer is None:
         optimizer_class = {"adam": torch.optim.Adam, "sgd": torch.optim.SGD}[settings.optimizer]
         # foreach: the same floats as the per-tensor loop on CPU, in fewer kernel calls
@@ -119,14 +107,11 @@ def build_cbem_update(
     hidden: tuple[int, ...],
     obs_dim: int | None = None,
     critic: ValueBaseline | None = None,
-    fast_tanh: bool = False,
 ) -> CBEM:
     """CBEM (Algorithm 1) from its settings; with ``credit="gae"`` its segments are valued
     by a critic (the given one, or one built from the ``value_*`` settings)."""
     if critic is None and settings.credit == "gae":
-        critic = make_critic(
-            settings, gamma=gamma, hidden=hidden, obs_dim=obs_dim, fast_tanh=fast_tanh
-        )
+        critic = make_critic(settings, gamma=gamma, hidden=hidden, obs_dim=obs_dim)
     quadrature = {k: v for k, v in dataclasses.asdict(settings).items() if k not in CRITIC_SETTINGS}
     return CBEM(actor, gamma=gamma, critic=critic, **quadrature)
 
@@ -139,13 +124,12 @@ def build_trpo_update(
     hidden: tuple[int, ...],
     obs_dim: int | None = None,
     value_network=None,
-    fast_tanh: bool = False,
 ) -> TRPO:
     """TRPO+GAE from its settings; the value network is the given one, or a tanh MLP of
     ``value_hidden`` (default ``hidden``) built now for ``obs_dim`` or on the first batch."""
     widths = tuple(settings.value_hidden or hidden)
     if value_network is None and obs_dim is not None:
-        value_network = make_value_network(obs_dim, widths, fast_tanh=fast_tanh)
+        value_network = make_value_network(obs_dim, widths)
     fields = {**dataclasses.asdict(settings), "value_hidden": widths}
     return TRPO(actor, value_network=value_network, gamma=gamma, **fields)
 
@@ -156,34 +140,19 @@ def _obs_dim(env: EnvBase) -> int:
 
 def build_lem(config: TrainConfig, actor, env: EnvBase) -> LEM:
     return build_lem_update(
-        config.lem,
-        actor,
-        gamma=config.gamma,
-        hidden=config.hidden,
-        obs_dim=_obs_dim(env),
-        fast_tanh=config.fast_tanh,
+        config.lem, actor, gamma=config.gamma, hidden=config.hidden, obs_dim=_obs_dim(env)
     )
 
 
 def build_cbem(config: TrainConfig, actor, env: EnvBase) -> CBEM:
     return build_cbem_update(
-        config.cbem,
-        actor,
-        gamma=config.gamma,
-        hidden=config.hidden,
-        obs_dim=_obs_dim(env),
-        fast_tanh=config.fast_tanh,
+        config.cbem, actor, gamma=config.gamma, hidden=config.hidden, obs_dim=_obs_dim(env)
     )
 
 
 def build_trpo(config: TrainConfig, actor, env: EnvBase) -> TRPO:
     return build_trpo_update(
-        config.trpo,
-        actor,
-        gamma=config.gamma,
-        hidden=config.hidden,
-        obs_dim=_obs_dim(env),
-        fast_tanh=config.fast_tanh,
+        config.trpo, actor, gamma=config.gamma, hidden=config.hidden, obs_dim=_obs_dim(env)
     )
 
 
@@ -225,9 +194,7 @@ def build_reinforce(config: TrainConfig, env: EnvBase) -> Algorithm:
     :mod:`torchrl_em.baselines.reinforce` for why not the episode repository)."""
     settings = config.reinforce
     actor = make_actor(env, config.hidden, **config.policy_settings)
-    critic = make_state_value_network(
-        env, settings.value_hidden or config.hidden, fast_tanh=config.fast_tanh
-    )
+    critic = make_state_value_network(env, settings.value_hidden or config.hidden)
     update = Reinforce(
         actor,
         critic,
@@ -244,7 +211,7 @@ def build_reinforce(config: TrainConfig, env: EnvBase) -> Algorithm:
 def build_dqn(config: TrainConfig, env: EnvBase) -> Algorithm:
     """DQN; the collection policy is the Q-network's argmax with epsilon-greedy exploration."""
     settings = config.dqn
-    qvalue_actor = make_qvalue_actor(env, config.hidden, fast_tanh=config.fast_tanh)
+    qvalue_actor = make_qvalue_actor(env, config.hidden)
     update = DQN(
         qvalue_actor,
         lr=settings.lr,
@@ -267,9 +234,7 @@ def build_ppo(config: TrainConfig, env: EnvBase) -> Algorithm:
     ``TanhNormal`` actor squashed onto the action bounds."""
     settings = config.ppo
     actor = make_actor(env, config.hidden, distribution="tanh_normal", **config.policy_settings)
-    critic = make_state_value_network(
-        env, settings.value_hidden or config.hidden, fast_tanh=config.fast_tanh
-    )
+    critic = make_state_value_network(env, settings.value_hidden or config.hidden)
     update = PPO(
         actor,
         critic,
