@@ -47,6 +47,30 @@ cartpole:
     delta: 0.01
     lr: 0.01
 lunarlander:
+  uncapped:
+    description: 'LunarLander''s default without its caps: every stored sample in each of the loss''s
+      epochs and every stored state in each pass of the critic''s fit (the default until the caps)'
+    source: chosen by hand on tuning seeds 1000-1002 from variants of the T = 200 study's best trial;
+      reporting seeds 0-9, 500, 700-704 (benchmarks/results/lunarlander/runs.csv)
+    iterations: 489
+    batch_steps: 2048
+    mu: 32
+    capacity: 32
+    gamma: 0.999
+    hidden: [150, 150]
+    num_envs: 16
+    delta: 0.003415523241485134
+    lr: 0.0008715336856386281
+    epochs: 4
+    minibatches: 16
+    adapt_lambda: 3.0
+    lambda_init: 0.04778381441994374
+    lambda_scale: returns
+    return_transform: rank
+    credit: gae
+    gae_lambda: 0.9
+    value_lr: 0.007712360106768204
+    value_epochs: 10
   gae-shift:
     description: the T = 200 study's best trial at T = 1000 with 4 epochs x 16 minibatches and the adaptive
       lambda start (shifted, not ranked, advantages)
