@@ -85,8 +85,10 @@ RECOMMENDED_RUNS = (
 
 
 def resolve_preset(algo: str, env: str, name: str, **overrides):
-    """:func:`preset`, following a preset's rename (``gae-T1000-rank-fast`` on
-    ``lunarlander`` is now ``default``) where the library records one."""
+    """:func:`preset` of the package or, failing that, of the experimental presets in
+    ``benchmarks/configs/<algo>.yaml``, following a preset's rename
+    (``gae-T1000-rank-fast`` on ``lunarlander`` is now ``uncapped`` there) where the
+    library records one."""
     try:
         return preset(algo, env, name, **overrides)
     except ValueError:
@@ -95,9 +97,12 @@ def resolve_preset(algo: str, env: str, name: str, **overrides):
         except ImportError:
             raise
         renamed = renamed_presets().get((algo, env, name))
-        if renamed is None:
-            raise
-        return preset(algo, renamed[0], renamed[1], **overrides)
+        if renamed is not None:
+            env, name, where = renamed
+            if where == "package":
+                return preset(algo, env, name, **overrides)
+        experimental = Path(__file__).parent / "configs" / f"{algo}.yaml"
+        return preset(algo, env, name, preset_file=experimental, **overrides)
 
 
 #: parts that hold no other top-level part: their sum plus ``other`` is the update
