@@ -47,11 +47,12 @@ cartpole:
     delta: 0.01
     lr: 0.01
 lunarlander:
-  uncapped:
-    description: 'LunarLander''s default without its caps: every stored sample in each of the loss''s
-      epochs and every stored state in each pass of the critic''s fit (the default until the caps)'
-    source: chosen by hand on tuning seeds 1000-1002 from variants of the T = 200 study's best trial;
-      reporting seeds 0-9, 500, 700-704 (benchmarks/results/lunarlander/runs.csv)
+  capped:
+    description: 'beyond the paper: LunarLander''s default with both fits capped: at most 8,192 samples
+      in each of the loss''s epochs and 4,096 states in each pass of the critic''s fit'
+    source: not tuned (the caps set for the update's cost); side by side with the default on reporting
+      seeds 700-704 5/5 solved each, medians 247,808 / 241,664 env steps; on seeds 0-9 10/10 each,
+      medians 350,208 / 273,408 (benchmarks/results/lunarlander/runs.csv)
     iterations: 489
     batch_steps: 2048
     mu: 32
@@ -71,6 +72,8 @@ lunarlander:
     gae_lambda: 0.9
     value_lr: 0.007712360106768204
     value_epochs: 10
+    value_max_states: 4096
+    max_samples: 8192
   gae-shift:
     description: the T = 200 study's best trial at T = 1000 with 4 epochs x 16 minibatches and the adaptive
       lambda start (shifted, not ranked, advantages)

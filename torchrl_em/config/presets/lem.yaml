@@ -20,12 +20,9 @@ cartpole:
 lunarlander:
   default:
     description: 'beyond the paper: per-step GAE credit with ranked advantages, a 32-episode repository,
-      b = 2048 on 16 copies, 4 epochs x 16 minibatches of at most 8,192 samples, a critic fit of at
-      most 4,096 states per pass, adaptive lambda start, gamma 0.999'
-    source: the recipe chosen by hand on tuning seeds 1000-1002 from variants of the T = 200 study's
-      best trial (experimental uncapped); the two caps, not tuned, added for the update's cost and checked
-      side by side on reporting seeds 700-704 (5/5 solved with and without them, medians 247,808 and
-      241,664 env steps); reporting seeds in benchmarks/results/lunarlander/runs.csv
+      b = 2048 on 16 copies, 4 epochs x 16 minibatches, adaptive lambda start, gamma 0.999'
+    source: chosen by hand on tuning seeds 1000-1002 from variants of the T = 200 study's best trial;
+      reporting seeds in benchmarks/results/lunarlander/runs.csv (seed_role reporting)
     iterations: 489
     batch_steps: 2048
     mu: 32
@@ -45,8 +42,6 @@ lunarlander:
     gae_lambda: 0.9
     value_lr: 0.007712360106768204
     value_epochs: 10
-    value_max_states: 4096
-    max_samples: 8192
 lunarlander-t200:
   paper:
     description: 'Table I: b = 8000, mu = 160, hidden 150x150, 2000 iterations; delta 0.001, lr 0.001'
