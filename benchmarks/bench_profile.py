@@ -86,9 +86,9 @@ RECOMMENDED_RUNS = (
 
 def resolve_preset(algo: str, env: str, name: str, **overrides):
     """:func:`preset` of the package or, failing that, of the experimental presets in
-    ``benchmarks/configs/<algo>.yaml``, following a preset's rename
-    (``gae-T1000-rank-fast`` on ``lunarlander`` is now ``uncapped`` there) where the
-    library records one."""
+    ``benchmarks/configs/<algo>.yaml`` (LEM's LunarLander ``capped``), following a
+    preset's rename (``gae-T1000-rank-fast`` on ``lunarlander`` is now ``default``) where
+    the library records one."""
     try:
         return preset(algo, env, name, **overrides)
     except ValueError:
