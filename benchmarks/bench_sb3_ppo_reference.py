@@ -15,6 +15,8 @@ library); install it in a separate environment beside the CPU torch wheel::
     python -m venv sb3 && sb3/bin/pip install torch==2.13.0 && \
         sb3/bin/pip install stable-baselines3 "gymnasium[box2d]"
     sb3/bin/python benchmarks/bench_sb3_ppo_reference.py --seeds 0,1,2 --out DIR
+    python benchmarks/bench_sb3_ppo_reference.py --seeds 0,1,2 --out DIR \
+        --append-csv benchmarks/results/lunarlander/runs.csv --commit C --machine-note N
     sb3/bin/pip install "gymnasium[mujoco]" && sb3/bin/python \
         benchmarks/bench_sb3_ppo_reference.py --task halfcheetah --seeds 0,1,2 --threads 1 --out DIR
 
@@ -168,6 +170,58 @@ def run(seed: int, budget: int, threads: int | None, task: str = "lunarlander") 
     }
 
 
+def append_rows(args) -> None:
+    """The seeds of ``args.seeds`` finished in ``args.out`` as rows of a task's
+    ``runs.csv`` (algorithm ``sb3-ppo``) and thinned curves in its ``curves.csv``; the
+    ``cpu`` column is this machine's (append on the machine that ran them)."""
+    import sys
+
+    sys.path.insert(0, str(Path(__file__).parent))
+    import report_runs  # torchrl-em's environment
+    from common import cpu_name
+
+    rows, points = [], []
+    for seed in (int(s) for s in args.seeds.split(",")):
+        r = json.loads((args.out / f"seed{seed}.json").read_text())
+        rows.append(
+            dict(
+                task=args.task,
+                algo="sb3-ppo",
+                preset="",
+                preset_file="",
+                former_preset="",
+                variant="rl-baselines3-zoo settings",
+                flags=f"bench_sb3_ppo_reference.py --task {args.task} --seeds {seed} "
+                f"--threads {r['torch_threads']}",
+                collection="sync",
+                seed=seed,
+                seed_role="reporting",
+                solved=str(r["solved"]).lower(),
+                env_steps_to_solve=r["env_steps_to_solve"] or "",
+                seconds_to_solve=round(r["wall_seconds_to_solve"], 1) if r["solved"] else "",
+                best_avg100=round(r["best_100_episode_mean"], 2),
+                last_avg100=round(r["last_100_episode_mean"], 2),
+                env_steps_total=r["env_steps"],
+                seconds_total=round(r["wall_seconds"], 1),
+                budget_env_steps=args.budget,
+                max_steps=1000,
+                stopped_by_hand="false",
+                commit=args.commit,
+                cpu=cpu_name(),
+                torch_threads=r["torch_threads"],
+                machine_shared="true" if args.machine_note else "false",
+                machine_note=args.machine_note,
+                batch=f"sb3-ppo-reference (stable-baselines3 "
+                f"{r['versions']['stable_baselines3']}, torch {r['versions']['torch']})",
+                source_dir=f"bench_sb3_ppo_reference.py seed{seed}.json (not kept)",
+            )
+        )
+        points.append(report_runs.thin_points([tuple(p) for p in r["curve"]]))
+    report_runs.write_rows(args.append_csv, rows)
+    report_runs.write_curves(args.append_csv, rows, points)
+    print(f"appended {len(rows)} rows to {args.append_csv}")
+
+
 def main(argv=None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--task", default="lunarlander", choices=sorted(TASKS))
@@ -177,7 +231,20 @@ def main(argv=None) -> None:
         "--threads", type=int, default=None, help="torch threads (default torch's own)"
     )
     parser.add_argument("--out", type=Path, required=True)
+    parser.add_argument(
+        "--append-csv",
+        type=Path,
+        default=None,
+        metavar="RUNS_CSV",
+        help="train nothing: append the finished seeds of --out as rows of this runs.csv "
+        "(and their curves to the curves.csv beside it); run it in torchrl-em's environment",
+    )
+    parser.add_argument("--commit", default="", help="with --append-csv: the runs' commit")
+    parser.add_argument("--machine-note", default="", help="with --append-csv: the machine")
     args = parser.parse_args(argv)
+    if args.append_csv is not None:
+        append_rows(args)
+        return
     args.out.mkdir(parents=True, exist_ok=True)
     import stable_baselines3
     import torch
