@@ -182,7 +182,10 @@ def append_rows(args) -> None:
 
     rows, points = [], []
     for seed in (int(s) for s in args.seeds.split(",")):
-        r = json.loads((args.out / f"seed{seed}.json").read_text())
+        path = args.out / f"seed{seed}.json"
+        if not path.exists():
+            raise SystemExit(f"{path} does not exist: seed {seed} has not finished in {args.out}")
+        r = json.loads(path.read_text())
         rows.append(
             dict(
                 task=args.task,
