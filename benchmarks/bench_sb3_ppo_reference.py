@@ -4,8 +4,11 @@ rl-baselines3-zoo's hyperparameters (``hyperparams/ppo.yml``). On LunarLander
 mean of 200 over the last 100 training episodes, the criterion of ``torchrl-em train
 --stop-when-solved``); on Hopper-v5 and HalfCheetah-v5 (``--task hopper``,
 ``--task halfcheetah``: the zoo's tuned Hopper-v3 / HalfCheetah-v3 settings, with its
-``VecNormalize`` of observations and rewards) for the whole budget, reporting the best
-and the last 100-training-episode means (raw rewards), as the task's ``runs.csv`` does.
+``VecNormalize`` of observations and rewards) and on BipedalWalker-v3 with its native
+torques and 1,600-step limit (``--task bipedalwalker-continuous``, the zoo's
+BipedalWalker-v3 settings; pass ``--budget 2000000``) for the whole budget, reporting the
+best and the last 100-training-episode means (raw rewards), as the task's ``runs.csv``
+does.
 
 Wall seconds only compare on one machine (an earlier machine measured 134-156 s and
 771k-893k env steps), so this script reruns the reference where the others run.
@@ -79,12 +82,33 @@ ZOO_HALFCHEETAH = dict(
         strict=True,
     )
 )
+#: rl-baselines3-zoo, hyperparams/ppo.yml, BipedalWalker-v3 (``normalize: true``, 32 envs,
+#: the default 64x64 policy).
+ZOO_BIPEDALWALKER = dict(
+    n_steps=2048,
+    batch_size=64,
+    gae_lambda=0.95,
+    gamma=0.999,
+    n_epochs=10,
+    ent_coef=0.0,
+    learning_rate=3e-4,
+    clip_range=0.18,
+)
 #: task -> (gymnasium id, zoo settings, n_envs, VecNormalize, MuJoCo policy_kwargs, solve
-#: threshold or None: run the whole budget)
+#: threshold or None: run the whole budget, gymnasium's episode limit)
 TASKS = {
-    "lunarlander": ("LunarLander-v3", ZOO_LUNARLANDER, 16, False, False, 200.0),
-    "hopper": ("Hopper-v5", ZOO_HOPPER, 1, True, True, None),
-    "halfcheetah": ("HalfCheetah-v5", ZOO_HALFCHEETAH, 1, True, True, None),
+    "lunarlander": ("LunarLander-v3", ZOO_LUNARLANDER, 16, False, False, 200.0, 1000),
+    "hopper": ("Hopper-v5", ZOO_HOPPER, 1, True, True, None, 1000),
+    "halfcheetah": ("HalfCheetah-v5", ZOO_HALFCHEETAH, 1, True, True, None, 1000),
+    "bipedalwalker-continuous": (
+        "BipedalWalker-v3",
+        ZOO_BIPEDALWALKER,
+        32,
+        True,
+        False,
+        None,
+        1600,
+    ),
 }
 BUDGET = 1_000_000
 
@@ -96,7 +120,7 @@ def run(seed: int, budget: int, threads: int | None, task: str = "lunarlander") 
     from stable_baselines3.common.env_util import make_vec_env
     from stable_baselines3.common.vec_env import VecNormalize
 
-    gym_id, settings, n_envs, normalize, mujoco, solved_at = TASKS[task]
+    gym_id, settings, n_envs, normalize, mujoco, solved_at, _ = TASKS[task]
     if threads:
         torch.set_num_threads(threads)
 
@@ -207,7 +231,7 @@ def append_rows(args) -> None:
                 env_steps_total=r["env_steps"],
                 seconds_total=round(r["wall_seconds"], 1),
                 budget_env_steps=args.budget,
-                max_steps=1000,
+                max_steps=TASKS[args.task][-1],
                 stopped_by_hand="false",
                 commit=args.commit,
                 cpu=cpu_name(),

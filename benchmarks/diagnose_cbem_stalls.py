@@ -58,6 +58,7 @@ FIELDS = [
     "return_mean",
     "return_std",
     "bq_weight_spread",
+    "bq_signal_fraction",
     "entropy_weight",
     "fresh",
     "age_mean",

@@ -13,6 +13,7 @@ from torchrl_em.optimizers.bayesian_quadrature import (
     bayesian_quadrature,
     fisher_kernel_eigenvalues,
     fit_bq_hyperparameters,
+    gradient_signal_fraction,
     gram_matrix,
     restricted_log_evidence,
 )
@@ -479,3 +480,47 @@ def test_fitted_bayesian_quadrature_on_cuda_matches_cpu(kernel):
     gpu = bayesian_quadrature(U.cuda(), R.cuda(), initial_observation=s0.cuda(), **kw)
     assert gpu.gradient.device.type == "cuda" and gpu.scale.device.type == "cuda"
     torch.testing.assert_close(gpu.gradient.cpu(), cpu.gradient, rtol=1e-6, atol=1e-9)
+
+
+def test_signal_fraction_from_explicit_centred_scores():
+    """``1 - (a . a) sum_i |u_i - mean u|^2 / (mu - 1) / |sum_i a_i (u_i - mean u)|^2``."""
+    g = torch.Generator().manual_seed(3)
+    mu, P = 8, 300
+    U = torch.randn(mu, P, generator=g, dtype=torch.float64) + 2.0  # a shared component
+    a = torch.randn(mu, generator=g, dtype=torch.float64)
+    centred = U - U.mean(0)
+    noise = (a @ a) * (centred * centred).sum() / (mu - 1)
+    expected = 1 - noise / (a @ centred).dot(a @ centred)
+    got = gradient_signal_fraction(U @ U.T, a)
+    assert got.item() == pytest.approx(expected.item(), rel=1e-9)
+    R = torch.randn(mu, generator=g, dtype=torch.float64)
+    est = bayesian_quadrature(U, R, fisher_damping=0.5, noise=0.3)
+    assert est.diagnostics()["bq_signal_fraction"] is est.signal_fraction
+    assert math.isfinite(est.signal_fraction.item())
+
+
+def test_signal_fraction_tells_a_shared_direction_from_noise():
+    g = torch.Generator().manual_seed(4)
+    mu, P = 10, 2000
+    noise_only, shared = [], []
+    for _ in range(20):
+        U = torch.randn(mu, P, generator=g, dtype=torch.float64)
+        R = torch.randn(mu, generator=g, dtype=torch.float64)
+        direction = torch.randn(P, generator=g, dtype=torch.float64)
+        noise_only.append(bayesian_quadrature(U, R).signal_fraction.item())
+        aligned = 0.3 * U + (R - R.mean())[:, None] * direction  # returns follow one direction
+        shared.append(bayesian_quadrature(aligned, R).signal_fraction.item())
+    assert abs(sum(noise_only) / 20) < 0.05 and max(map(abs, noise_only)) < 0.3
+    assert min(shared) > 0.4
+
+
+def test_signal_fraction_is_nan_where_not_computed():
+    U = torch.randn(6, 40, dtype=torch.float64)
+    assert math.isnan(
+        bayesian_quadrature(U, torch.arange(6.0), kernel="identity")
+        .diagnostics()["bq_signal_fraction"]
+        .item()
+    )
+    assert math.isnan(
+        bayesian_quadrature(U, torch.ones(6)).diagnostics()["bq_signal_fraction"].item()
+    )

@@ -138,6 +138,9 @@ class BQEstimate:
             (``mu - 1``) at these hyperparameters.
         weight_spread: ``max / min`` eigenvalue of ``C``: 1 means ``C`` is a multiple of
             ``I`` and ``g`` is the Monte-Carlo direction.
+        signal_fraction: beyond the paper, how much of ``|g|^2`` is more than sampling
+            noise (:func:`gradient_signal_fraction`); NaN where it is not computed (the
+            ``"identity"`` kernel, a zero gradient).
     """
 
     gradient: torch.Tensor
@@ -148,6 +151,7 @@ class BQEstimate:
     state_scale: torch.Tensor
     log_evidence: torch.Tensor
     weight_spread: torch.Tensor
+    signal_fraction: torch.Tensor | None = None
 
     def diagnostics(self) -> dict[str, torch.Tensor]:
         """``bq_*`` entries for an update's diagnostics TensorDict."""
@@ -159,7 +163,35 @@ class BQEstimate:
             "bq_state_scale": self.state_scale,
             "bq_log_evidence": self.log_evidence,
             "bq_weight_spread": self.weight_spread,
+            "bq_signal_fraction": (
+                torch.full_like(self.weight_spread, math.nan)
+                if self.signal_fraction is None
+                else self.signal_fraction
+            ),
         }
+
+
+def gradient_signal_fraction(M: torch.Tensor, weights: torch.Tensor) -> torch.Tensor:
+    """The share of ``|g|^2`` of ``g = U^T a`` (eq. 8, ``a = C Y``) that sampling noise does
+    not explain, from the Gram matrix ``M = U U^T`` alone:
+    ``1 - (a . a) tr(M~) / ((mu - 1) a^T M~ a)``, ``M~`` the Gram matrix of the centred
+    scores ``u_i - mean_j u_j``.
+
+    If the scores were unrelated to the returns (weights independent of the ``u_i``, and
+    summing to 0 as with the mean baseline in ``Y``), ``E |g|^2 = (a . a) tr(Sigma_u)``
+    with ``tr(Sigma_u)`` estimated by ``tr(M~) / (mu - 1)``: the fraction is then about 0
+    (or below), and about 1 where the samples agree on a direction. A score direction
+    shared by every sample cancels (centring). Treats the ``a_i`` as fixed; beyond the
+    paper, a diagnostic.
+    """
+    a = weights.to(torch.float64)
+    mu = a.shape[0]
+    M = M.to(torch.float64)
+    M = M - M.mean(0, keepdim=True) - M.mean(1, keepdim=True) + M.mean()  # centred scores
+    total = a @ M @ a
+    if mu < 2 or not total > 0:
+        return torch.tensor(math.nan, dtype=torch.float64, device=M.device)
+    return 1 - (a @ a) * torch.trace(M) / ((mu - 1) * total)
 
 
 def fisher_kernel_eigenvalues(m: torch.Tensor, eps: torch.Tensor | float) -> torch.Tensor:
@@ -550,6 +582,7 @@ def bayesian_quadrature(
             noise=noise,
             initial_observation=initial_observation,
         )
+    params["signal_fraction"] = gradient_signal_fraction(M, cy)
     return BQEstimate(gradient=U.T @ cy.to(U.dtype), **params)  # eq. 8
 
 

@@ -411,7 +411,8 @@ class CBEM(TensorKeysMixin):
         on ``U``) and, when
         the gradient was computed, the GP's ``bq_*`` values (:class:`BQEstimate`:
         ``bq_scale``, ``bq_noise``, ``bq_relative_noise``, ``bq_fisher_damping``,
-        ``bq_state_scale``, ``bq_log_evidence``, ``bq_weight_spread``); with
+        ``bq_state_scale``, ``bq_log_evidence``, ``bq_weight_spread``,
+        ``bq_signal_fraction``); with
         ``entropy_bonus > 0`` also ``entropy_weight`` (the ``w`` applied, 0 above
         ``entropy_floor``); with ``max_reuse`` also ``fresh`` (trajectories not yet used
         up) and ``stale`` (skipped: fewer than 2 fresh); with
