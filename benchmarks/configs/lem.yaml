@@ -186,3 +186,30 @@ halfcheetah:
     gae_lambda: 0.95
     value_lr: 0.0077
     value_epochs: 10
+bipedalwalker-continuous:
+  recipe:
+    description: 'beyond the paper: HalfCheetah''s default recipe on BipedalWalker''s native torques
+      at gymnasium''s 1,600-step limit (per-step GAE credit with ranked advantages, a 32-episode repository,
+      b = 2048 on 16 copies, 4 epochs x 16 minibatches, observations normalised, log-std started at -1),
+      64x64 networks, gamma 0.99, 2M env steps'
+    source: not tuned on this task; HalfCheetah's default (torchrl_em/config/presets/lem.yaml)
+    iterations: 977
+    batch_steps: 2048
+    mu: 32
+    capacity: 32
+    num_envs: 16
+    hidden: [64, 64]
+    normalize_observations: true
+    init_log_std: -1.0
+    delta: 0.003415523241485134
+    lr: 0.0008715336856386281
+    epochs: 4
+    minibatches: 16
+    adapt_lambda: 3.0
+    lambda_init: 0.04778381441994374
+    lambda_scale: returns
+    return_transform: rank
+    credit: gae
+    gae_lambda: 0.95
+    value_lr: 0.0077
+    value_epochs: 10
