@@ -25,13 +25,16 @@ def _value(text: str):
     for kind in (int, float):
         with contextlib.suppress(ValueError):
             return kind(text)
+    parts = text.lower().split("x")
+    if len(parts) > 1 and all(p.isdigit() for p in parts):  # widths: 256x256
+        return tuple(int(p) for p in parts)
     return text
 
 
 def parse_overrides(items) -> dict:
     """``["num_envs=100", "cbem.hessian_subsample=5"]`` -> ``preset`` overrides; a dotted
     name sets a field of that algorithm's config section. Values are true / false / none,
-    int, float or str."""
+    int, float, widths such as ``256x256`` (a tuple of ints: ``hidden=256x256``) or str."""
     overrides: dict = {}
     for item in items:
         name, value = item.split("=")
