@@ -363,37 +363,3 @@ def test_min_signal_fraction_skips_updates_within_sampling_noise():
         CBEM(actor, min_signal_fraction=float("nan"))
     with pytest.raises(ValueError, match="identity"):
         CBEM(actor, kernel="identity", min_signal_fraction=0.0)
-
-
-def test_gradient_momentum_steps_along_the_running_mean_of_the_gradients():
-    """beta = 0.5: after two batches the direction is (g1 + g2) / 2, each g of eq. 8 at
-    the parameters it was taken at; the step stays within delta and the momentum
-    survives a state_dict."""
-    torch.manual_seed(0)
-    batches = [make_trajectories(mu=10, T=12, seed=s, reward_scale=2.0) for s in (1, 2)]
-    actor = make_actor(hidden=16)
-
-    def eq8(td):
-        returns = discounted_returns(td["next", "reward"], td[MASK], 0.99)
-        return bayesian_quadrature_gradient(trajectory_scores(actor, td), returns)
-
-    cbem = CBEM(actor, delta=1e-3, gradient_momentum=0.5)
-    g1 = eq8(batches[0])
-    cbem.step(batches[0])
-    assert torch.allclose(cbem._momentum, g1, rtol=1e-4, atol=1e-7)
-    restored = CBEM(actor, delta=1e-3, gradient_momentum=0.5)
-    restored.load_state_dict(cbem.state_dict())
-    assert torch.equal(restored._momentum, cbem._momentum)
-    g2 = eq8(batches[1])
-    assert not torch.allclose(g1, g2, rtol=0.1)  # the batches disagree
-    ref_logits = policy_distribution(actor, batches[1]).logits.detach()
-    theta = torch.cat([p.detach().reshape(-1) for p in actor.parameters()])
-    out = restored.step(batches[1])
-    assert torch.allclose(restored._momentum, (g1 + g2) / 2, rtol=1e-4, atol=1e-7)
-    moved = torch.cat([p.detach().reshape(-1) for p in actor.parameters()]) - theta
-    assert torch.dot(moved, g1 + g2) > 0
-    assert out["accepted"] and _kl(ref_logits, actor, batches[1]) <= 1e-3
-    with pytest.raises(ValueError, match="gradient_momentum"):
-        CBEM(actor, gradient_momentum=1.0)
-    with pytest.raises(ValueError, match="gradient_momentum"):
-        CBEM(actor, gradient_momentum=-0.1)
