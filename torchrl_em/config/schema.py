@@ -360,15 +360,6 @@ class CBEMConfig(Section):
         high_open=True,
         beyond_paper=True,
     )
-    gradient_momentum: float = setting(
-        0.0,
-        "beta of the direction m = beta m + (1 - beta) g the trust region steps along "
-        "(eq. 8's g averaged over batches); 0: the paper",
-        low=0,
-        high=1,
-        high_open=True,
-        beyond_paper=True,
-    )
 
 
 @dataclass

@@ -187,11 +187,6 @@ class CBEM(TensorKeysMixin):
             is below this value: a step of ``D1 = delta`` along a ``g`` that the
             batch's samples do not agree on moves the policy without telling it where.
             Needs a ``"fisher"``-family kernel.
-        gradient_momentum (float): beyond the paper (0, the paper, by default): the
-            trust region (eq. 13-16) steps along ``m = beta m + (1 - beta) g`` (``m``
-            starts at the first ``g``; ``beta`` = this value, in [0, 1)) instead of eq.
-            8's ``g`` of the batch alone: successive batches' sampling noise averages out
-            of the direction, while the step keeps ``D1 <= delta``.
 
     Attributes:
         tensor_keys: the input keys, renamed with ``set_keys`` (which renames the
@@ -249,7 +244,6 @@ class CBEM(TensorKeysMixin):
         entropy_patience: int | None = None,
         max_reuse: int | None = None,
         min_signal_fraction: float | None = None,
-        gradient_momentum: float = 0.0,
     ) -> None:
         if credit not in CBEM_CREDITS:
             raise ValueError(f"credit must be one of {CBEM_CREDITS}, got {credit!r}")
@@ -308,10 +302,6 @@ class CBEM(TensorKeysMixin):
             if kernel == "identity":
                 raise ValueError("min_signal_fraction needs a 'fisher' kernel, got 'identity'")
         self.min_signal_fraction = min_signal_fraction
-        if not (math.isfinite(gradient_momentum) and 0 <= gradient_momentum < 1):
-            raise ValueError(f"gradient_momentum must lie in [0, 1), got {gradient_momentum}")
-        self.gradient_momentum = gradient_momentum
-        self._momentum: torch.Tensor | None = None
         self._uses: OrderedDict[tuple, int] = OrderedDict()  # trajectory -> updates
         if entropy_gate not in ENTROPY_GATES:
             raise ValueError(f"entropy_gate must be one of {ENTROPY_GATES}, got {entropy_gate!r}")
@@ -353,34 +343,26 @@ class CBEM(TensorKeysMixin):
         forward_shared_keys(self.critic, keys)  # the critic's reward and observation
 
     def state_dict(self) -> dict:
-        """The critic's network and optimizer with ``credit="gae"``; with ``max_reuse``,
-        ``entropy_patience`` or ``gradient_momentum`` also the use counts, the running
-        return and the momentum (the critic's then under ``"critic"``); otherwise CBEM
-        keeps no state between updates beyond the actor's parameters."""
+        """The critic's network and optimizer with ``credit="gae"``; with ``max_reuse``
+        also the use counts (under ``"reuse"``, the critic's then under ``"critic"``);
+        otherwise CBEM keeps no state between updates beyond the actor's parameters."""
         critic = {} if self.critic is None else self.critic.state_dict()
-        if self.max_reuse is None and self.entropy_patience is None and not self._stateful():
+        if self.max_reuse is None and self.entropy_patience is None:
             return critic
         state = {"reuse": list(self._uses.items()), "progress": list(self._progress)}
-        if self._stateful():
-            state["momentum"] = None if self._momentum is None else self._momentum.clone()
         if self.critic is not None:
             state["critic"] = critic
         return state
 
     def load_state_dict(self, state: dict) -> None:
-        if self.max_reuse is not None or self.entropy_patience is not None or self._stateful():
+        if self.max_reuse is not None or self.entropy_patience is not None:
             self._uses = OrderedDict((tuple(k), int(v)) for k, v in state.get("reuse", []))
             self._progress = list(state.get("progress", [math.nan, -math.inf, 0]))
-            momentum = state.get("momentum")
-            self._momentum = None if momentum is None else momentum.clone()
             state = state.get("critic", {})
         if self.critic is not None:
             self.critic.load_state_dict(state)
         elif state:
             raise RuntimeError("CBEM.load_state_dict: state for a critic, but credit='trajectory'")
-
-    def _stateful(self) -> bool:
-        return self.gradient_momentum > 0
 
     #: Use counts kept for at most this many trajectories (the oldest are forgotten).
     REUSE_MEMORY = 100_000
@@ -646,14 +628,6 @@ class CBEM(TensorKeysMixin):
             g, stats["entropy_weight"] = self._with_entropy_bonus(
                 g, trajectories, mask, stats["entropy"], values
             )
-
-        if self.gradient_momentum > 0:
-            if self._momentum is None or self._momentum.shape != g.shape:
-                self._momentum = g.detach().clone()
-            else:
-                beta = self.gradient_momentum
-                self._momentum.mul_(beta).add_(g.detach().to(self._momentum.dtype), alpha=1 - beta)
-            g = self._momentum.to(g.dtype)
 
         kl_fn, curvature_kl_fn = policy_kl_functions(
             self.actor,
