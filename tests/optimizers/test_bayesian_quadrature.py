@@ -392,6 +392,7 @@ def test_fitted_gradient_is_eq_8_with_the_fitted_hyperparameters():
         "bq_state_scale",
         "bq_log_evidence",
         "bq_weight_spread",
+        "bq_signal_fraction",
     }
 
 
@@ -514,13 +515,12 @@ def test_signal_fraction_tells_a_shared_direction_from_noise():
     assert min(shared) > 0.4
 
 
-def test_signal_fraction_is_nan_where_not_computed():
+def test_signal_fraction_is_zero_without_a_direction_and_absent_without_a_gram_matrix():
     U = torch.randn(6, 40, dtype=torch.float64)
-    assert math.isnan(
-        bayesian_quadrature(U, torch.arange(6.0), kernel="identity")
-        .diagnostics()["bq_signal_fraction"]
-        .item()
+    assert (
+        "bq_signal_fraction"
+        not in bayesian_quadrature(U, torch.arange(6.0), kernel="identity").diagnostics()
     )
-    assert math.isnan(
-        bayesian_quadrature(U, torch.ones(6)).diagnostics()["bq_signal_fraction"].item()
-    )
+    flat = bayesian_quadrature(U, torch.ones(6)).diagnostics()["bq_signal_fraction"]
+    assert flat.item() == 0.0
+    assert gradient_signal_fraction(U @ U.T, torch.zeros(6)).item() == 0.0

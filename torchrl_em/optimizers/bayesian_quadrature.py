@@ -139,8 +139,8 @@ class BQEstimate:
         weight_spread: ``max / min`` eigenvalue of ``C``: 1 means ``C`` is a multiple of
             ``I`` and ``g`` is the Monte-Carlo direction.
         signal_fraction: beyond the paper, how much of ``|g|^2`` is more than sampling
-            noise (:func:`gradient_signal_fraction`); NaN where it is not computed (the
-            ``"identity"`` kernel, a zero gradient).
+            noise (:func:`gradient_signal_fraction`; 0 for a zero gradient); ``None`` with
+            the ``"identity"`` kernel, which forms no Gram matrix.
     """
 
     gradient: torch.Tensor
@@ -163,10 +163,8 @@ class BQEstimate:
             "bq_state_scale": self.state_scale,
             "bq_log_evidence": self.log_evidence,
             "bq_weight_spread": self.weight_spread,
-            "bq_signal_fraction": (
-                torch.full_like(self.weight_spread, math.nan)
-                if self.signal_fraction is None
-                else self.signal_fraction
+            **(
+                {} if self.signal_fraction is None else {"bq_signal_fraction": self.signal_fraction}
             ),
         }
 
@@ -180,17 +178,17 @@ def gradient_signal_fraction(M: torch.Tensor, weights: torch.Tensor) -> torch.Te
     If the scores were unrelated to the returns (weights independent of the ``u_i``, and
     summing to 0 as with the mean baseline in ``Y``), ``E |g|^2 = (a . a) tr(Sigma_u)``
     with ``tr(Sigma_u)`` estimated by ``tr(M~) / (mu - 1)``: the fraction is then about 0
-    (or below), and about 1 where the samples agree on a direction. A score direction
-    shared by every sample cancels (centring). Treats the ``a_i`` as fixed; beyond the
-    paper, a diagnostic.
+    (or below), and about 1 where the samples agree on a direction; 0 where ``g = 0``. A
+    score direction shared by every sample cancels (centring). Treats the ``a_i`` as
+    fixed; beyond the paper, a diagnostic.
     """
     a = weights.to(torch.float64)
     mu = a.shape[0]
     M = M.to(torch.float64)
     M = M - M.mean(0, keepdim=True) - M.mean(1, keepdim=True) + M.mean()  # centred scores
     total = a @ M @ a
-    if mu < 2 or not total > 0:
-        return torch.tensor(math.nan, dtype=torch.float64, device=M.device)
+    if mu < 2 or not total > 0:  # no direction: no signal
+        return torch.zeros((), dtype=torch.float64, device=M.device)
     return 1 - (a @ a) * torch.trace(M) / ((mu - 1) * total)
 
 
@@ -562,7 +560,8 @@ def bayesian_quadrature(
     spread = (R.max() - R.min()).abs()
     if not (unit > 0 and spread > 1e-12 * R.abs().max().clamp_min(1.0)):
         # All-zero scores or equal returns: no direction at all.
-        return BQEstimate(gradient=torch.zeros(P, dtype=U.dtype, device=U.device), **fixed)
+        zero = torch.zeros(P, dtype=U.dtype, device=U.device)
+        return BQEstimate(gradient=zero, **fixed, signal_fraction=torch.zeros_like(unit))
     solved = None
     if hyperparameters == "fixed" and kernel == "fisher":
         solved = _fixed_fisher_solve(M, y, R, fisher_damping * unit, noise * mu)
