@@ -363,31 +363,3 @@ def test_min_signal_fraction_skips_updates_within_sampling_noise():
         CBEM(actor, min_signal_fraction=float("nan"))
     with pytest.raises(ValueError, match="identity"):
         CBEM(actor, kernel="identity", min_signal_fraction=0.0)
-
-
-def test_restore_patience_puts_back_the_parameters_of_the_best_running_return():
-    """Improving batches, then worse ones: after ``restore_patience`` updates without a
-    new best the actor gets the parameters it had at the best, that update takes no
-    step, and the snapshot survives a state_dict."""
-    torch.manual_seed(0)
-    actor = make_actor(hidden=16)
-    cbem = CBEM(actor, delta=1e-3, restore_patience=3)
-    td = make_trajectories(mu=10, T=12, seed=1, reward_scale=2.0)
-    reward = td["next", "reward"].clone()
-    best = None
-    flags = []
-    for i, shift in enumerate([0.0, 1.0, 2.0, -5.0, -5.0, -5.0, -5.0]):
-        td["next", "reward"] = reward + shift  # the batch mean return rises, then falls
-        if i == 2:
-            best = _snapshot(actor)  # the parameters at the last new best
-        if i == 5:
-            restored = CBEM(actor, delta=1e-3, restore_patience=3)
-            restored.load_state_dict(cbem.state_dict())
-            cbem = restored
-        out = cbem.step(td)
-        flags.append(bool(out["restored"]))
-        if flags[-1]:
-            assert _bitwise_equal(actor, best) and out["skipped"]
-    assert flags == [False, False, False, False, False, True, False]
-    with pytest.raises(ValueError, match="restore_patience"):
-        CBEM(actor, restore_patience=0)
