@@ -360,13 +360,6 @@ class CBEMConfig(Section):
         high_open=True,
         beyond_paper=True,
     )
-    restore_patience: int | None = setting(
-        None,
-        "after this many updates without a new best running mean return, restore the "
-        "parameters of that best; none: the paper",
-        low=1,
-        beyond_paper=True,
-    )
 
 
 @dataclass

@@ -187,12 +187,6 @@ class CBEM(TensorKeysMixin):
             is below this value: a step of ``D1 = delta`` along a ``g`` that the
             batch's samples do not agree on moves the policy without telling it where.
             Needs a ``"fisher"``-family kernel.
-        restore_patience (int, optional): beyond the paper (``None``, the paper, by
-            default): after this many updates in a row (>= 1) without a new best of the
-            running mean of the batches' mean return (as ``entropy_patience``), restore
-            the actor's parameters of that best and count again (``restored=True`` in
-            that update's diagnostics): a stalled run resumes from its best policy
-            with fresh episodes instead of drifting at the trust region's size.
 
     Attributes:
         tensor_keys: the input keys, renamed with ``set_keys`` (which renames the
@@ -250,7 +244,6 @@ class CBEM(TensorKeysMixin):
         entropy_patience: int | None = None,
         max_reuse: int | None = None,
         min_signal_fraction: float | None = None,
-        restore_patience: int | None = None,
     ) -> None:
         if credit not in CBEM_CREDITS:
             raise ValueError(f"credit must be one of {CBEM_CREDITS}, got {credit!r}")
@@ -309,14 +302,6 @@ class CBEM(TensorKeysMixin):
             if kernel == "identity":
                 raise ValueError("min_signal_fraction needs a 'fisher' kernel, got 'identity'")
         self.min_signal_fraction = min_signal_fraction
-        if restore_patience is not None and not (
-            isinstance(restore_patience, int) and restore_patience >= 1
-        ):
-            raise ValueError(
-                f"restore_patience must be an integer >= 1 (or None), got {restore_patience!r}"
-            )
-        self.restore_patience = restore_patience
-        self._best_parameters: list[torch.Tensor] | None = None
         self._uses: OrderedDict[tuple, int] = OrderedDict()  # trajectory -> updates
         if entropy_gate not in ENTROPY_GATES:
             raise ValueError(f"entropy_gate must be one of {ENTROPY_GATES}, got {entropy_gate!r}")
@@ -362,21 +347,17 @@ class CBEM(TensorKeysMixin):
         also the use counts (under ``"reuse"``, the critic's then under ``"critic"``);
         otherwise CBEM keeps no state between updates beyond the actor's parameters."""
         critic = {} if self.critic is None else self.critic.state_dict()
-        if self.max_reuse is None and self.entropy_patience is None and not self._tracks():
+        if self.max_reuse is None and self.entropy_patience is None:
             return critic
         state = {"reuse": list(self._uses.items()), "progress": list(self._progress)}
-        if self._best_parameters is not None:
-            state["best_parameters"] = [p.clone() for p in self._best_parameters]
         if self.critic is not None:
             state["critic"] = critic
         return state
 
     def load_state_dict(self, state: dict) -> None:
-        if self.max_reuse is not None or self.entropy_patience is not None or self._tracks():
+        if self.max_reuse is not None or self.entropy_patience is not None:
             self._uses = OrderedDict((tuple(k), int(v)) for k, v in state.get("reuse", []))
             self._progress = list(state.get("progress", [math.nan, -math.inf, 0]))
-            best = state.get("best_parameters")
-            self._best_parameters = None if best is None else [p.clone() for p in best]
             state = state.get("critic", {})
         if self.critic is not None:
             self.critic.load_state_dict(state)
@@ -450,7 +431,6 @@ class CBEM(TensorKeysMixin):
         ``bq_signal_fraction``); with
         ``entropy_bonus > 0`` also ``entropy_weight`` (the ``w`` applied, 0 above
         ``entropy_floor``); with ``min_signal_fraction`` also ``noise_skipped``; with
-        ``restore_patience`` also ``restored``; with
         ``max_reuse`` also ``fresh`` (trajectories not yet used
         up) and ``stale`` (skipped: fewer than 2 fresh); with
         ``credit="gae"`` also ``segments`` (their number) and ``value_loss`` (the
@@ -478,23 +458,14 @@ class CBEM(TensorKeysMixin):
                 trajectories, mask = trajectories[fresh], mask[fresh]
             self._count_use([k for k, f in zip(ids, fresh.tolist(), strict=True) if f])
         returns = self.returns(trajectories, mask).detach()  # [mu]
-        restored = None
-        if self.entropy_patience is not None or self._tracks():
+        if self.entropy_patience is not None:
             self._track_progress(float(returns.float().mean()))
-        if self._tracks():
-            restored = self._restore_on_stall()
         stats = {
             "return_mean": returns.float().mean(),
             "return_std": returns.float().std(unbiased=False),
             "scores_seconds": torch.tensor(0.0),
             **reuse_stats,
         }
-        if restored is not None:
-            stats["restored"] = torch.tensor(restored)
-            if restored:  # this batch is the stalled policy's: no step from it
-                out = skipped_diagnostics(torch.tensor(0.0))
-                out.update(stats)
-                return out
         samples, values, initial_observation, value_target = self.quadrature_samples(
             trajectories, mask, returns=returns
         )
@@ -548,23 +519,6 @@ class CBEM(TensorKeysMixin):
         if self.return_transform == "rank":
             values = scaled_ranks(values)
         return samples, values, initial_observation, value_target
-
-    def _tracks(self) -> bool:
-        return self.restore_patience is not None
-
-    def _restore_on_stall(self) -> bool:
-        """``restore_patience``: keep the parameters of each new best running mean; after
-        ``restore_patience`` updates without one, put them back and count again."""
-        if self._progress[2] == 0:  # a new best (before this update's step)
-            self._best_parameters = [p.detach().clone() for p in self._params]
-            return False
-        if self._progress[2] < self.restore_patience or self._best_parameters is None:
-            return False
-        with torch.no_grad():
-            for p, best in zip(self._params, self._best_parameters, strict=True):
-                p.copy_(best)
-        self._progress[2] = 0
-        return True
 
     def _track_progress(self, batch_mean: float) -> None:
         """``entropy_patience``: the running mean of the batch means, its best, and the
