@@ -90,8 +90,6 @@ VARIANTS: dict[str, dict] = {
         "entropy_gate": "below_best",
     },
     "ent0.3-floor0.15": {"entropy_bonus": 0.3, "entropy_floor": 0.15},
-    "signal0": {"min_signal_fraction": 0.0},
-    "signal0.2": {"min_signal_fraction": 0.2},
 }
 
 

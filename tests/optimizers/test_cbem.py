@@ -339,27 +339,3 @@ def test_entropy_patience_waits_for_a_stall_of_the_running_return():
     for bad in (0, 2.0):
         with pytest.raises(ValueError):
             CBEM(actor, entropy_patience=bad)
-
-
-def test_min_signal_fraction_skips_updates_within_sampling_noise():
-    """Batches whose gradient is noise (returns unrelated to the actions) are skipped,
-    parameters untouched; batches below the threshold and above it both occur."""
-    torch.manual_seed(0)
-    actor = make_actor(hidden=16)
-    seen = {True: 0, False: 0}
-    for seed in range(12):
-        td = make_trajectories(mu=10, T=12, seed=seed, reward_scale=2.0)
-        before = _snapshot(actor)
-        out = CBEM(actor, delta=1e-3, min_signal_fraction=0.0).step(td)
-        fraction = out["bq_signal_fraction"].item()
-        noise = bool(out["noise_skipped"])
-        assert noise == (fraction < 0.0)
-        assert bool(out["skipped"]) == noise and _bitwise_equal(actor, before) == noise
-        seen[noise] += 1
-    assert seen[True] and seen[False]  # both branches exercised
-    with pytest.raises(ValueError, match="min_signal_fraction"):
-        CBEM(actor, min_signal_fraction=1.0)
-    with pytest.raises(ValueError, match="min_signal_fraction"):
-        CBEM(actor, min_signal_fraction=float("nan"))
-    with pytest.raises(ValueError, match="identity"):
-        CBEM(actor, kernel="identity", min_signal_fraction=0.0)

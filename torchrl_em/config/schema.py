@@ -352,14 +352,6 @@ class CBEMConfig(Section):
         low=1,
         beyond_paper=True,
     )
-    min_signal_fraction: float | None = setting(
-        None,
-        "skip an update whose gradient's bq_signal_fraction (share of |g|^2 beyond sampling "
-        "noise) is below this; none: the paper",
-        high=1,
-        high_open=True,
-        beyond_paper=True,
-    )
 
 
 @dataclass

@@ -180,13 +180,6 @@ class CBEM(TensorKeysMixin):
             length, return and first and last observations; the ones used up are left
             out of the batch, and with fewer than 2 left the update is skipped
             (``skipped=True``, ``stale=True``).
-        min_signal_fraction (float, optional): beyond the paper (``None``, the paper, by
-            default): skip the update (``skipped=True``, ``noise_skipped=True``) where the
-            gradient's ``bq_signal_fraction`` (the share of ``|g|^2`` beyond sampling
-            noise, :func:`~torchrl_em.optimizers.bayesian_quadrature.gradient_signal_fraction`)
-            is below this value: a step of ``D1 = delta`` along a ``g`` that the
-            batch's samples do not agree on moves the policy without telling it where.
-            Needs a ``"fisher"``-family kernel.
 
     Attributes:
         tensor_keys: the input keys, renamed with ``set_keys`` (which renames the
@@ -243,7 +236,6 @@ class CBEM(TensorKeysMixin):
         entropy_gate: str | None = None,
         entropy_patience: int | None = None,
         max_reuse: int | None = None,
-        min_signal_fraction: float | None = None,
     ) -> None:
         if credit not in CBEM_CREDITS:
             raise ValueError(f"credit must be one of {CBEM_CREDITS}, got {credit!r}")
@@ -294,14 +286,6 @@ class CBEM(TensorKeysMixin):
         if max_reuse is not None and not (isinstance(max_reuse, int) and max_reuse >= 1):
             raise ValueError(f"max_reuse must be an integer >= 1 (or None), got {max_reuse!r}")
         self.max_reuse = max_reuse
-        if min_signal_fraction is not None:
-            if not (math.isfinite(min_signal_fraction) and min_signal_fraction < 1):
-                raise ValueError(
-                    f"min_signal_fraction must be finite and < 1 (or None), got {min_signal_fraction}"
-                )
-            if kernel == "identity":
-                raise ValueError("min_signal_fraction needs a 'fisher' kernel, got 'identity'")
-        self.min_signal_fraction = min_signal_fraction
         self._uses: OrderedDict[tuple, int] = OrderedDict()  # trajectory -> updates
         if entropy_gate not in ENTROPY_GATES:
             raise ValueError(f"entropy_gate must be one of {ENTROPY_GATES}, got {entropy_gate!r}")
@@ -430,8 +414,7 @@ class CBEM(TensorKeysMixin):
         ``bq_state_scale``, ``bq_log_evidence``, ``bq_weight_spread``,
         ``bq_signal_fraction``); with
         ``entropy_bonus > 0`` also ``entropy_weight`` (the ``w`` applied, 0 above
-        ``entropy_floor``); with ``min_signal_fraction`` also ``noise_skipped``; with
-        ``max_reuse`` also ``fresh`` (trajectories not yet used
+        ``entropy_floor``); with ``max_reuse`` also ``fresh`` (trajectories not yet used
         up) and ``stale`` (skipped: fewer than 2 fresh); with
         ``credit="gae"`` also ``segments`` (their number) and ``value_loss`` (the
         critic's mean squared error over its fit's last pass).
@@ -617,13 +600,6 @@ class CBEM(TensorKeysMixin):
         del U
         if self.kernel != "identity":
             stats.update(estimate.diagnostics())
-        if self.min_signal_fraction is not None:
-            noise = not bool(estimate.signal_fraction >= self.min_signal_fraction)
-            stats["noise_skipped"] = torch.tensor(noise)
-            if noise:
-                out = skipped_diagnostics(g.norm())
-                out.update(stats)
-                return out
         if self.entropy_bonus > 0:
             g, stats["entropy_weight"] = self._with_entropy_bonus(
                 g, trajectories, mask, stats["entropy"], values
