@@ -51,6 +51,7 @@ TASK_ORDER = [
     "lunarlander-continuous-t200",
     "hopper",
     "halfcheetah",
+    "bipedalwalker-continuous",
 ]
 TASK_TITLE = {
     "cartpole": "CartPole-v0, T = 200 (the paper's)",
@@ -58,6 +59,7 @@ TASK_TITLE = {
     "lunarlander-t200": "LunarLander-v3, T = 200 (the paper's)",
     "bipedalwalker-t200": "BipedalWalker-v3, 81 joint actions, T = 200",
     "bipedalwalker-continuous-t200": "BipedalWalker-v3, native torques, T = 200",
+    "bipedalwalker-continuous": "BipedalWalker-v3, native torques (T = 1600, gymnasium's limit)",
     "pendulum": "Pendulum-v1 (T = 200, gymnasium's limit)",
     "lunarlander-continuous-t200": "LunarLanderContinuous-v3, T = 200",
     "hopper": "Hopper-v5 (T = 1000, gymnasium's limit)",
