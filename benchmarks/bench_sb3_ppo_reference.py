@@ -83,16 +83,10 @@ ZOO_HALFCHEETAH = dict(
     )
 )
 #: rl-baselines3-zoo, hyperparams/ppo.yml, BipedalWalker-v3 (``normalize: true``, 32 envs,
-#: the default 64x64 policy).
-ZOO_BIPEDALWALKER = dict(
-    n_steps=2048,
-    batch_size=64,
-    gae_lambda=0.95,
-    gamma=0.999,
-    n_epochs=10,
-    ent_coef=0.0,
-    learning_rate=3e-4,
-    clip_range=0.18,
+#: the default 64x64 policy): LunarLander's batch size and gamma, otherwise
+#: n_steps 2048, gae_lambda 0.95, 10 epochs, no entropy bonus, lr 3e-4, clip 0.18.
+ZOO_BIPEDALWALKER = ZOO_LUNARLANDER | dict(
+    n_steps=2048, gae_lambda=0.95, n_epochs=10, ent_coef=0.0, learning_rate=3e-4, clip_range=0.18
 )
 #: task -> (gymnasium id, zoo settings, n_envs, VecNormalize, MuJoCo policy_kwargs, solve
 #: threshold or None: run the whole budget, gymnasium's episode limit)
