@@ -185,3 +185,36 @@ halfcheetah:
     gae_lambda: 0.95
     value_lr: 0.0077
     value_epochs: 10
+bipedalwalker-continuous:
+  default:
+    description: 'beyond the paper: HalfCheetah''s recipe (per-step GAE credit with ranked advantages,
+      a 32-episode repository, b = 2048 on 16 copies, 4 epochs x 16 minibatches, observations normalised,
+      log-std started at -1) with gamma 0.999 (the zoo''s) and an update only after 4 new episodes,
+      64x64 networks, 2M env steps'
+    source: 'probes on tuning seed 1000 at 2M env steps: last 100-episode mean 166, where the recipe fell
+      to -115 with gamma 0.99 and to -114 with 0.999 without the 4-episode wait, each after long stretches
+      of updates on the same stored episodes; stable-baselines3 PPO with the zoo''s settings reached 114
+      on reporting seed 0 (benchmarks/results/bipedalwalker-continuous/runs.csv). No reporting-seed run
+      of this preset yet'
+    iterations: 977
+    batch_steps: 2048
+    mu: 32
+    capacity: 32
+    num_envs: 16
+    min_new_episodes: 4
+    gamma: 0.999
+    hidden: [64, 64]
+    normalize_observations: true
+    init_log_std: -1.0
+    delta: 0.003415523241485134
+    lr: 0.0008715336856386281
+    epochs: 4
+    minibatches: 16
+    adapt_lambda: 3.0
+    lambda_init: 0.04778381441994374
+    lambda_scale: returns
+    return_transform: rank
+    credit: gae
+    gae_lambda: 0.95
+    value_lr: 0.0077
+    value_epochs: 10
