@@ -1,7 +1,7 @@
 """Tables and figures of the published runs, from ``benchmarks/results/<task>/runs.csv``.
 
     python benchmarks/summarize_results.py              # every task README, docs/results.md, figures
-    python benchmarks/summarize_results.py --headline   # print the README's results table
+    python benchmarks/summarize_results.py --headline   # print the README's results tables
 
 Reads only the ``runs.csv`` files (one row per run) and ``curves.csv`` files (the
 100-episode mean of the reporting runs, thinned) under ``--results``, and writes:
@@ -99,6 +99,23 @@ HEADLINE = {
     },
     "hopper": {"lem": ("default", "", "sync"), "ppo": ("default", "", "sync")},
     "halfcheetah": {"lem": ("default", "", "sync"), "ppo": ("default", "", "sync")},
+    "bipedalwalker-continuous": {"lem": ("default", "", "sync")},
+}
+# stable-baselines3's PPO with rl-baselines3-zoo's settings for the task (its group key).
+TUNED_PPO = ("sb3-ppo", "", "rl-baselines3-zoo settings", "sync")
+# Tasks without a solve threshold, compared at their budget by the last 100-episode mean:
+# per task, the groups (algorithm, preset, variant, collection) of the budget table, the
+# last one the reference that the others are measured against.
+BUDGET_HEADLINE = {
+    "bipedalwalker-t200": [
+        ("lem", "default", "", "sync"),
+        ("cbem", "default", "", "sync"),
+        ("trpo", "paper", "", "sync"),
+        ("ppo", "paper", "", "sync"),
+    ],
+    "hopper": [("lem", "default", "", "sync"), ("ppo", "default", "", "sync"), TUNED_PPO],
+    "halfcheetah": [("lem", "default", "", "sync"), ("ppo", "default", "", "sync"), TUNED_PPO],
+    "bipedalwalker-continuous": [("lem", "default", "", "sync"), TUNED_PPO],
 }
 
 INT_FIELDS = (
@@ -377,16 +394,19 @@ def vs_ppo_text(h: dict) -> str:
 
 
 def headline_table(results: Path = RESULTS) -> str:
-    """The README's one results table: task x algorithm over reporting seeds (out of
-    sample; one run per seed, :func:`pick_per_seed`), seeds solved, median env steps and
-    wall seconds to solve, and the median env steps against PPO's over the seeds both
-    ran."""
+    """The README's results table of the tasks with a solve threshold: task x algorithm
+    over reporting seeds (out of sample; one run per seed, :func:`pick_per_seed`), seeds
+    solved, median env steps and wall seconds to solve, and the median env steps against
+    PPO's over the seeds both ran. The tasks of ``BUDGET_HEADLINE`` are in
+    :func:`budget_table` instead."""
     lines = [
         "| task | algorithm | preset | reporting seeds | solved | median env steps to solve "
         "| median wall s to solve | median best 100-ep. mean | env steps vs PPO (paired seeds) |",
         "|---|---|---|---|---|---|---|---|---|",
     ]
     for task, rows in load_tasks(results).items():
+        if task in BUDGET_HEADLINE:
+            continue
         for h in headline_rows(task, rows):
             ratio = vs_ppo_text(h)
             lines.append(
@@ -394,6 +414,86 @@ def headline_table(results: Path = RESULTS) -> str:
                 f"{h['solved']}/{len(h['seeds'])} | {_fmt_steps(h['steps'])} | "
                 f"{_fmt_seconds(h['seconds'])} | "
                 f"{'-' if h['best'] is None else format(h['best'], '.0f')} | {ratio} |"
+            )
+    return "\n".join(lines)
+
+
+def budget_rows(task: str, rows: list[dict]) -> list[dict]:
+    """Per group of ``BUDGET_HEADLINE[task]`` with reporting runs: one run per seed
+    (:func:`pick_per_seed`), their last 100-episode means, and the mean over the seeds the
+    group shares with the reference (the last group) against the reference's there."""
+    report = [r for r in rows if r["seed_role"] == "reporting"]
+    keys = BUDGET_HEADLINE.get(task, [])
+    per_group = {key: pick_per_seed([r for r in report if group_key(r) == key]) for key in keys}
+    reference = per_group.get(keys[-1], {}) if keys else {}
+    out = []
+    for key in keys:
+        runs = per_group[key]
+        if not runs:
+            continue
+        seeds = sorted(s for s in runs if runs[s]["last_avg100"] is not None)
+        paired = [s for s in seeds if s in reference and reference[s]["last_avg100"] is not None]
+        budgets = [r["budget_env_steps"] or r["env_steps_total"] for r in runs.values()]
+        out.append(
+            dict(
+                algo=key[0],
+                preset=key[1],
+                variant=key[2],
+                collection=key[3],
+                seeds=seeds,
+                last=[runs[s]["last_avg100"] for s in seeds],
+                budget=max((b for b in budgets if b), default=None),
+                paired=paired,
+                mean_paired=(
+                    statistics.mean(runs[s]["last_avg100"] for s in paired) if paired else None
+                ),
+                reference_paired=(
+                    statistics.mean(reference[s]["last_avg100"] for s in paired) if paired else None
+                ),
+                is_reference=key == keys[-1],
+            )
+        )
+    return out
+
+
+def vs_reference_text(b: dict) -> str:
+    """``-15% (0-1)`` against the reference's mean over the paired seeds (a difference,
+    ``+12.3``, where the reference's mean is not positive)."""
+    if b["is_reference"]:
+        return "reference"
+    if not b["paired"]:
+        return "-"
+    a, ref = b["mean_paired"], b["reference_paired"]
+    seeds = seed_ranges(b["paired"])
+    if ref > 0:
+        return f"{100 * (a / ref - 1):+.0f}% ({seeds})"
+    return f"{a - ref:+.1f} ({seeds})"
+
+
+def _fmt_budget(steps: int | None) -> str:
+    if not steps:
+        return "-"
+    return f"{round(steps / 1e6, 1):g}M" if steps >= 1e6 else f"{steps:,}"
+
+
+def budget_table(results: Path = RESULTS) -> str:
+    """The README's table of the tasks without a solve threshold (``BUDGET_HEADLINE``):
+    per task and group, the last 100-episode mean of each reporting seed at the budget,
+    their mean, and the mean over the seeds shared with the task's reference (the tuned
+    PPO where one ran) against the reference's on those seeds."""
+    lines = [
+        "| task | budget (env steps) | algorithm | preset | reporting seeds | last 100-ep. mean "
+        "per seed | mean | vs the reference (paired seeds) |",
+        "|---|---|---|---|---|---|---|---|",
+    ]
+    tasks = load_tasks(results)
+    for task in BUDGET_HEADLINE:
+        for b in budget_rows(task, tasks.get(task, [])):
+            per_seed = " / ".join(f"{x:,.0f}" for x in b["last"])
+            lines.append(
+                f"| {task} | {_fmt_budget(b['budget'])} | {ALGO_NAME[b['algo']]} | {_label(b)} "
+                f"| {seed_ranges(b['seeds'])} | {per_seed} | {statistics.mean(b['last']):,.0f} "
+                f"| {vs_reference_text(b)} |"
             )
     return "\n".join(lines)
 
@@ -459,6 +559,15 @@ def results_md(tasks: dict[str, list[dict]], results: Path = RESULTS) -> str:
         "the same batch where it ran there.",
         "",
         headline_table(results),
+        "",
+        "## At a fixed budget: the tasks without a solve threshold (reporting seeds)",
+        "",
+        "The last 100-episode mean of each reporting seed at the budget (one run per seed, as "
+        "above); the last column compares the mean over the seeds a row shares with the "
+        "task's reference (its last row: the tuned PPO where one ran) with the reference's "
+        "mean on those seeds.",
+        "",
+        budget_table(results),
     ]
     for task, rows in tasks.items():
         report = [r for r in rows if r["seed_role"] == "reporting"]
@@ -660,10 +769,14 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--results", type=Path, default=RESULTS, help="folder of <task>/runs.csv")
     parser.add_argument("--docs", type=Path, default=ROOT / "docs", help="folder for results.md")
-    parser.add_argument("--headline", action="store_true", help="print the headline table only")
+    parser.add_argument(
+        "--headline",
+        action="store_true",
+        help="print the README's two results tables only (to solve; at a fixed budget)",
+    )
     args = parser.parse_args()
     if args.headline:
-        print(headline_table(args.results))
+        print(headline_table(args.results) + "\n\n" + budget_table(args.results))
         return
     for path in write_all(args.results, args.docs):
         print(f"wrote {path}")
