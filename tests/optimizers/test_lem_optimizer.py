@@ -5,7 +5,7 @@ import torch
 
 from tests.conftest import make_actor, make_trajectories
 from torchrl_em.functional import mean_state_kl, policy_distribution
-from torchrl_em.functional.policy import step_log_prob
+from torchrl_em.functional.policy import state_kls, step_log_prob
 from torchrl_em.objectives import LEMLoss
 from torchrl_em.optimizers import LEM
 
@@ -284,6 +284,8 @@ def test_lambda_scale_returns_is_relative_to_the_spread():
         (dict(backtrack_factor=1.0), "backtrack_factor"),
         (dict(max_backtracks=0), "max_backtracks"),
         (dict(lambda_init=float("inf")), "lambda_init"),
+        (dict(max_state_kl=0.0), "max_state_kl"),
+        (dict(max_state_kl=float("inf")), "max_state_kl"),
     ],
 )
 def test_bad_bound_settings_raise(kwargs, message):
@@ -489,3 +491,68 @@ def test_adapt_lambda_start_is_checkpointed_and_bad_factors_raise():
     for bad in (1.0, 0.5, float("inf")):
         with pytest.raises(ValueError, match="adapt_lambda"):
             LEM(loss, torch.optim.SGD(loss.parameters(), lr=1.0), adapt_lambda=bad)
+
+
+def _largest_state_kl(before, after, td) -> float:
+    """The largest valid state's KL, recomputed in float64 on copies of the policies."""
+    td64 = td.clone()
+    td64["observation"] = td["observation"].double()
+    with torch.no_grad():
+        p = policy_distribution(copy.deepcopy(before).double(), td64)
+        q = policy_distribution(copy.deepcopy(after).double(), td64)
+    return state_kls(type(p)(logits=p.logits), q, td["collector", "mask"]).max().item()
+
+
+def test_kl_max_is_the_largest_state_kl_and_a_loose_bound_changes_nothing():
+    """Without max_state_kl the update reports its largest state KL (``kl_max``); a bound
+    that never binds gives the very same update, bit for bit."""
+    results = []
+    for bound in (None, 1e9):
+        actor, td = _setup()
+        before = copy.deepcopy(actor)
+        loss = LEMLoss(actor)
+        lem = LEM(
+            loss, torch.optim.Adam(loss.parameters(), lr=0.05), delta=1e-3, max_state_kl=bound
+        )
+        out = lem.step(td)
+        assert out["applied"]
+        assert out["kl_max"].item() == pytest.approx(_largest_state_kl(before, actor, td), rel=1e-3)
+        assert out["kl_max"].item() > out["kl"].item()  # the largest exceeds the mean
+        results.append((out, [p.detach().clone() for p in actor.parameters()]))
+    (a, pa), (b, pb) = results
+    assert all(torch.equal(x, y) for x, y in zip(pa, pb, strict=True))
+    assert a["kl"].item() == b["kl"].item() and a["kl_max"].item() == b["kl_max"].item()
+
+
+@pytest.mark.parametrize("optimizer_name", ["adam", "sgd"])
+def test_max_state_kl_bounds_every_state_of_every_applied_update(optimizer_name):
+    """Property: with max_state_kl = m, every applied update keeps D1 <= delta and every
+    state's KL <= m (measured independently); the bound must have bitten (updates that
+    the mean alone would have let through with a state over m)."""
+    applied = bitten = 0
+    for case in range(16):
+        torch.manual_seed(case)
+        actor = make_actor(hidden=int(torch.randint(4, 17, ()).item()))
+        td = make_trajectories(mu=8, T=10, seed=200 + case, reward_scale=float(1 + case % 5))
+        delta = [1e-3, 1e-2][case % 2]
+        bound = delta  # the largest state KL of a free update is 0.04x to 4x delta here
+        lr = [3e-2, 1.0, 30.0][case % 3]
+        cls = torch.optim.Adam if optimizer_name == "adam" else torch.optim.SGD
+        free = copy.deepcopy(actor)
+        free_loss = LEMLoss(free)
+        free_lem = LEM(free_loss, cls(free_loss.parameters(), lr=lr), delta=delta)
+        free_before = copy.deepcopy(free)
+        if free_lem.step(td)["applied"]:
+            bitten += int(_largest_state_kl(free_before, free, td) > bound)
+        loss = LEMLoss(actor)
+        lem = LEM(loss, cls(loss.parameters(), lr=lr), delta=delta, max_state_kl=bound)
+        before = copy.deepcopy(actor)
+        out = lem.step(td)
+        if out["applied"]:
+            applied += 1
+            assert _independent_kl(before, actor, td) <= delta * (1 + 1e-4)
+            largest = _largest_state_kl(before, actor, td)
+            assert largest <= bound * (1 + 1e-4), (case, largest, bound)
+            assert out["kl_max"].item() == pytest.approx(largest, rel=1e-3, abs=1e-9)
+    assert applied >= 8, applied
+    assert bitten >= 4, bitten

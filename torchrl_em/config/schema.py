@@ -138,6 +138,14 @@ class LEMConfig(Section):
         low_open=True,
         beyond_paper=True,
     )
+    max_state_kl: float | None = setting(
+        None,
+        "also bound every stored state's KL by this (e.g. 10 x delta), not only eq. 13's "
+        "mean; none: the mean alone (the paper)",
+        low=0,
+        low_open=True,
+        beyond_paper=True,
+    )
     lambda_init: float = setting(
         1.0,
         "first Lagrange multiplier of the search (Algorithm 2), 0.01 to 100",

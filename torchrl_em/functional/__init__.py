@@ -7,6 +7,7 @@ from torchrl_em.functional.policy import (
     gaussian_state_kl,
     mean_state_kl,
     policy_distribution,
+    state_kls,
     step_log_prob,
     trajectory_log_prob,
 )
@@ -21,6 +22,7 @@ __all__ = [
     "lambertw",
     "mean_state_kl",
     "policy_distribution",
+    "state_kls",
     "step_log_prob",
     "trajectory_log_prob",
     "undiscounted_returns",

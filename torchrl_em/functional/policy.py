@@ -299,7 +299,20 @@ def mean_state_kl(
     """``D1 = mean over valid states of KL(pi_theta(.|s) || pi_theta'(.|s))`` (eq. 4, 13).
 
     ``reference`` is the policy at the start of the update; padding is masked out, and the
-    result does not depend on how much of it there is (bit for bit).
+    result does not depend on how much of it there is (bit for bit). The per-state terms
+    are :func:`state_kls`'s.
+    """
+    kl = state_kls(reference, new, mask)
+    # The sum over the valid states in mask order: the same floats summed in the same
+    # order whatever padding surrounds them (a sum over [mu, T] with zeros on padding
+    # groups its terms by position, so float32 rounding would depend on T).
+    return kl.sum() / mask.sum()
+
+
+def state_kls(reference: D.Distribution, new: D.Distribution, mask: torch.Tensor) -> torch.Tensor:
+    """``KL(pi_theta(.|s) || pi_theta'(.|s))`` of each valid state, ``[N]`` in mask order
+    (the terms of eq. 13's mean, :func:`mean_state_kl`).
+
     For categorical policies the KL is computed from log-softmaxed logits, which stays
     finite (and twice differentiable) where a probability underflows to 0 in float32;
     ``torch.distributions.kl_divergence`` returns inf there. It is summed as
@@ -320,13 +333,10 @@ def mean_state_kl(
         kl = gaussian_state_kl(reference, new, mask.dim())  # [mu, T]
     else:
         kl = D.kl_divergence(reference, new)  # [mu, T]
-    n_valid = mask.sum()
-    if n_valid == 0:
+    valid = kl[mask]
+    if valid.numel() == 0:
         raise ValueError("mean_state_kl: the batch holds no valid state (empty mask)")
-    # The sum over the valid states in mask order: the same floats summed in the same
-    # order whatever padding surrounds them (a sum over [mu, T] with zeros on padding
-    # groups its terms by position, so float32 rounding would depend on T).
-    return kl[mask].sum() / n_valid
+    return valid
 
 
 def _expm1_minus_x(x: torch.Tensor) -> torch.Tensor:

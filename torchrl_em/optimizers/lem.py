@@ -14,8 +14,8 @@ from tensordict import TensorDict, TensorDictBase
 from torchrl_em.data.validate import validate_update_batch, warn_boundless_delta
 from torchrl_em.functional.policy import (
     detached_distribution,
-    mean_state_kl,
     policy_distribution,
+    state_kls,
     step_log_prob,
 )
 from torchrl_em.objectives.lem import LEMLoss
@@ -101,6 +101,16 @@ class LEM:
     tuned preset), the start sinks to its floor and the option amounts to the
     log-compressed target.
 
+    **A bound on every state's KL (beyond the paper).** Eq. 13 bounds the *mean* over the
+    stored states; where most of them belong to long episodes, the few states near their
+    start barely weigh in, and an update may change the policy there many times more
+    than on average (BipedalWalker at T = 1600: the first 50 steps' mean KL up to 4.5x
+    the overall mean, the largest state's 35x ``delta``). ``max_state_kl=m`` also holds
+    every valid state's KL at most ``m``: the search, the backtracking and
+    ``adapt_lambda`` compare ``max(D1, delta * max_s KL(s) / m)`` with ``delta``, so a
+    try is accepted only where both bounds hold. The ``kl_max`` diagnostic (the largest
+    state KL of the kept parameters) is reported with or without it.
+
     **One pass for every lambda.** At ``theta' = theta`` the LEM gradient is linear in eq.
     26's modified rewards: ``grad = -sum_i R_hat_i(lambda) grad log Pr(xi_i)``. With
     ``epochs=1`` the per-trajectory log-probs are computed once with their graph kept and
@@ -154,6 +164,8 @@ class LEM:
         adapt_lambda (float): the factor by which the adaptive lambda start falls after a
             step below ``delta / 2`` (> 1), or ``None`` (default: every search starts at
             ``lambda_init``, the paper). See above.
+        max_state_kl (float): the bound on every valid state's KL (> 0; e.g. ``10 *
+            delta``), or ``None`` (default: the mean alone, the paper). See above.
         critic (ValueBaseline): the learned baseline of ``LEMLoss(credit="advantage")``
             (beyond the paper): each :meth:`step` writes its GAE advantages, standardised
             over the valid steps, as the loss's ``advantage`` entry, then fits ``V(s)``
@@ -183,6 +195,7 @@ class LEM:
         adapt_lr: float | None = None,
         lr_bounds: tuple[float, float] = (1e-5, 1e-1),
         adapt_lambda: float | None = None,
+        max_state_kl: float | None = None,
         critic: ValueBaseline | None = None,
     ) -> None:
         if not (delta > 0 and math.isfinite(delta)):
@@ -218,6 +231,10 @@ class LEM:
             raise ValueError(
                 f"adapt_lambda must be a finite factor > 1 or None, got {adapt_lambda}"
             )
+        if max_state_kl is not None and not (max_state_kl > 0 and math.isfinite(max_state_kl)):
+            raise ValueError(
+                f"max_state_kl must be positive and finite or None, got {max_state_kl}"
+            )
         low, high = lr_bounds
         if not (0 < low <= high and math.isfinite(high)):
             raise ValueError(f"lr_bounds must be 0 < lowest <= highest < inf, got {lr_bounds}")
@@ -252,6 +269,9 @@ class LEM:
         self.adapt_lr = adapt_lr
         self.lr_bounds = (float(low), float(high))
         self.adapt_lambda = adapt_lambda
+        self.max_state_kl = max_state_kl
+        #: (D1, largest state KL) of the last measurement: the kept parameters' once applied
+        self._measured = (math.nan, math.nan)
         #: where the next search starts, relative to ``lambda_init`` (1 unless adapt_lambda)
         self.lambda_start = 1.0
         self._params = [p for group in optimizer.param_groups for p in group["params"]]
@@ -287,8 +307,15 @@ class LEM:
             )
 
     def _state_kl(self, reference, trajectories: TensorDictBase, mask) -> torch.Tensor:
+        """The value compared with ``delta``: ``D1`` (eq. 13), or with ``max_state_kl``
+        ``max(D1, delta * max_s KL(s) / max_state_kl)``."""
         with torch.no_grad():
-            return mean_state_kl(reference, self._policy(trajectories), mask)
+            kls = state_kls(reference, self._policy(trajectories), mask)  # [N]
+            mean, largest = kls.sum() / mask.sum(), kls.max()
+        self._measured = (float(mean), float(largest))
+        if self.max_state_kl is None:
+            return mean
+        return torch.maximum(mean, largest * (self.delta / self.max_state_kl))
 
     def _reference_log_prob_graph(self, trajectories, mask):
         """``(log Pr_theta(xi_i) [mu], leaves, pi_theta)`` (per valid step ``[N]`` with
@@ -320,12 +347,14 @@ class LEM:
     def step(self, trajectories: TensorDictBase) -> TensorDict:
         """One update of Algorithm 2 on ``[mu, T]`` trajectories; returns diagnostics.
 
-        Diagnostics: ``kl`` (D1 of the kept parameters, 0 if unchanged), ``lambda`` (of
+        Diagnostics: ``kl`` (D1 of the kept parameters, 0 if unchanged), ``kl_max`` (their
+        largest state KL, 0 if unchanged), ``lambda`` (of
         the last try), ``tries``, ``accepted`` (the applied update meets ``delta``),
         ``applied`` (parameters changed), ``skipped`` (equal returns: nothing done),
         ``diverged`` (a try gave non-finite parameters or KL; rolled back), ``backtracks``
         and ``step_fraction`` (of the last try's change kept; 1 without backtracking),
-        ``kl_search`` (D1 of the last lambda try), ``loss`` (before the last try's step).
+        ``kl_search`` (D1 of the last lambda try; with ``max_state_kl`` the value compared
+        with ``delta``), ``loss`` (before the last try's step).
         """
         mask = self._validate(trajectories)  # [mu, T]
         value_target = None
@@ -353,7 +382,9 @@ class LEM:
         del take_steps, first_step  # the shared first step's graph
         result = self._settle(search, snapshot, measure_kl)
         self.optimizer.zero_grad(set_to_none=True)
-        self._adapt(result)
+        self._adapt(result)  # on the value compared with delta
+        if result["applied"]:  # the last measurement is of the kept parameters
+            result["kl"], result["kl_max"] = self._measured
         return self._finish(_diagnostics(**result), trajectories, mask, value_target)
 
     def _validate(self, trajectories: TensorDictBase) -> torch.Tensor:
@@ -619,10 +650,12 @@ def _diagnostics(
     step_fraction: float = 0.0,
     kl_search: float = math.nan,
     loss: float = math.nan,
+    kl_max: float = 0.0,
 ) -> TensorDict:
     return TensorDict(
         {
             "kl": torch.tensor(kl),
+            "kl_max": torch.tensor(kl_max),
             "lambda": torch.tensor(lmbda),
             "tries": torch.tensor(tries),
             "accepted": torch.tensor(accepted),

@@ -18,6 +18,8 @@ COLUMNS = [
     "solved",
     "status",
     "kl",
+    # LEM: the largest state KL of the kept parameters (eq. 13's mean is kl)
+    "kl_max",
     "lambda",
     "tries",
     "accepted",
