@@ -163,8 +163,9 @@ halfcheetah:
       64x64 networks, observations normalised by running statistics, the Gaussian''s log-std started
       at -1, 1M env steps'
     source: 'in-sample probes on tuning seed 1000 at 1M env steps: last 100-episode mean 3,405 (normalised
-      observations alone 1,581); reporting seeds 0-2: 4,182 / 4,399 / 4,669, PPO default 1,630 / 1,472
-      / 1,301 on the same seeds (benchmarks/results/halfcheetah/runs.csv)'
+      observations alone 1,581); reporting seeds 0-2: 4,182 / 4,399 / 4,669 (mean 4,417), PPO default
+      1,630 / 1,472 / 1,301, stable-baselines3 PPO with rl-baselines3-zoo''s settings 5,960 / 4,116
+      / 4,526 (mean 4,867) on the same seeds (benchmarks/results/halfcheetah/runs.csv)'
     iterations: 489
     batch_steps: 2048
     mu: 32
