@@ -209,6 +209,11 @@ def group_key(row: dict) -> tuple[str, str, str, str]:
     return (row["algo"], row["preset"], row["variant"], row["collection"])
 
 
+def _group_fields(key: tuple) -> dict:
+    """The named fields of a :func:`group_key` (its first four entries)."""
+    return dict(algo=key[0], preset=key[1], variant=key[2], collection=key[3])
+
+
 def _key_order(key):
     algo = key[0]
     return (ALGO_ORDER.index(algo) if algo in ALGO_ORDER else len(ALGO_ORDER), key)
@@ -230,10 +235,7 @@ def summarize(rows: list[dict], by_batch: bool = False) -> list[dict]:
         totals = [r["env_steps_total"] for r in runs if r["env_steps_total"] is not None]
         out.append(
             dict(
-                algo=key[0],
-                preset=key[1],
-                variant=key[2],
-                collection=key[3],
+                **_group_fields(key),
                 batch=key[4] if by_batch else "",
                 runs=len(runs),
                 seeds=sorted({r["seed"] for r in runs}),
@@ -436,10 +438,7 @@ def budget_rows(task: str, rows: list[dict]) -> list[dict]:
         budgets = [r["budget_env_steps"] or r["env_steps_total"] for r in runs.values()]
         out.append(
             dict(
-                algo=key[0],
-                preset=key[1],
-                variant=key[2],
-                collection=key[3],
+                **_group_fields(key),
                 seeds=seeds,
                 last=[runs[s]["last_avg100"] for s in seeds],
                 budget=max((b for b in budgets if b), default=None),

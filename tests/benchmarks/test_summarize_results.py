@@ -67,6 +67,16 @@ def _row(run_id, algo, preset, seed, steps, seconds, batch="b1", role="reporting
     )
 
 
+def _write_runs(folder: Path, rows: list[dict], fields: list[str]) -> Path:
+    """``folder/runs.csv`` holding ``rows``; returns ``folder``."""
+    folder.mkdir()
+    with open(folder / "runs.csv", "w", newline="") as f:
+        w = csv.DictWriter(f, fields)
+        w.writeheader()
+        w.writerows(rows)
+    return folder
+
+
 @pytest.fixture
 def results(tmp_path):
     rows = [
@@ -80,12 +90,7 @@ def results(tmp_path):
         # a repeat of seed 1 in a smaller batch: the headline must keep batch b1's run
         _row(7, "lem", "default", 1, 90_000, 90.0, batch="b2"),
     ]
-    folder = tmp_path / "cartpole"
-    folder.mkdir()
-    with open(folder / "runs.csv", "w", newline="") as f:
-        w = csv.DictWriter(f, FIELDS)
-        w.writeheader()
-        w.writerows(rows)
+    folder = _write_runs(tmp_path / "cartpole", rows, FIELDS)
     with open(folder / "curves.csv", "w", newline="") as f:
         w = csv.writer(f)
         w.writerow(["run_id", "algo", "preset", "seed", "env_steps", "avg100"])
@@ -175,12 +180,7 @@ def test_budget_table_against_the_tuned_ppo(sr, tmp_path):
             env_steps_total=1_001_472,
         )
         rows.append(row)
-    folder = tmp_path / "halfcheetah"
-    folder.mkdir()
-    with open(folder / "runs.csv", "w", newline="") as f:
-        w = csv.DictWriter(f, fields)
-        w.writeheader()
-        w.writerows(rows)
+    _write_runs(tmp_path / "halfcheetah", rows, fields)
     table = sr.budget_table(tmp_path)
     lem_line = next(line for line in table.splitlines() if "| LEM |" in line)
     # seeds 0-1 shared: LEM 4,500 against 5,000 -> -10%; the mean over all three 5,000
