@@ -152,3 +152,20 @@ def test_resumed_rows_refill_the_window_without_warning():
 def test_settings_are_validated(kwargs):
     with pytest.raises(ValueError):
         StallDetector(**kwargs)
+
+
+def test_a_fall_from_the_best_is_named_and_a_plateau_is_not():
+    """A mean that dropped far below its best is a fall (BipedalWalker: -38 to -117 within
+    a few updates); a plateau at the best is not."""
+    detector = StallDetector(patience=30)
+    rows = [_row(i, -100 + 2 * i) for i in range(1, 31)]  # rises to -40
+    rows += [_row(i, -117.0) for i in range(31, 120)]  # falls and stays down
+    ((_, message),) = _feed(detector, rows)
+    assert "a fall (the 100-episode mean from its best -40.0 to -117.0)" in message
+    assert detector.stalls[0]["fall"] == pytest.approx(77.0)
+    plateau = StallDetector(patience=30)
+    ((_, message),) = _feed(
+        plateau,
+        [_row(i, -100 + 2 * i) for i in range(1, 31)] + [_row(i, -42.0) for i in range(31, 120)],
+    )
+    assert "a fall" not in message

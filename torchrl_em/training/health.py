@@ -75,6 +75,9 @@ class StallDetector:
     - ``steps at the bound without gain``: the updates were accepted at a mean step
       fraction (the line search's ``alpha``) of at least ``bound_fraction``, i.e. full
       trust-region steps that did not raise the return.
+    - ``a fall``: the latest ``avg100`` lies below the best so far by at least
+      ``max(2 min_gain, fall_share |best|)``: the run lost what it had learned (e.g. a
+      walker that now falls in every episode), not only stopped gaining.
 
     After a warning the detector re-arms once ``avg100`` improves by ``min_gain``.
 
@@ -88,6 +91,8 @@ class StallDetector:
             (in (0, 1]; 0.5).
         bound_fraction: mean accepted step fraction at or above which steps count as
             taken at the bound (in (0, 1]; 0.8).
+        fall_share: the drop below the best ``avg100``, relative to its size, that
+            counts as a fall (in (0, 1]; 0.25).
     """
 
     def __init__(
@@ -98,6 +103,7 @@ class StallDetector:
         low_entropy: float = 0.2,
         skipped_share: float = 0.5,
         bound_fraction: float = 0.8,
+        fall_share: float = 0.25,
     ) -> None:
         if not (isinstance(patience, int) and patience >= 2):
             raise ValueError(f"patience must be an integer >= 2, got {patience!r}")
@@ -105,7 +111,11 @@ class StallDetector:
             raise ValueError(f"min_gain must be positive and finite, got {min_gain}")
         if not (low_entropy >= 0 and math.isfinite(low_entropy)):
             raise ValueError(f"low_entropy must be >= 0 and finite, got {low_entropy}")
-        for name, value in (("skipped_share", skipped_share), ("bound_fraction", bound_fraction)):
+        for name, value in (
+            ("skipped_share", skipped_share),
+            ("bound_fraction", bound_fraction),
+            ("fall_share", fall_share),
+        ):
             if not 0 < value <= 1:
                 raise ValueError(f"{name} must lie in (0, 1], got {value}")
         self.patience = patience
@@ -113,6 +123,7 @@ class StallDetector:
         self.low_entropy = low_entropy
         self.skipped_share = skipped_share
         self.bound_fraction = bound_fraction
+        self.fall_share = fall_share
         self.window: deque[dict] = deque(maxlen=patience)
         self.best_before = -math.inf  # best avg100 before the window
         self.armed = True
@@ -138,6 +149,13 @@ class StallDetector:
             return None
         self.armed = False
         causes, measured = self.causes()
+        latest = _finite([row.get("avg100")])
+        best = max(self.best_before, window_best)
+        if latest and best - latest[0] >= max(2 * self.min_gain, self.fall_share * abs(best)):
+            causes.insert(
+                0, f"a fall (the 100-episode mean from its best {best:.1f} to {latest[0]:.1f})"
+            )
+            measured["fall"] = best - latest[0]
         iteration = row.get("iteration")
         self.stalls.append({"iteration": iteration, "causes": causes, **measured})
         first = self.window[0].get("iteration")
