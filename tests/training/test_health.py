@@ -147,6 +147,7 @@ def test_resumed_rows_refill_the_window_without_warning():
         dict(low_entropy=-1.0),
         dict(skipped_share=0.0),
         dict(bound_fraction=1.5),
+        dict(fall_share=0.0),
     ],
 )
 def test_settings_are_validated(kwargs):

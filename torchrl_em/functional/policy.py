@@ -335,7 +335,7 @@ def state_kls(reference: D.Distribution, new: D.Distribution, mask: torch.Tensor
         kl = D.kl_divergence(reference, new)  # [mu, T]
     valid = kl[mask]
     if valid.numel() == 0:
-        raise ValueError("mean_state_kl: the batch holds no valid state (empty mask)")
+        raise ValueError("state KL: the batch holds no valid state (empty mask)")
     return valid
 
 

@@ -105,7 +105,7 @@ class LEM:
     stored states; where most of them belong to long episodes, the few states near their
     start barely weigh in, and an update may change the policy there many times more
     than on average (BipedalWalker at T = 1600: the first 50 steps' mean KL up to 4.5x
-    the overall mean, the largest state's 35x ``delta``). ``max_state_kl=m`` also holds
+    the overall mean, the largest state's 30x ``delta``). ``max_state_kl=m`` also holds
     every valid state's KL at most ``m``: the search, the backtracking and
     ``adapt_lambda`` compare ``max(D1, delta * max_s KL(s) / m)`` with ``delta``, so a
     try is accepted only where both bounds hold. The ``kl_max`` diagnostic (the largest

@@ -194,9 +194,9 @@ bipedalwalker-continuous:
       64x64 networks, 2M env steps'
     source: 'probes on tuning seed 1000 at 2M env steps: last 100-episode mean 166, where the recipe fell
       to -115 with gamma 0.99 and to -114 with 0.999 without the 4-episode wait, each after long stretches
-      of updates on the same stored episodes; stable-baselines3 PPO with the zoo''s settings reached 114
-      on reporting seed 0 (benchmarks/results/bipedalwalker-continuous/runs.csv). No reporting-seed run
-      of this preset yet'
+      of updates on the same stored episodes. Out of sample it falls short: reporting seeds 0 and 2 end at
+      43 and 0.2 where stable-baselines3 PPO with the zoo''s settings ends seeds 0-2 at 114 / 109 / 177
+      (benchmarks/results/bipedalwalker-continuous/runs.csv)'
     iterations: 977
     batch_steps: 2048
     mu: 32
