@@ -194,9 +194,10 @@ bipedalwalker-continuous:
       64x64 networks, 2M env steps'
     source: 'probes on tuning seed 1000 at 2M env steps: last 100-episode mean 166, where the recipe fell
       to -115 with gamma 0.99 and to -114 with 0.999 without the 4-episode wait, each after long stretches
-      of updates on the same stored episodes. Out of sample it falls short: reporting seeds 0 and 2 end at
-      43 and 0.2 where stable-baselines3 PPO with the zoo''s settings ends seeds 0-2 at 114 / 109 / 177
-      (benchmarks/results/bipedalwalker-continuous/runs.csv)'
+      of updates on the same stored episodes. Tuning seed 1001: 193 at 768k env steps (stopped there). Out of sample it falls
+      short: reporting seeds 0-2 end at 43 / -41 / 0.2 (mean 0.6) where stable-baselines3 PPO with the
+      zoo''s settings ends them at 114 / 109 / 177 (mean 133); on seed 1 it fell from -39 to -117 near 365k env steps
+      and climbed back only to -41 by 2M (benchmarks/results/bipedalwalker-continuous/runs.csv)'
     iterations: 977
     batch_steps: 2048
     mu: 32
