@@ -136,8 +136,10 @@ hopper:
       a 32-episode repository, b = 2048 on 16 copies, 4 epochs x 16 minibatches, adaptive lambda start),
       64x64 networks, gamma 0.99, 1M env steps'
     source: 'an in-sample probe on tuning seed 1000 at 1M env steps: best / last 100-episode mean 2,256
-      / 1,830, where the former untuned preset (trajectory returns, b = 8000) reached 343 / 330 at 1.6M
-      (benchmarks/results/hopper/runs.csv, seed_role tuning)'
+      / 1,830, where the former untuned preset (trajectory returns, b = 8000) reached 343 / 330 at 1.6M.
+      Reporting seeds 0-2 at 1M: 2,245 / 1,737 / 1,889 (mean 1,957), PPO default 1,652 / 1,885 / 2,146
+      (mean 1,894), stable-baselines3 PPO with rl-baselines3-zoo''s settings 546 / 533 / 619 (mean 566)
+      (benchmarks/results/hopper/runs.csv)'
     iterations: 489
     batch_steps: 2048
     mu: 32
