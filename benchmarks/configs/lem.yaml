@@ -186,13 +186,39 @@ halfcheetah:
     gae_lambda: 0.95
     value_lr: 0.0077
     value_epochs: 10
+  g99:
+    description: 'beyond the paper: LEM''s former HalfCheetah default, the default with gamma 0.99 and GAE
+      lambda 0.95'
+    source: 'tuning seeds 1000-1002 at 1M env steps, last 100-episode means 3,405 / 4,076 / 3,707; reporting
+      seeds 0-2: 4,182 / 4,399 / 4,669 (mean 4,417) (benchmarks/results/halfcheetah/runs.csv)'
+    iterations: 489
+    batch_steps: 2048
+    mu: 32
+    capacity: 32
+    num_envs: 16
+    gamma: 0.99
+    hidden: [64, 64]
+    normalize_observations: true
+    init_log_std: -1.0
+    delta: 0.003415523241485134
+    lr: 0.0008715336856386281
+    epochs: 4
+    minibatches: 16
+    adapt_lambda: 3.0
+    lambda_init: 0.04778381441994374
+    lambda_scale: returns
+    return_transform: rank
+    credit: gae
+    gae_lambda: 0.95
+    value_lr: 0.0077
+    value_epochs: 10
 bipedalwalker-continuous:
   recipe:
-    description: 'beyond the paper: HalfCheetah''s default recipe on BipedalWalker''s native torques
+    description: 'beyond the paper: HalfCheetah''s former default (g99) on BipedalWalker''s native torques
       at gymnasium''s 1,600-step limit (per-step GAE credit with ranked advantages, a 32-episode repository,
       b = 2048 on 16 copies, 4 epochs x 16 minibatches, observations normalised, log-std started at -1),
       64x64 networks, gamma 0.99, 2M env steps'
-    source: not tuned on this task; HalfCheetah's default (torchrl_em/config/presets/lem.yaml)
+    source: not tuned on this task; HalfCheetah's former default (g99 above)
     iterations: 977
     batch_steps: 2048
     mu: 32
