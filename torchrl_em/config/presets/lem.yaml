@@ -167,8 +167,8 @@ halfcheetah:
     source: 'tuning seeds 1000-1002 at 1M env steps, last 100-episode means: 3,614 / 3,170 / 4,882 (mean
       3,889) against 3,405 / 4,076 / 3,707 (mean 3,729) with gamma 0.99 and GAE lambda 0.95 (the experimental
       g99 of benchmarks/configs/lem.yaml, the default before); seeds 1001-1002 were added after the reporting
-      runs had been seen. Reporting seeds 0-2: 5,714 / 4,674 / 4,945 (mean 5,111), g99 4,182 / 4,399 / 4,669,
-      PPO default 1,630 / 1,472 / 1,301, stable-baselines3 PPO with rl-baselines3-zoo''s settings 5,960 /
+      runs had been seen. Reporting seeds 0-2: 5,714 / 4,674 / 4,945 (mean 5,111; seeds 3-4, run after the choice: 4,317
+      / 4,106), g99 4,182 / 4,399 / 4,669, PPO default 1,630 / 1,472 / 1,301, stable-baselines3 PPO with rl-baselines3-zoo''s settings 5,960 /
       4,116 / 4,526 (mean 4,867) on the same seeds (benchmarks/results/halfcheetah/runs.csv)'
     iterations: 489
     batch_steps: 2048
