@@ -149,13 +149,6 @@ class StallDetector:
             return None
         self.armed = False
         causes, measured = self.causes()
-        latest = _finite([row.get("avg100")])
-        best = max(self.best_before, window_best)
-        if latest and best - latest[0] >= max(2 * self.min_gain, self.fall_share * abs(best)):
-            causes.insert(
-                0, f"a fall (the 100-episode mean from its best {best:.1f} to {latest[0]:.1f})"
-            )
-            measured["fall"] = best - latest[0]
         iteration = row.get("iteration")
         self.stalls.append({"iteration": iteration, "causes": causes, **measured})
         first = self.window[0].get("iteration")
@@ -182,6 +175,13 @@ class StallDetector:
             "step_fraction": statistics.fmean(fractions) if fractions else math.nan,
         }
         causes = []
+        latest = _finite([rows[-1].get("avg100")]) if rows else []
+        best = max([self.best_before, *_finite(r.get("avg100") for r in rows)])
+        if latest and best - latest[0] >= max(2 * self.min_gain, self.fall_share * abs(best)):
+            causes.append(
+                f"a fall (the 100-episode mean from its best {best:.1f} to {latest[0]:.1f})"
+            )
+            measured["fall"] = best - latest[0]
         if measured["entropy"] < self.low_entropy:
             causes.append(
                 f"low entropy (policy near-deterministic: {measured['entropy']:.3f} < "
