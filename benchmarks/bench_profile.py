@@ -574,6 +574,7 @@ def render_readme(csv_path: Path, readme: Path, commands: list[str]) -> None:
                 cells = [f"{size[name][p]:.3g}" if p in size[name] else "" for p in paths]
                 lines.append(f"| {name} | " + " | ".join(cells) + " |")
     lines += _update_cost_section(csv_path.parent / "update_cost.csv")
+    lines += _kernels_section(csv_path.parent / "kernels.csv")
     readme.write_text("\n".join(lines) + "\n")
 
 
@@ -638,6 +639,55 @@ def _update_cost_section(path: Path) -> list[str]:
                 f"{float(r['update_seconds']):.0f} | {float(r['collect_seconds']):.0f} | "
                 f"{limit:.1f} | {wall / limit:.1f} |"
             )
+    return lines
+
+
+def _kernels_section(path: Path) -> list[str]:
+    """The kernel classes and levers of ``benchmarks/bench_update_kernels.py``'s CSV."""
+    if not path.exists():
+        return []
+    with path.open() as f:
+        rows = list(csv.DictReader(f))
+    first = rows[0] if rows else {}
+    lines = [
+        "",
+        "## What bounds a large update (`bench_update_kernels.py`)",
+        "",
+        "One update of each kept state under `torch.profiler` (self CPU milliseconds per "
+        "kernel class; the profiler itself slows kernels down, so the shares, not the "
+        "milliseconds, are the measurement) and the matrix products' GFLOP/s; then the "
+        "update timed on one thread against two levers, alternating which goes first, "
+        "medians of the repeats: `threads2`, two torch threads (`--update-threads 2`), "
+        "and `sigmoid_tanh`, every `nn.Tanh` replaced by `2 sigmoid(2x) - 1` (benchmark "
+        "only: the same function to ~2e-7, not the same floats). `same`: the lever ends at "
+        "the baseline's parameters and KL, bit for bit.",
+        "",
+        f"Commit {first.get('commit', '?')}, {first.get('cpu', '?')}, "
+        f"{first.get('cores', '?')} cores, torch {first.get('torch', '?')}; "
+        f"{first.get('note', '')}.",
+        "",
+        "| run | iteration | valid steps N | matrix products | tanh + its backward "
+        "| optimizer steps | other kernels | matrix GFLOP/s | one thread s "
+        "| threads2: x faster, same | sigmoid_tanh: x faster |",
+        "|---" * 11 + "|",
+    ]
+    keys = list(dict.fromkeys((r["run"], r["commit"], r["iteration"]) for r in rows))
+    for key in keys:
+        here = [r for r in rows if (r["run"], r["commit"], r["iteration"]) == key]
+        share = {r["name"]: float(r["share"]) for r in here if r["kind"] == "kernel"}
+        lever = {r["name"]: r for r in here if r["kind"] == "lever"}
+        gflops = next(float(r["gflops_per_s"]) for r in here if r["gflops_per_s"])
+        tanh = share.get("tanh", 0.0) + share.get("tanh backward", 0.0)
+        lines.append(
+            f"| {key[0]} | {key[2]} | {here[0]['valid_steps']} "
+            f"| {share.get('matrix products', 0.0):.0%} | {tanh:.0%} "
+            f"| {share.get('optimizer step (Adam, own time)', 0.0):.0%} "
+            f"| {share.get('other kernels', 0.0):.0%} | {gflops:.0f} "
+            f"| {float(lever['baseline']['ms']) / 1e3:.2f} "
+            f"| {float(lever['threads2']['baseline_over_lever']):.2f}, "
+            f"{lever['threads2']['same_result']} "
+            f"| {float(lever['sigmoid_tanh']['baseline_over_lever']):.2f} |"
+        )
     return lines
 
 

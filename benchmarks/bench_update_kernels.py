@@ -73,11 +73,15 @@ CSV_FIELDS = [
 
 
 class _SigmoidTanh(torch.autograd.Function):
+    generate_vmap_rule = True  # CBEM's scores run it under torch.func's vmap and grad
+
     @staticmethod
-    def forward(ctx, x: torch.Tensor) -> torch.Tensor:
-        y = torch.sigmoid(x * 2).mul_(2).sub_(1)
-        ctx.save_for_backward(y)
-        return y
+    def forward(x: torch.Tensor) -> torch.Tensor:
+        return torch.sigmoid(x * 2).mul_(2).sub_(1)
+
+    @staticmethod
+    def setup_context(ctx, inputs, output) -> None:
+        ctx.save_for_backward(output)
 
     @staticmethod
     def backward(ctx, grad: torch.Tensor) -> torch.Tensor:
@@ -163,7 +167,7 @@ def time_levers(update, snap, repository, mu: int, repeats: int) -> dict[str, di
         kl = float(ends[lever][2]["kl"]) - float(ends["baseline"][2]["kl"])
         result[lever] = {
             "seconds": statistics.median(seconds[lever]),
-            "same": _agree(ends["baseline"], ends[lever]),
+            "same": None if lever == "baseline" else _agree(ends["baseline"], ends[lever]),
             "kl_difference": kl,
         }
     return result
@@ -222,7 +226,7 @@ def main() -> None:
             for lever, value in levers.items():
                 print(
                     f"| {lever} | {value['seconds']:.3f} | {base / value['seconds']:.2f} | "
-                    f"{value['same']} | {value['kl_difference']:.2e} |"
+                    f"{'' if value['same'] is None else value['same']} | {value['kl_difference']:.2e} |"
                 )
                 rows.append(
                     {**head, "kind": "lever", "name": lever, "ms": value["seconds"] * 1e3,
