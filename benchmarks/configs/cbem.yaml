@@ -68,3 +68,27 @@ lunarlander-t200:
     delta: 0.0004092415931299571
     fisher_damping: 4.894011343514495
     noise: 2.7635622528784283
+hopper:
+  recipe:
+    description: 'beyond the paper: LunarLander''s default (the quadrature over 25-step segments valued
+      by ranked GAE advantages, a 32-episode repository, b = 2048 on 16 copies) with LEM''s Hopper networks
+      (64x64), gamma 0.99, GAE lambda 0.95 and TRPO''s usual MuJoCo trust region, delta 0.01; 1M env steps'
+    source: 'not tuned: a probe on tuning seed 1000 (benchmarks/results/hopper/runs.csv)'
+    iterations: 489
+    batch_steps: 2048
+    mu: 32
+    capacity: 32
+    num_envs: 16
+    hidden: [64, 64]
+    delta: 0.01
+    fisher_damping: 4.894011343514495
+    noise: 2.7635622528784283
+    hessian_subsample: 4
+    credit: gae
+    segment_length: 25
+    return_transform: rank
+    gae_lambda: 0.95
+    value_lr: 0.0077
+    value_epochs: 10
+    value_hidden: [64, 64]
+    gram_precision: float32
