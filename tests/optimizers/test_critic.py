@@ -265,3 +265,88 @@ def test_fit_on_tensors_equals_the_tensordict_path():
     for p, q in zip(network.parameters(), twin.parameters(), strict=True):
         assert torch.equal(p, q)
     assert not torch.equal(next(network.parameters()), initial)  # the fit moved them
+
+
+def _popart_batch():
+    """Trajectories whose value targets are in the hundreds (MuJoCo-sized returns)."""
+    td = make_trajectories(mu=8, T=10, seed=5, reward_scale=4.0)
+    reward = td["next", "reward"]
+    td["next", "reward"] = reward * 50.0 + 100.0
+    return td
+
+
+def test_normalize_values_rescales_the_output_layer_without_changing_values():
+    torch.manual_seed(0)
+    critic = ValueBaseline(gamma=0.99, lr=1e-2, epochs=0, hidden=(16,), normalize_values=True)
+    td = _popart_batch()
+    mask = td["collector", "mask"]
+    values_before, target = critic.advantages(td, mask, normalize=False)
+    layer = critic_module._output_layer(critic.value_network)
+    weight_before = layer.weight.detach().clone()
+    critic.fit(td, mask, target)  # epochs=0: only the statistics move
+    valid = target[mask]
+    assert critic.loc == pytest.approx(float(valid.mean()), rel=1e-6)
+    assert critic.scale == pytest.approx(float(valid.std()), rel=1e-6)
+    assert critic.scale > 10  # the property was exercised: a large rescale
+    assert not torch.allclose(layer.weight, weight_before)
+    values_after, _ = critic.advantages(td, mask, normalize=False)
+    torch.testing.assert_close(values_after, values_before, rtol=1e-4, atol=1e-3)
+
+
+def test_normalize_values_fits_large_targets_where_the_raw_fit_lags():
+    td = _popart_batch()
+    mask = td["collector", "mask"]
+    errors = {}
+    for normalize in (False, True):
+        torch.manual_seed(0)
+        critic = ValueBaseline(
+            gamma=0.99,
+            lr=1e-2,
+            epochs=10,
+            minibatches=4,
+            hidden=(16,),
+            normalize_values=normalize,
+        )
+        _, target = critic.advantages(td, mask)
+        critic.fit(td, mask, target)
+        with torch.no_grad():
+            value = critic._read_values(critic.value_network(td.copy()))
+        errors[normalize] = float((value[mask] - target[mask]).pow(2).mean())
+        # fit's value_loss is in the returns' units either way
+        assert critic.fit(td, mask, target) == pytest.approx(errors[normalize], rel=0.5)
+    # raw: 40 Adam steps barely move V toward targets near 700; standardised, the fit
+    # reaches the targets' variance (what these random states cannot explain)
+    variance = float(target[mask].var())
+    assert errors[False] > 3 * variance
+    assert errors[True] < 1.1 * variance
+
+
+def test_normalize_values_state_round_trips_and_refuses_a_mismatch():
+    torch.manual_seed(0)
+    critic = ValueBaseline(gamma=0.99, epochs=2, hidden=(16,), normalize_values=True)
+    td = _popart_batch()
+    mask = td["collector", "mask"]
+    _, target = critic.advantages(td, mask)
+    critic.fit(td, mask, target)
+    other = ValueBaseline(make_value_network(4, (16,)), normalize_values=True)
+    other.load_state_dict(critic.state_dict())
+    assert (other.loc, other.scale) == (critic.loc, critic.scale) != (0.0, 1.0)
+    torch.testing.assert_close(other.advantages(td, mask)[0], critic.advantages(td, mask)[0])
+    plain = ValueBaseline(make_value_network(4, (16,)))
+    with pytest.raises(RuntimeError, match="normalize_values"):
+        plain.load_state_dict(critic.state_dict())
+    without_statistics = {k: v for k, v in critic.state_dict().items() if k != "value_statistics"}
+    with pytest.raises(RuntimeError, match="normalize_values"):
+        other.load_state_dict(without_statistics)
+
+
+def test_normalize_values_needs_a_linear_output_layer():
+    from tensordict.nn import TensorDictModule
+
+    two_outputs = TensorDictModule(
+        torch.nn.Linear(4, 2), in_keys=["observation"], out_keys=["state_value"]
+    )
+    with pytest.raises(ValueError, match="nn.Linear with one output"):
+        ValueBaseline(two_outputs, normalize_values=True)
+    ValueBaseline(two_outputs)  # without the option any network goes
+    ValueBaseline(make_value_network(4, (16,)), normalize_values=True)

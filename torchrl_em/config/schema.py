@@ -71,6 +71,12 @@ def _gae_critic(name: str):
             "widths of credit gae's V(s), e.g. 64,64; none: the policy's hidden",
             dict(low=1),
         ),
+        "normalize_values": (
+            False,
+            "fit credit gae's V(s) to standardised targets, its output layer rescaled as "
+            "their mean and std move (PopArt)",
+            {},
+        ),
     }
     default, doc, bounds = declared[name]
     return setting(default, doc, beyond_paper=True, **bounds)
@@ -186,6 +192,7 @@ class LEMConfig(Section):
     value_minibatches: int = _gae_critic("value_minibatches")
     value_max_states: int | None = _gae_critic("value_max_states")
     value_hidden: tuple[int, ...] | None = _gae_critic("value_hidden")
+    normalize_values: bool = _gae_critic("normalize_values")
     entropy_coeff: float = setting(
         0.0,
         "entropy bonus per valid step against eq. 26's modified rewards (0: the paper; e.g. "
@@ -319,6 +326,7 @@ class CBEMConfig(Section):
     value_minibatches: int = _gae_critic("value_minibatches")
     value_max_states: int | None = _gae_critic("value_max_states")
     value_hidden: tuple[int, ...] | None = _gae_critic("value_hidden")
+    normalize_values: bool = _gae_critic("normalize_values")
     gram_precision: str = setting(
         "float64",
         "dtype of eq. 9-12's Gram matrix: float64 or float32 (faster with many segments)",

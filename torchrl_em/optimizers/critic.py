@@ -14,6 +14,7 @@ from dataclasses import dataclass
 import torch
 from tensordict import NestedKey, TensorDict, TensorDictBase
 from tensordict.nn import TensorDictModule
+from torch import nn
 from torchrl.objectives.value import GAE
 
 from torchrl_em.data.episodes import DONE_KEY, REWARD_KEY
@@ -62,6 +63,15 @@ class ValueBaseline(TensorKeysMixin):
             states however many the batch holds (a 32-episode repository of 1000-step
             episodes holds ~30,000); a batch of at most ``max_states`` states is fitted
             exactly as without it.
+        normalize_values (bool): beyond the paper, PopArt (van Hasselt et al., 2016): the
+            network's output ``n(s)`` is a standardised value, ``V(s) = sigma n(s) + m``,
+            fitted to ``(target - m) / sigma`` with ``m`` and ``sigma`` the mean and std
+            of the fit's targets; when they change, the last ``nn.Linear`` layer is
+            rescaled so that ``V(s)`` is unchanged (Preserving Outputs Precisely). The
+            fit's gradient steps then have the same size whatever the scale of the
+            returns (hundreds on the MuJoCo tasks, a fall of -100 on BipedalWalker),
+            as rl-baselines3-zoo's reward normalisation gives PPO's critic. The value
+            network must end in an ``nn.Linear`` of one output. Default ``False``.
         hidden: widths of the default value network.
 
     Attributes:
@@ -103,6 +113,7 @@ class ValueBaseline(TensorKeysMixin):
         epochs: int = 5,
         minibatches: int = 16,
         max_states: int | None = None,
+        normalize_values: bool = False,
         hidden: Sequence[int] = (32, 32),
     ) -> None:
         if not 0 < gamma <= 1:
@@ -121,12 +132,17 @@ class ValueBaseline(TensorKeysMixin):
         self.epochs = epochs
         self.minibatches = minibatches
         self.max_states = max_states
+        self.normalize_values = bool(normalize_values)
+        # PopArt's statistics of the value targets: V(s) = scale * n(s) + loc
+        self.loc, self.scale = 0.0, 1.0
         self.hidden = tuple(hidden)
         self.value_network = None
         if value_network is not None:
             self._set_value_network(value_network)
 
     def _set_value_network(self, value_network: TensorDictModule) -> None:
+        if self.normalize_values:
+            _output_layer(value_network)  # fails early on a network PopArt cannot rescale
         self.value_network = value_network
         # foreach: the same floats as the per-tensor loop on CPU, in fewer kernel calls
         self.optimizer = torch.optim.Adam(value_network.parameters(), lr=self.lr, foreach=True)
@@ -214,8 +230,9 @@ class ValueBaseline(TensorKeysMixin):
         next_value[:, :-1][follows] = value[:, 1:][follows]
         return value, next_value
 
-    def _read_values(self, output: TensorDictBase) -> torch.Tensor:
-        """``V(s)`` ``[n, 1]`` at ``tensor_keys.value`` of the value network's output."""
+    def _read_values(self, output: TensorDictBase, *, normalized: bool = False) -> torch.Tensor:
+        """``V(s)`` ``[n, 1]`` at ``tensor_keys.value`` of the value network's output (with
+        ``normalize_values``, the network's standardised ``n(s)`` where ``normalized``)."""
         key = self.tensor_keys.value
         values = output.get(key, None)
         if values is None:
@@ -224,7 +241,26 @@ class ValueBaseline(TensorKeysMixin):
                 f"{list(getattr(self.value_network, 'out_keys', []))}); point the critic at "
                 "its output with set_keys(value=...)"
             )
+        if self.normalize_values and not normalized:
+            return values * self.scale + self.loc
         return values
+
+    def _update_statistics(self, target: torch.Tensor) -> None:
+        """PopArt: ``loc`` and ``scale`` from the targets ``[N, 1]``, with the output
+        layer rescaled so that ``V(s) = scale n(s) + loc`` is the same before and after."""
+        loc = float(target.mean())
+        scale = float(target.std()) if target.numel() > 1 else 0.0
+        scale = max(scale, 1e-3 * max(1.0, abs(loc)))  # all-equal targets: keep a scale
+        if not (math.isfinite(loc) and math.isfinite(scale)):
+            raise ValueError(
+                "ValueBaseline: non-finite value targets (rewards or values); "
+                "check the env's rewards"
+            )
+        layer = _output_layer(self.value_network)
+        with torch.no_grad():
+            layer.weight.mul_(self.scale / scale)
+            layer.bias.mul_(self.scale).add_(self.loc - loc).div_(scale)
+        self.loc, self.scale = loc, scale
 
     def _estimator_input(self, trajectories: TensorDictBase) -> TensorDict:
         """What GAE reads, under its own keys: ``("next", reward)``, ``("next", done)``
@@ -256,6 +292,9 @@ class ValueBaseline(TensorKeysMixin):
         self.ensure_network(trajectories)
         states = trajectories.select(*self.value_network.in_keys)[mask]  # [N]
         target = value_target[mask]  # [N, 1]
+        if self.normalize_values:  # PopArt: fit n(s) to the standardised targets
+            self._update_statistics(target)
+            target = (target - self.loc) / self.scale
         n = states.shape[0]
         per_pass = n if self.max_states is None else min(n, self.max_states)
         size = max(1, math.ceil(per_pass / self.minibatches))
@@ -276,7 +315,7 @@ class ValueBaseline(TensorKeysMixin):
         else:
 
             def value(td: TensorDictBase) -> torch.Tensor:
-                return self._read_values(network(td.copy()))  # [n, 1]
+                return self._read_values(network(td.copy()), normalized=True)  # [n, 1]
 
         for _ in range(self.epochs):
             order = torch.randperm(n)[:per_pass]
@@ -288,19 +327,25 @@ class ValueBaseline(TensorKeysMixin):
                 loss.backward()
                 self.optimizer.step()
                 squared_errors += loss.detach() * index.numel()
+        # the loss in the returns' units, with normalize_values as without
+        units = self.scale**2 if self.normalize_values else 1.0
         if self.epochs > 0 and SHARED_VALUES:
-            return squared_errors / per_pass
+            return squared_errors / per_pass * units
         with torch.no_grad():
-            return (value(states) - target).pow(2).mean()
+            return (value(states) - target).pow(2).mean() * units
 
     def state_dict(self) -> dict:
-        """The value network and its optimizer (empty before the network exists)."""
+        """The value network and its optimizer (empty before the network exists), and
+        with ``normalize_values`` the targets' ``loc`` and ``scale``."""
         if self.value_network is None:
             return {}
-        return {
+        state = {
             "value_network": self.value_network.state_dict(),
             "value_optimizer": self.optimizer.state_dict(),
         }
+        if self.normalize_values:
+            state["value_statistics"] = {"loc": self.loc, "scale": self.scale}
+        return state
 
     def load_state_dict(self, state: dict) -> None:
         if not state:
@@ -309,5 +354,25 @@ class ValueBaseline(TensorKeysMixin):
             raise RuntimeError(
                 "ValueBaseline.load_state_dict needs a value network: pass value_network="
             )
+        statistics = state.get("value_statistics")
+        if self.normalize_values != (statistics is not None):
+            raise RuntimeError(
+                "ValueBaseline.load_state_dict: the state was saved "
+                f"{'with' if statistics is not None else 'without'} normalize_values, "
+                f"this critic has normalize_values={self.normalize_values}"
+            )
         self.value_network.load_state_dict(state["value_network"])
         self.optimizer.load_state_dict(state["value_optimizer"])
+        if statistics is not None:
+            self.loc, self.scale = float(statistics["loc"]), float(statistics["scale"])
+
+
+def _output_layer(value_network: nn.Module) -> nn.Linear:
+    """The last ``nn.Linear`` of ``value_network``, which must write the one value."""
+    linear = [m for m in value_network.modules() if isinstance(m, nn.Linear)]
+    if not linear or linear[-1].out_features != 1 or linear[-1].bias is None:
+        raise ValueError(
+            "normalize_values rescales the value network's output layer: it must end in an "
+            "nn.Linear with one output and a bias"
+        )
+    return linear[-1]

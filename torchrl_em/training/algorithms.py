@@ -39,6 +39,7 @@ def make_critic(
         epochs=settings.value_epochs,
         minibatches=settings.value_minibatches,
         max_states=settings.value_max_states,
+        normalize_values=settings.normalize_values,
         hidden=widths,
     )
 
@@ -96,6 +97,7 @@ CRITIC_SETTINGS = (
     "value_minibatches",
     "value_max_states",
     "value_hidden",
+    "normalize_values",
 )
 
 
