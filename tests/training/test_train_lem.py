@@ -94,3 +94,33 @@ def test_cli_rejects_bad_input(args, message, tmp_path):
     assert proc.returncode == 2
     assert message in proc.stderr
     assert not (tmp_path / "x").exists()
+
+
+def test_normalize_values_reaches_the_critic_of_a_run(tmp_path):
+    import torch
+
+    config = preset(
+        "lem",
+        "cartpole",
+        "default",
+        seed=1,
+        iterations=4,
+        credit="gae",
+        return_transform="rank",
+        normalize_values=True,
+    )
+    assert config.lem.credit == "gae" and config.lem.normalize_values
+    result = train(config, out_dir=tmp_path, progress=False, checkpoint_every=4)
+    assert all(math.isfinite(r["value_loss"]) for r in result.rows if r["status"] == "accepted")
+    state = torch.load(tmp_path / "checkpoint.pt", weights_only=False)
+    found = []
+
+    def walk(node):
+        if isinstance(node, dict):
+            if "value_statistics" in node:
+                found.append(node["value_statistics"])
+            for value in node.values():
+                walk(value)
+
+    walk(state)
+    assert found and found[0]["scale"] != 1.0  # PopArt's statistics moved and were saved
