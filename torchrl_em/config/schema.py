@@ -555,14 +555,8 @@ class TrainConfig(Section):
     stall_patience: int = setting(
         100,
         "iterations without a gain of 5 in the 100-episode mean, before the run is solved, "
-        "that count as a stall (a warning; with restart_on_stall, a restart)",
+        "after which the run warns of a stall with its measured cause",
         low=2,
-    )
-    restart_on_stall: bool = setting(
-        False,
-        "at a stall, start the policy again from fresh random weights, with the update's "
-        "state reset and the repository emptied; the env steps count on",
-        beyond_paper=True,
     )
     max_steps: int | None = setting(
         None, "T: the episode cap; none: the task's limit", low=1, label="max_steps (T)"

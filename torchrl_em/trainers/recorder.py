@@ -27,7 +27,6 @@ state)::
 
 from __future__ import annotations
 
-import copy
 import math
 import time
 from collections.abc import Callable
@@ -164,7 +163,6 @@ class RunRecorder(TrainerHookBase):
         self._collected = 0.0
         self._returns = torch.empty(0)
         self._saved_normalization: dict | None = None
-        self._initial: dict[str, Any] | None = None  # restart_on_stall's starting state
 
     def _new_monitor(self) -> UpdateMonitor:
         return UpdateMonitor(stall=StallDetector(self.config.stall_patience))
@@ -176,10 +174,6 @@ class RunRecorder(TrainerHookBase):
         steps, ``post_steps`` (after the weights are sent) writes the row."""
         self._trainer = trainer
         trainer.stepper.monitor = None  # this recorder's monitor counts every iteration
-        if self.config.restart_on_stall:  # the state a restart returns to, before training
-            self._initial = copy.deepcopy(
-                {"policy": trainer.policy.state_dict(), "update": trainer.update.state_dict()}
-            )
         trainer.register_op("setup", self.start)
         trainer.register_op("batch_process", self._batch_collected)
         trainer.register_op("post_steps", self._iteration_done)
@@ -252,11 +246,6 @@ class RunRecorder(TrainerHookBase):
                 self.config, trainer.policy, self.eval_episodes, self.normalization()
             )
             self._start += time.perf_counter() - t0  # the clock leaves evaluations out
-        stalls = self._stall_count()
-        self.monitor.add(iteration, row["status"], row)  # a rejected streak, a stall
-        if self.config.restart_on_stall and self._stall_count() > stalls:
-            self.restart(iteration)
-            row["restarted"] = 1
         self.rows.append(row)
         if self._writer is not None:
             self._writer.write(row)
@@ -264,6 +253,7 @@ class RunRecorder(TrainerHookBase):
             self.logger.log(row)
         if self.callback is not None:
             self.callback(row)
+        self.monitor.add(iteration, row["status"], row)  # a rejected streak, a stall
         if returns.numel() and trainer.progress_bar:
             trainer._log(avg100=self.tracker.average, log_pbar=True)
         # Every checkpoint_every iterations, and at the last one: a finished run then
@@ -281,31 +271,6 @@ class RunRecorder(TrainerHookBase):
         elif iteration >= last:
             trainer.request_stop("config.iterations reached")
         self._mark = time.perf_counter()
-
-    def _stall_count(self) -> int:
-        stall = self.monitor.stall
-        return 0 if stall is None else len(stall.stalls)
-
-    def restart(self, iteration: int) -> None:
-        """``restart_on_stall`` (beyond the paper): the policy starts again from fresh
-        random weights (every ``nn.Linear`` re-initialised from the torch RNG, other
-        parameters such as a Gaussian's log-std back to their starting values), the
-        update's state (optimizer moments, critic, lambda) back to its start, and the
-        repository emptied; the env steps, the rows and the 100-episode window go on."""
-        trainer = self._trainer
-        trainer.policy.load_state_dict(self._initial["policy"])
-        for module in trainer.policy.modules():
-            if isinstance(module, torch.nn.Linear):
-                module.reset_parameters()
-        trainer.update.load_state_dict(copy.deepcopy(self._initial["update"]))
-        trainer.repository_hook.repository.buffer.empty()
-        trainer.repository_hook.new_episodes = 0
-        self.monitor.stall.reset()
-        restarts = 1 + sum(1 for row in self.rows if row.get("restarted"))
-        self.monitor._warn(
-            f"restart_on_stall: iteration {iteration}, the policy starts again from fresh "
-            f"random weights (restart {restarts})"
-        )
 
     def normalization(self) -> dict | None:
         """The run's observation-normalisation statistics now (``None``: it has none)."""

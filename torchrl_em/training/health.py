@@ -129,13 +129,6 @@ class StallDetector:
         self.armed = True
         self.stalls: list[dict] = []  # one entry per warning: iteration and causes
 
-    def reset(self) -> None:
-        """Forget the rows so far (the policy starts again: ``restart_on_stall``); the
-        stalls found stay in :attr:`stalls`."""
-        self.window.clear()
-        self.best_before = -math.inf
-        self.armed = True
-
     def add(self, row: dict) -> str | None:
         """Take one iteration's row; returns the warning's text when a stall is found."""
         if len(self.window) == self.patience:
@@ -294,8 +287,6 @@ class UpdateMonitor:
         if rows is not None and self.stall is not None:
             for row in rows:
                 self.stall.add(row)  # a stall found here was warned about before
-                if _truthy(row.get("restarted")):  # the policy started again after it
-                    self.stall.reset()
 
     def _counts_text(self) -> str:
         return format_counts(self.counts)

@@ -36,8 +36,6 @@ COLUMNS = [
     "update_seconds",
     # mean return of greedy evaluation episodes (train(eval_every=...)); empty otherwise
     "greedy_mean",
-    # restart_on_stall: 1 where this iteration's stall restarted the policy; empty otherwise
-    "restarted",
 ]
 
 
