@@ -8,13 +8,15 @@ cartpole:
     source: the paper, Table I
   default:
     description: b = 96 on 4 copies, a 10-episode repository, delta 3.5e-3, fisher_damping 3.2, noise 7.4,
-      undiscounted returns
+      undiscounted returns, 100k env steps (PPO default's budget)
     source: 'the best trial (26) of `torchrl-em tune --algo cbem --env cartpole --trials 30 --budget 50000
       --seeds 1000,1001,1002,1003` with 10 trajectories per update instead of its 5: tuning seeds 1000-1023
       22/24 solved against 17/24, 2000-2029 26/30 against 21/30 (medians of the solved 27,168 / 26,400
-      env steps); reporting seeds 330-359 28/30, 430-459 21/30 (the former 5-trajectory default 27/30,
-      20/30; PPO 30/30 on 430-459), benchmarks/results/cartpole/runs.csv'
-    iterations: 521
+      env steps); reporting seeds 330-359 28/30, 430-459 21/30 within 50k env steps (the former 5-trajectory
+      default 27/30, 20/30; PPO 30/30 on 430-459). The budget doubled to 100k on tuning seeds 2000-2029:
+      28/30 against 26/30 within 50k, every run solved within 50k unchanged (variant b100k),
+      benchmarks/results/cartpole/runs.csv'
+    iterations: 1042
     batch_steps: 96
     mu: 10
     capacity: 10
