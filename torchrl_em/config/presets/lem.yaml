@@ -169,7 +169,8 @@ halfcheetah:
       g99 of benchmarks/configs/lem.yaml, the default before); seeds 1001-1002 were added after the reporting
       runs had been seen. Reporting seeds 0-2: 5,714 / 4,674 / 4,945 (mean 5,111; seeds 3-4, run after the choice: 4,317
       / 4,106), g99 4,182 / 4,399 / 4,669, PPO default 1,630 / 1,472 / 1,301, stable-baselines3 PPO with rl-baselines3-zoo''s settings 5,960 /
-      4,116 / 4,526 (mean 4,867) on the same seeds (benchmarks/results/halfcheetah/runs.csv)'
+      4,116 / 4,526 (mean 4,867) on the same seeds and 5,591 / 5,277 on seeds 3-4 (seeds 0-4: LEM 4,751, the zoo PPO
+      5,094, -7%) (benchmarks/results/halfcheetah/runs.csv)'
     iterations: 489
     batch_steps: 2048
     mu: 32
