@@ -134,10 +134,11 @@ hopper:
   default:
     description: 'beyond the paper: LunarLander''s recipe (per-step GAE credit with ranked advantages,
       a 32-episode repository, b = 2048 on 16 copies, 4 epochs x 16 minibatches, adaptive lambda start),
-      64x64 networks, gamma 0.99, 1M env steps'
-    source: 'an in-sample probe on tuning seed 1000 at 1M env steps: best / last 100-episode mean 2,256
-      / 1,830, where the former untuned preset (trajectory returns, b = 8000) reached 343 / 330 at 1.6M.
-      Reporting seeds 0-2 at 1M: 2,245 / 1,737 / 1,889 (mean 1,957), PPO default 1,652 / 1,885 / 2,146
+      64x64 networks, gamma 0.99, the critic fitted to standardised targets (normalize_values), 1M env steps'
+    source: 'tuning seeds 1000-1002 at 1M env steps, best / last 100-episode means: 2,647 / 2,032, 2,065
+      / 1,672, 2,017 / 1,735 (mean of the last 1,813), against 2,256 / 1,830, 1,791 / 1,744, 1,965 / 1,629
+      (mean 1,734) with the critic fitted to raw returns (variant raw-values, the default before).
+      Reporting seeds 0-2, raw-values: 2,245 / 1,737 / 1,889 (mean 1,957), PPO default 1,652 / 1,885 / 2,146
       (mean 1,894), stable-baselines3 PPO with rl-baselines3-zoo''s settings 546 / 533 / 619 (mean 566)
       (benchmarks/results/hopper/runs.csv)'
     iterations: 489
@@ -158,6 +159,7 @@ hopper:
     gae_lambda: 0.95
     value_lr: 0.0077
     value_epochs: 10
+    normalize_values: true
 halfcheetah:
   default:
     description: 'beyond the paper: Hopper''s recipe (per-step GAE credit with ranked advantages, a
