@@ -29,10 +29,12 @@ cartpole:
 lunarlander:
   default:
     description: 'beyond the paper: the quadrature over 25-step segments valued by ranked GAE advantages,
-      a 32-episode repository, delta 1e-3, a 64x64 critic, float32 Gram matrix'
-    source: 'chosen by hand on tuning seeds 1000-1005; reporting seeds 0-11: 11/12 solved with sync and
-      11/12 with async collection, medians 391,168 / 434,176 env steps (benchmarks/results/lunarlander/runs.csv)'
-    iterations: 489
+      a 32-episode repository, delta 1e-3, a 64x64 critic, float32 Gram matrix, 2M env steps'
+    source: 'chosen by hand on tuning seeds 1000-1005, 6/6 solved within 1M env steps; tuning seed 1006, unsolved
+      at 1M, solved at 1,177,600 with 2M, so the budget is 2M (PPO default''s is 1M). At 1M (variant 1M),
+      reporting seeds 0-11: 11/12 solved with sync and 11/12 with async collection, medians 391,168 / 434,176
+      env steps (benchmarks/results/lunarlander/runs.csv)'
+    iterations: 977
     batch_steps: 2048
     mu: 32
     capacity: 32
