@@ -138,9 +138,9 @@ hopper:
     source: 'tuning seeds 1000-1002 at 1M env steps, best / last 100-episode means: 2,647 / 2,032, 2,065
       / 1,672, 2,017 / 1,735 (mean of the last 1,813), against 2,256 / 1,830, 1,791 / 1,744, 1,965 / 1,629
       (mean 1,734) with the critic fitted to raw returns (variant raw-values, the default before).
-      Reporting seeds 0-2, raw-values: 2,245 / 1,737 / 1,889 (mean 1,957), PPO default 1,652 / 1,885 / 2,146
-      (mean 1,894), stable-baselines3 PPO with rl-baselines3-zoo''s settings 546 / 533 / 619 (mean 566)
-      (benchmarks/results/hopper/runs.csv)'
+      The gain did not carry over: reporting seeds 0-2 end at 1,654 / 2,042 / 1,204 (mean 1,633), raw-values
+      at 2,245 / 1,737 / 1,889 (mean 1,957), PPO default at 1,652 / 1,885 / 2,146 (mean 1,894), stable-baselines3
+      PPO with rl-baselines3-zoo''s settings at 546 / 533 / 619 (mean 566) (benchmarks/results/hopper/runs.csv)'
     iterations: 489
     batch_steps: 2048
     mu: 32
