@@ -33,8 +33,8 @@ lunarlander:
     source: 'chosen by hand on tuning seeds 1000-1005, 6/6 solved within 1M env steps; tuning seed 1006, unsolved
       at 1M, solved at 1,177,600 with 2M, so the budget is 2M (PPO default''s is 1M). At 1M (variant 1M),
       reporting seeds 0-11: 11/12 solved with sync and 11/12 with async collection, medians 391,168 / 434,176
-      env steps. At 2M, fresh reporting seeds 800-807: 6/8 solved (4/8 within 1M), median 982,016, PPO
-      default 4/8 (benchmarks/results/lunarlander/runs.csv)'
+      env steps. At 2M, fresh reporting seeds 800-809: 8/10 solved (6/10 within 1M), median 729,088, PPO
+      default 6/10, median 925,696 (benchmarks/results/lunarlander/runs.csv)'
     iterations: 977
     batch_steps: 2048
     mu: 32
