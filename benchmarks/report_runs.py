@@ -15,7 +15,9 @@ To publish runs, append them as rows of the task's ``runs.csv`` (and their curve
 Each run directory holds ``metrics.csv`` and ``config.json``. Per label the table gives
 the seeds, the solve count, the median env steps and wall seconds to solve (over the seeds
 that solved; the ``seconds`` column of the solving iteration), the best 100-episode mean
-and the final one; ``--paired A:B`` adds, over the seeds both labels ran, which solved
+and the final one; ``--budgets`` adds the 100-episode mean at each of several env-step
+budgets that the runs reached (for long runs still going, or read at shorter budgets);
+``--paired A:B`` adds, over the seeds both labels ran, which solved
 first per seed (an unsolved seed is slower than every solve), a two-sided sign test, and
 the medians over every paired seed with unsolved seeds counted as slowest; the figure is :func:`torchrl_em.experiments.report.write_figure`'s
 (mean over seeds, min-max band) over env steps. Nothing is trained here.
@@ -356,6 +358,35 @@ def threshold_lines(groups: dict, thresholds: list[float]) -> list[str]:
     return lines
 
 
+def mean_at(rows: list[dict], budget: float) -> float:
+    """The 100-episode mean at the last iteration within ``budget`` env steps; NaN when the
+    run has not reached ``budget`` (its last iteration ends before it)."""
+    if not rows or rows[-1]["env_steps"] < budget:
+        return math.nan
+    within = [r for r in rows if r["env_steps"] <= budget]
+    return within[-1]["avg100"] if within else math.nan
+
+
+def budget_lines(groups: dict, budgets: list[float]) -> list[str]:
+    """Per budget: each label's 100-episode mean at it, per seed ("-": not reached yet),
+    and which label is highest over the seeds every label reached it with (mean of the
+    per-seed values; "-" where a label has no seed there)."""
+    head = "| budget (env steps) | " + " | ".join(groups) + " | highest |"
+    lines = [head, "|---|" + "---|" * (len(groups) + 1)]
+    for budget in budgets:
+        cells, means = [], {}
+        for label, runs in groups.items():
+            values = [mean_at(r["rows"], budget) for r in runs]
+            reached = [v for v in values if not math.isnan(v)]
+            if reached:
+                means[label] = statistics.mean(reached)
+            cells.append(" / ".join("-" if math.isnan(v) else f"{v:.0f}" for v in values))
+        complete = len(means) == len(groups)
+        best = max(means, key=means.get) if complete else "- (not every label reached it)"
+        lines.append(f"| {budget:,.0f} | " + " | ".join(cells) + f" | {best} |")
+    return lines
+
+
 def greedy_lines(groups: dict, threshold: float, window: int = 1) -> list[str]:
     """Runs with greedy evaluations (``train --eval-every``): per seed, the env steps and
     wall seconds of the first evaluation where the mean of the last ``window``
@@ -406,6 +437,12 @@ def main() -> None:
         "--thresholds",
         default="",
         help="comma-separated 100-episode-mean levels: adds env steps to reach each",
+    )
+    parser.add_argument(
+        "--budgets",
+        default="",
+        help="comma-separated env-step budgets (e.g. 2e6,4e6,8e6,16e6): adds each label's "
+        "100-episode mean at every budget its runs reached, and the highest label there",
     )
     parser.add_argument(
         "--greedy",
@@ -463,6 +500,9 @@ def main() -> None:
     if args.thresholds:
         thresholds = [float(t) for t in args.thresholds.split(",")]
         lines += [""] + threshold_lines(groups, thresholds)
+    if args.budgets:
+        budgets = [float(b) for b in args.budgets.split(",")]
+        lines += [""] + budget_lines(groups, budgets)
     if args.paired:
         lines += [""] + paired_lines(groups, args.paired)
     if args.greedy is not None:

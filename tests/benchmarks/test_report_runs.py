@@ -138,3 +138,15 @@ def test_write_rows_starts_a_new_table_and_curves_keep_the_files_columns(rr, tmp
     with curves.open(newline="") as f:
         header = f.readline()
     assert header == ",".join(rr.CURVE_FIELDS) + "\r\n"
+
+
+def test_budget_lines_read_each_budget_reached_and_name_the_highest(rr, tmp_path):
+    a = rr.load_run(_run(tmp_path / "a", 0, [1.0, 2.0, 3.0, 4.0], None))  # 100..400 steps
+    b = rr.load_run(_run(tmp_path / "b", 0, [5.0, 1.0], None))  # 100..200 steps
+    assert rr.mean_at(a["rows"], 250) == 2.0  # the last iteration within the budget
+    assert rr.mean_at(a["rows"], 400) == 4.0
+    assert rr.mean_at(b["rows"], 300) != rr.mean_at(b["rows"], 300)  # NaN: not reached
+    lines = rr.budget_lines({"A": [a], "B": [b]}, [100, 200, 400])
+    assert lines[2] == "| 100 | 1 | 5 | B |"
+    assert lines[3] == "| 200 | 2 | 1 | A |"
+    assert lines[4] == "| 400 | 4 | - | - (not every label reached it) |"
