@@ -47,8 +47,31 @@ cartpole:
     delta: 0.01
     lr: 0.01
 lunarlander:
+  h150:
+    description: 'LunarLander''s former default: its recipe with 150x150 networks (Table I''s width)'
+    source: chosen by hand on tuning seeds 1000-1002 from variants of the T = 200 study's best trial;
+      its reporting runs are the variant h150 rows of benchmarks/results/lunarlander/runs.csv
+    iterations: 489
+    batch_steps: 2048
+    mu: 32
+    capacity: 32
+    gamma: 0.999
+    hidden: [150, 150]
+    num_envs: 16
+    delta: 0.003415523241485134
+    lr: 0.0008715336856386281
+    epochs: 4
+    minibatches: 16
+    adapt_lambda: 3.0
+    lambda_init: 0.04778381441994374
+    lambda_scale: returns
+    return_transform: rank
+    credit: gae
+    gae_lambda: 0.9
+    value_lr: 0.007712360106768204
+    value_epochs: 10
   capped:
-    description: 'beyond the paper: LunarLander''s default with both fits capped: at most 8,192 samples
+    description: 'beyond the paper: LunarLander''s former default (h150) with both fits capped: at most 8,192 samples
       in each of the loss''s epochs and 4,096 states in each pass of the critic''s fit'
     source: not tuned (the caps set for the update's cost); side by side with the default on reporting
       seeds 700-704 5/5 solved each, medians 247,808 / 241,664 env steps; on seeds 0-9 10/10 each,
@@ -99,7 +122,7 @@ lunarlander:
     value_lr: 0.007712360106768204
     value_epochs: 10
   repository-64:
-    description: 'the default with a 64-episode repository: fewer env steps on some seeds, about twice
+    description: 'the former default (h150) with a 64-episode repository: fewer env steps on some seeds, about twice
       the update time'
     source: chosen by hand on tuning seeds 1000-1001 (solved at 210,944 / 215,040 env steps)
     iterations: 489

@@ -82,6 +82,8 @@ def test_unknown_and_renamed_presets_say_what_to_use():
     with pytest.raises(ValueError, match="now --env cartpole --preset default"):
         preset("cbem", "cartpole", "optuna-4seeds-mu10")
     with pytest.raises(ValueError, match="now --env lunarlander --preset default"):
+        preset("cbem", "lunarlander", "gae-T1000-rank-fast")
+    with pytest.raises(ValueError, match="h150 in --preset-file benchmarks/configs/lem.yaml"):
         preset("lem", "lunarlander", "gae-T1000-rank-fast")
     with pytest.raises(ValueError, match="mu5 in --preset-file benchmarks/configs/cbem.yaml"):
         preset("cbem", "cartpole", "optuna-4seeds")

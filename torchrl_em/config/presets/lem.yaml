@@ -20,15 +20,19 @@ cartpole:
 lunarlander:
   default:
     description: 'beyond the paper: per-step GAE credit with ranked advantages, a 32-episode repository,
-      b = 2048 on 16 copies, 4 epochs x 16 minibatches, adaptive lambda start, gamma 0.999'
-    source: chosen by hand on tuning seeds 1000-1002 from variants of the T = 200 study's best trial;
-      reporting seeds in benchmarks/results/lunarlander/runs.csv (seed_role reporting)
+      b = 2048 on 16 copies, 4 epochs x 16 minibatches, adaptive lambda start, gamma 0.999, 64x64
+      networks'
+    source: 'chosen by hand on tuning seeds 1000-1002 from variants of the T = 200 study''s best trial,
+      with 150x150 networks (now the experimental h150 of benchmarks/configs/lem.yaml); 64x64 networks
+      on tuning seeds 1000-1004 side by side at commit 737eec5: 5/5 solved each, median 221,184 env steps
+      against 227,328 (benchmarks/results/profile/network_size.csv); reporting seeds in
+      benchmarks/results/lunarlander/runs.csv (seed_role reporting)'
     iterations: 489
     batch_steps: 2048
     mu: 32
     capacity: 32
     gamma: 0.999
-    hidden: [150, 150]
+    hidden: [64, 64]
     num_envs: 16
     delta: 0.003415523241485134
     lr: 0.0008715336856386281
