@@ -25,8 +25,9 @@ lunarlander:
     source: 'chosen by hand on tuning seeds 1000-1002 from variants of the T = 200 study''s best trial,
       with 150x150 networks (now the experimental h150 of benchmarks/configs/lem.yaml); 64x64 networks
       on tuning seeds 1000-1004 side by side at commit 737eec5: 5/5 solved each, median 221,184 env steps
-      against 227,328 (benchmarks/results/profile/network_size.csv); reporting seeds in
-      benchmarks/results/lunarlander/runs.csv (seed_role reporting)'
+      against 227,328 (benchmarks/results/profile/network_size.csv). Reporting seeds 900-909 side
+      by side: 10/10 solved each, medians 202,752 against 220,160 env steps, 1.7x less update time
+      per iteration; seeds 0-9: 10/10, median 237,568 (benchmarks/results/lunarlander/runs.csv)'
     iterations: 489
     batch_steps: 2048
     mu: 32
