@@ -360,7 +360,7 @@ def threshold_lines(groups: dict, thresholds: list[float]) -> list[str]:
 
 def mean_at(rows: list[dict], budget: float) -> float:
     """The 100-episode mean at the last iteration within ``budget`` env steps; NaN when the
-    run has not reached ``budget`` (its last iteration ends before it)."""
+    run has not reached ``budget`` (or ``budget`` lies before its first iteration)."""
     if not rows or rows[-1]["env_steps"] < budget:
         return math.nan
     within = [r for r in rows if r["env_steps"] <= budget]
@@ -369,8 +369,8 @@ def mean_at(rows: list[dict], budget: float) -> float:
 
 def budget_lines(groups: dict, budgets: list[float]) -> list[str]:
     """Per budget: each label's 100-episode mean at it, per seed ("-": not reached yet),
-    and which label is highest over the seeds every label reached it with (mean of the
-    per-seed values; "-" where a label has no seed there)."""
+    and the label whose mean over its seeds there is highest, once every label has a seed
+    there ("-" before)."""
     head = "| budget (env steps) | " + " | ".join(groups) + " | highest |"
     lines = [head, "|---|" + "---|" * (len(groups) + 1)]
     for budget in budgets:
@@ -501,7 +501,14 @@ def main() -> None:
         thresholds = [float(t) for t in args.thresholds.split(",")]
         lines += [""] + threshold_lines(groups, thresholds)
     if args.budgets:
-        budgets = [float(b) for b in args.budgets.split(",")]
+        try:
+            budgets = [float(b) for b in args.budgets.split(",")]
+        except ValueError:
+            raise SystemExit(
+                f"--budgets takes comma-separated numbers, got {args.budgets!r}"
+            ) from None
+        if not all(b > 0 and math.isfinite(b) for b in budgets):
+            raise SystemExit(f"--budgets must be positive and finite, got {args.budgets!r}")
         lines += [""] + budget_lines(groups, budgets)
     if args.paired:
         lines += [""] + paired_lines(groups, args.paired)
