@@ -150,3 +150,13 @@ def test_budget_lines_read_each_budget_reached_and_name_the_highest(rr, tmp_path
     assert lines[2] == "| 100 | 1 | 5 | B |"
     assert lines[3] == "| 200 | 2 | 1 | A |"
     assert lines[4] == "| 400 | 4 | - | - (not every label reached it) |"
+
+
+@pytest.mark.parametrize("budgets", ["1e6,abc", "-1", "inf"])
+def test_bad_budgets_are_refused_with_a_message(rr, tmp_path, monkeypatch, budgets):
+    _run(tmp_path / "a", 0, [1.0, 2.0], None)
+    argv = ["report_runs.py", "--env", "cartpole", "--out", str(tmp_path / "out")]
+    argv += ["--runs", f"a={tmp_path / 'a'}", "--budgets", budgets]
+    monkeypatch.setattr(sys, "argv", argv)
+    with pytest.raises(SystemExit, match="--budgets"):
+        rr.main()
