@@ -5,7 +5,6 @@ spec."""
 
 from __future__ import annotations
 
-import math
 from collections.abc import Sequence
 
 import torch
@@ -39,44 +38,16 @@ def _action_count(action_spec, needed_by: str) -> int:
     return n_actions
 
 
-class UniformMixture(nn.Module):
-    """Logits ``z`` to the log-probabilities of ``(1 - eps) softmax(z) + eps / A``: the
-    policy mixed with the uniform one, every action kept at probability ``>= eps / A``
-    (beyond the paper). The output is normalised, so ``Categorical(logits=...)`` of it is
-    the mixture and every KL and Fisher product of the algorithms applies unchanged."""
-
-    def __init__(self, epsilon: float, n_actions: int):
-        super().__init__()
-        if not 0.0 < epsilon < 1.0:
-            raise ValueError(f"action_epsilon must be in (0, 1), got {epsilon}")
-        self.epsilon, self.n_actions = float(epsilon), int(n_actions)
-
-    def forward(self, logits: torch.Tensor) -> torch.Tensor:
-        mixed = math.log1p(-self.epsilon) + logits.log_softmax(-1)
-        return torch.logaddexp(mixed, mixed.new_tensor(math.log(self.epsilon / self.n_actions)))
-
-    def extra_repr(self) -> str:
-        return f"epsilon={self.epsilon}, n_actions={self.n_actions}"
-
-
 def make_categorical_actor(
-    env: EnvBase,
-    hidden: Sequence[int] = (32, 32),
-    *,
-    observation_key="observation",
-    action_epsilon: float = 0.0,
+    env: EnvBase, hidden: Sequence[int] = (32, 32), *, observation_key="observation"
 ) -> ProbabilisticActor:
     """A ``ProbabilisticActor`` over a categorical distribution for a discrete-action env.
 
     Writes ``"logits"``, ``"action"`` and the log-prob key (``actor.log_prob_keys``).
-    ``action_epsilon > 0`` mixes the policy with the uniform one (:class:`UniformMixture`,
-    beyond the paper).
     """
     action_spec = env.action_spec
     n_actions = _action_count(action_spec, "A categorical policy needs discrete actions")
     net = tanh_mlp(env.observation_spec[observation_key].shape[-1], n_actions, hidden)
-    if action_epsilon:
-        net = nn.Sequential(net, UniformMixture(action_epsilon, n_actions))
     module = TensorDictModule(net, in_keys=[observation_key], out_keys=["logits"])
     actor = ProbabilisticActor(
         module,
@@ -199,25 +170,13 @@ def action_bounds(action_spec, *, needed_by: str) -> tuple[torch.Tensor, torch.T
 
 
 def make_actor(
-    env: EnvBase,
-    hidden: Sequence[int] = (32, 32),
-    *,
-    observation_key="observation",
-    action_epsilon: float = 0.0,
-    **gaussian,
+    env: EnvBase, hidden: Sequence[int] = (32, 32), *, observation_key="observation", **gaussian
 ) -> ProbabilisticActor:
     """The policy for ``env``'s action spec: :func:`make_categorical_actor` for discrete
-    actions (the paper; ``action_epsilon`` its uniform mixture), :func:`make_gaussian_actor`
-    (with ``gaussian`` keyword arguments) for continuous ones."""
+    actions (the paper), :func:`make_gaussian_actor` (with ``gaussian`` keyword
+    arguments) for continuous ones."""
     if _is_discrete(env.action_spec):
-        return make_categorical_actor(
-            env, hidden, observation_key=observation_key, action_epsilon=action_epsilon
-        )
-    if action_epsilon:
-        raise ValueError(
-            "action_epsilon mixes a categorical policy with the uniform one; the env's "
-            "actions are continuous (use it with discrete actions, or leave it at 0)"
-        )
+        return make_categorical_actor(env, hidden, observation_key=observation_key)
     return make_gaussian_actor(env, hidden, observation_key=observation_key, **gaussian)
 
 

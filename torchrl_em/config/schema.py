@@ -583,15 +583,6 @@ class TrainConfig(Section):
         high=2,
         beyond_paper=True,
     )
-    action_epsilon: float = setting(
-        0.0,
-        "discrete actions: the policy mixed with the uniform one, (1 - eps) softmax(z) + "
-        "eps / A, so that no action's probability falls below eps / A",
-        low=0,
-        high=1,
-        high_open=True,
-        beyond_paper=True,
-    )
     num_envs: int = setting(
         8, "environment copies stepped together; must divide batch_steps", low=1
     )
@@ -621,12 +612,8 @@ class TrainConfig(Section):
     @property
     def policy_settings(self) -> dict:
         """The keyword arguments of :func:`torchrl_em.models.make_actor` beyond ``hidden``
-        (``action_epsilon`` for discrete actions, the log-std for continuous ones)."""
-        return dict(
-            log_std=self.log_std,
-            init_log_std=self.init_log_std,
-            action_epsilon=self.action_epsilon,
-        )
+        (used for continuous actions only)."""
+        return dict(log_std=self.log_std, init_log_std=self.init_log_std)
 
     def check_together(self) -> None:
         if self.batch_steps % self.num_envs:
