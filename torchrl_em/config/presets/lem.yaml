@@ -76,8 +76,9 @@ bipedalwalker-t200:
       repository, b = 2048 on 16 copies, 64x64 networks, 977 iterations = 2M env steps'
     source: 'an in-sample probe on tuning seed 1000 (52.6 at 2M), not a study, then 64x64 networks
       instead of 150x150 on tuning seeds 1000 / 1001 at 2M: last 100-episode means 64 / 53 against
-      48 / 48, update 0.91 against 1.42 s per iteration side by side; reporting seeds 0-2 of the
-      150x150 recipe (variant h150) 47 / 54 / 49, PPO paper 66 / 71 / 77 (benchmarks/results/bipedalwalker-t200/runs.csv)'
+      48 / 48, update 0.91 against 1.42 s per iteration side by side; reporting seeds 0-2 at 2M
+      (commit 58f69f2): 53 / 63 / 69, the 150x150 recipe (variant h150) 47 / 54 / 49, PPO paper
+      66 / 71 / 77 (benchmarks/results/bipedalwalker-t200/runs.csv)'
     iterations: 977
     batch_steps: 2048
     mu: 32
