@@ -73,19 +73,20 @@ bipedalwalker-t200:
     return_transform: shift
   default:
     description: 'LEM''s LunarLander recipe: per-step GAE credit with ranked advantages, a 32-episode
-      repository, b = 2048 on 16 copies, 64x64 networks, 977 iterations = 2M env steps'
-    source: 'an in-sample probe on tuning seed 1000 (52.6 at 2M), not a study, then 64x64 networks
-      instead of 150x150 on tuning seeds 1000 / 1001 at 2M: last 100-episode means 64 / 53 against
-      48 / 48, update 0.91 against 1.42 s per iteration side by side; reporting seeds 0-2 at 2M
-      (commit 58f69f2): 53 / 63 / 69, the 150x150 recipe (variant h150) 47 / 54 / 49, PPO paper
-      66 / 71 / 77 (benchmarks/results/bipedalwalker-t200/runs.csv)'
+      repository, b = 2048 on 16 copies, 64x64 networks, delta 0.0068, 977 iterations = 2M env steps'
+    source: 'an in-sample probe on tuning seed 1000 (52.6 at 2M), not a study; then on tuning seeds
+      1000 / 1001 at 2M (last 100-episode means): 64x64 networks 64 / 53 against 150x150''s 48 / 48
+      (update 0.91 against 1.42 s per iteration side by side); then delta 0.0068 65 / 62 against
+      0.0034''s 64 / 53 and 0.01''s 64 / 63. Reporting seeds 0-2 at 2M: delta 0.0034 (commit 58f69f2,
+      variant delta0.0034) 53 / 63 / 69, 150x150 (variant h150) 47 / 54 / 49, PPO paper 66 / 71 / 77
+      (benchmarks/results/bipedalwalker-t200/runs.csv)'
     iterations: 977
     batch_steps: 2048
     mu: 32
     capacity: 32
     hidden: [64, 64]
     num_envs: 16
-    delta: 0.0034
+    delta: 0.0068
     lr: 0.00087
     epochs: 4
     minibatches: 16
