@@ -77,9 +77,9 @@ bipedalwalker-t200:
     source: 'an in-sample probe on tuning seed 1000 (52.6 at 2M), not a study; then on tuning seeds
       1000 / 1001 at 2M (last 100-episode means): 64x64 networks 64 / 53 against 150x150''s 48 / 48
       (update 0.91 against 1.42 s per iteration side by side); then delta 0.0068 65 / 62 against
-      0.0034''s 64 / 53 and 0.01''s 64 / 63. Reporting seeds 0-2 at 2M: delta 0.0034 (commit 58f69f2,
-      variant delta0.0034) 53 / 63 / 69, 150x150 (variant h150) 47 / 54 / 49, PPO paper 66 / 71 / 77
-      (benchmarks/results/bipedalwalker-t200/runs.csv)'
+      0.0034''s 64 / 53 and 0.01''s 64 / 63. Reporting seeds 0-2 at 2M (commit efd77d6): 64 / 63 / 52;
+      delta 0.0034 (commit 58f69f2, variant delta0.0034) 53 / 63 / 69, 150x150 (variant h150) 47 / 54
+      / 49, PPO paper 66 / 71 / 77 (benchmarks/results/bipedalwalker-t200/runs.csv)'
     iterations: 977
     batch_steps: 2048
     mu: 32
