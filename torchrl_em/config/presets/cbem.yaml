@@ -77,14 +77,17 @@ bipedalwalker-t200:
     num_envs: 64
   default:
     description: 'CBEM''s LunarLander recipe: 25-step segments valued by ranked GAE advantages, a 32-episode
-      repository, delta 3e-3, b = 2048 on 16 copies, 2M env steps'
+      repository, delta 3e-3, b = 2048 on 16 copies, 64x64 networks, 2M env steps'
     source: 'an in-sample probe on tuning seed 1000 (40.8 at 2M, delta 3e-3 of 1e-3 / 3e-3 / 1e-2), not
-      a study; reporting seeds 0-2 at 2M: last 100-episode means 26 / 0 / 29, PPO paper 66 / 71 / 77 (benchmarks/results/bipedalwalker-t200/runs.csv)'
+      a study; then 64x64 networks instead of 150x150 on tuning seeds 1000 / 1001 / 1002 at 2M, each pair
+      side by side: last 100-episode means 41 / 34 / 38 against 32 / 39 / -82, update 2.2-2.5x cheaper;
+      the 150x150 recipe (variant h150) on reporting seeds 0-2 at 2M: 26 / 0 / 29, PPO paper 66 / 71 / 77
+      (benchmarks/results/bipedalwalker-t200/runs.csv)'
     iterations: 977
     batch_steps: 2048
     mu: 32
     capacity: 32
-    hidden: [150, 150]
+    hidden: [64, 64]
     num_envs: 16
     delta: 0.003
     fisher_damping: 4.894011343514495
