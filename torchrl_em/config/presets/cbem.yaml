@@ -81,8 +81,8 @@ bipedalwalker-t200:
     source: 'an in-sample probe on tuning seed 1000 (40.8 at 2M, delta 3e-3 of 1e-3 / 3e-3 / 1e-2), not
       a study; then 64x64 networks instead of 150x150 on tuning seeds 1000 / 1001 / 1002 at 2M, each pair
       side by side: last 100-episode means 41 / 34 / 38 against 32 / 39 / -82, update 2.2-2.5x cheaper;
-      the 150x150 recipe (variant h150) on reporting seeds 0-2 at 2M: 26 / 0 / 29, PPO paper 66 / 71 / 77
-      (benchmarks/results/bipedalwalker-t200/runs.csv)'
+      reporting seeds 0-2 at 2M (commit b7e49bf): -82 / 33 / 38; the 150x150 recipe (variant h150) 26 / 0
+      / 29, PPO paper 66 / 71 / 77 (benchmarks/results/bipedalwalker-t200/runs.csv)'
     iterations: 977
     batch_steps: 2048
     mu: 32
