@@ -80,7 +80,7 @@ bipedalwalker-t200:
       repository, delta 3e-3, b = 2048 on 16 copies, 64x64 networks, 2M env steps'
     source: 'an in-sample probe on tuning seed 1000 (40.8 at 2M, delta 3e-3 of 1e-3 / 3e-3 / 1e-2), not
       a study; then 64x64 networks instead of 150x150 on tuning seeds 1000 / 1001 / 1002 at 2M, each pair
-      side by side: last 100-episode means 41 / 34 / 38 against 32 / 39 / -82, update 2.2-2.5x cheaper;
+      side by side: last 100-episode means 41 / 34 / 38 against 32 / 39 / -82, update 1.7-2.5x cheaper;
       reporting seeds 0-2 at 2M (commit b7e49bf): -82 / 33 / 38; the 150x150 recipe (variant h150) 26 / 0
       / 29, PPO paper 66 / 71 / 77 (benchmarks/results/bipedalwalker-t200/runs.csv)'
     iterations: 977
