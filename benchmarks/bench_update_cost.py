@@ -15,12 +15,16 @@ Code paths (switches the library keeps for this comparison):
   actor evaluated through TorchRL's ``get_dist`` with the LEM loss swapping its
   parameters in on every call (``policy.LEAN_ACTORS = False``), the critic's ``V`` on
   every next state and a full-batch pass for its ``value_loss``
-  (``critic.SHARED_VALUES = False``) and the per-tensor Adam loop (``foreach=False``,
+  (``critic.SHARED_VALUES = False``), the critic's minibatch gradients by autograd
+  (``critic.DIRECT_GRADIENTS = False``) and the per-tensor Adam loop (``foreach=False``,
   in the update timings);
 * ``new``: the batch cut to its longest episode (``trim=True``, the default), the KL on
   the packed valid states, the standard categorical actor's network called directly,
   ``V(s_{t+1})`` from the following step's ``V(s)`` and ``value_loss`` from the fit's
-  last pass, Adam's ``foreach`` kernels (the defaults).
+  last pass, the tanh-MLP critic's gradients written out by hand, Adam's ``foreach``
+  kernels (the defaults);
+* ``autograd``: the new path with the critic's gradients by autograd
+  (``--reference autograd`` times it in place of ``old``, to isolate that change).
 
 ``--value-max-states K`` (and ``--max-samples M``) adds a third path, ``capped``: the new
 path with the critic's ``value_max_states = K`` (and LEM's ``max_samples = M``), beyond
@@ -67,10 +71,11 @@ from torchrl_em.optimizers.trpo import TRPO
 DEFAULT_RUNS = "lem:lunarlander:default,cbem:lunarlander:default"
 #: the switches of each code path
 PATHS = {
-    "old": dict(trim=False, packed=False, lean=False, shared=False, foreach=False),
-    "new": dict(trim=True, packed=True, lean=True, shared=True, foreach=True),
+    "old": dict(trim=False, packed=False, lean=False, shared=False, direct=False, foreach=False),
+    "new": dict(trim=True, packed=True, lean=True, shared=True, direct=True, foreach=True),
+    "autograd": dict(trim=True, packed=True, lean=True, shared=True, direct=False, foreach=True),
     # + the critic's value_max_states
-    "capped": dict(trim=True, packed=True, lean=True, shared=True, foreach=True),
+    "capped": dict(trim=True, packed=True, lean=True, shared=True, direct=True, foreach=True),
 }
 
 
@@ -79,6 +84,7 @@ def set_path(path: str, repository: EpisodeRepository | None = None) -> None:
     trust_region.PACKED_STATES = switches["packed"]
     policy_module.LEAN_ACTORS = switches["lean"]
     critic_module.SHARED_VALUES = switches["shared"]
+    critic_module.DIRECT_GRADIENTS = switches["direct"]
     if repository is not None:
         repository.trim = switches["trim"]
 
@@ -211,7 +217,7 @@ def time_paths(
                 cpu = time.process_time() - c0
                 results[path] = (seconds, _fingerprint(update), out, cpu)
 
-            same = _agree(results["old"], results["new"])
+            same = _agree(results[paths[0]], results["new"])
             # the caps bind only beyond their sizes: below them the capped path is the new one
             capped_same = _agree(results["new"], results["capped"]) if "capped" in results else None
             for path in paths:
@@ -290,23 +296,24 @@ def update_table(run, algo, env, name, overrides, states, args, prov) -> list[di
     update, capacity, snapshots = kept_states(config, states)
     cap = dict(value_max_states=args.value_max_states, max_samples=args.max_samples)
     capped = any(v is not None for v in cap.values())
-    paths = ("old", "new", "capped") if capped else ("old", "new")
+    ref = args.reference
+    paths = (ref, "new", "capped") if capped else (ref, "new")
     rows = time_paths(config, update, capacity, snapshots, args.repeats, paths, cap)
     print(f"\n### {run} (seed {args.seed}; {args.repeats} timed updates per state and path)")
     label = ", ".join(f"{k} {v}" for k, v in cap.items() if v is not None)
     print(
-        "| iteration | env steps | valid steps N | T_max | old s | new s | old / new "
-        "| old CPU s | new CPU s | old / new (CPU) | same result |"
-        + (f" capped ({label}) CPU s | old / capped (CPU) | capped = new |" if capped else "")
+        f"| iteration | env steps | valid steps N | T_max | {ref} s | new s | {ref} / new "
+        f"| {ref} CPU s | new CPU s | {ref} / new (CPU) | same result |"
+        + (f" capped ({label}) CPU s | {ref} / capped (CPU) | capped = new |" if capped else "")
     )
     print("|---" * (14 if capped else 11) + "|")
     for it in states:
         here = [r for r in rows if r["iteration"] == it]
         if not here:
             continue
-        old = statistics.median(r["update_seconds"] for r in here if r["path"] == "old")
+        old = statistics.median(r["update_seconds"] for r in here if r["path"] == ref)
         new = statistics.median(r["update_seconds"] for r in here if r["path"] == "new")
-        old_cpu = statistics.median(r["update_cpu_seconds"] for r in here if r["path"] == "old")
+        old_cpu = statistics.median(r["update_cpu_seconds"] for r in here if r["path"] == ref)
         new_cpu = statistics.median(r["update_cpu_seconds"] for r in here if r["path"] == "new")
         same = all(r["same_result"] for r in here)
         h = here[0]
@@ -323,9 +330,11 @@ def update_table(run, algo, env, name, overrides, states, args, prov) -> list[di
             f"{old_cpu / new_cpu:.2f} | {same} |" + extra
         )
     for key in ("update_seconds", "update_cpu_seconds"):
-        old = statistics.median(r[key] for r in rows if r["path"] == "old")
+        old = statistics.median(r[key] for r in rows if r["path"] == ref)
         new = statistics.median(r[key] for r in rows if r["path"] == "new")
-        print(f"median {key} over states: old {old:.3f}, new {new:.3f}, old / new {old / new:.2f}")
+        print(
+            f"median {key} over states: {ref} {old:.3f}, new {new:.3f}, {ref} / new {old / new:.2f}"
+        )
     for r in rows:
         out_rows.append({"run": run, "kind": "update", "seed": args.seed, **r, **prov})
     return out_rows
@@ -349,6 +358,13 @@ def main() -> None:
     )
     parser.add_argument(
         "--max-samples", type=int, default=None, help="LEM's max_samples on the path 'capped'"
+    )
+    parser.add_argument(
+        "--reference",
+        default="old",
+        choices=("old", "autograd"),
+        help="the path timed against 'new': 'old' (every earlier code path) or 'autograd' "
+        "(only the critic's gradients by autograd)",
     )
     parser.add_argument("--solve-seeds", default="", help="seeds to train to the solve (slow)")
     parser.add_argument(

@@ -4,6 +4,7 @@ import copy
 
 import pytest
 import torch
+from tensordict.nn import TensorDictModule
 from torchrl.objectives.value import GAE
 
 import torchrl_em.optimizers.critic as critic_module
@@ -350,3 +351,89 @@ def test_normalize_values_needs_a_linear_output_layer():
         ValueBaseline(two_outputs, normalize_values=True)
     ValueBaseline(two_outputs)  # without the option any network goes
     ValueBaseline(make_value_network(4, (16,)), normalize_values=True)
+
+
+def _fit_with(direct, monkeypatch, *, hidden, dtype, normalize_values, max_states=None):
+    """A fresh critic fitted on ``_td()`` with the hand-written gradients on or off;
+    the critic, its returned loss and how many minibatches took the direct path."""
+    monkeypatch.setattr(critic_module, "DIRECT_GRADIENTS", direct)
+    calls = []
+    step = critic_module.tanh_mlp_mse_step
+
+    def counted(*args):
+        calls.append(1)
+        return step(*args)
+
+    monkeypatch.setattr(critic_module, "tanh_mlp_mse_step", counted)
+    td = _td().apply(lambda x: x.to(dtype) if x.is_floating_point() else x)
+    mask = td["collector", "mask"]
+    torch.manual_seed(0)
+    network = make_value_network(4, hidden).to(dtype)
+    critic = ValueBaseline(
+        network,
+        lr=1e-2,
+        epochs=3,
+        minibatches=4,
+        max_states=max_states,
+        normalize_values=normalize_values,
+    )
+    _, target = critic.advantages(td, mask)
+    torch.manual_seed(1)
+    loss = critic.fit(td, mask, target)
+    return critic, loss, len(calls)
+
+
+@pytest.mark.parametrize(
+    "hidden, dtype, normalize_values, max_states",
+    [
+        ((8,), torch.float32, False, None),
+        ((16, 16), torch.float64, False, None),
+        ((16, 16), torch.float32, True, None),
+        ((), torch.float64, False, 17),
+    ],
+)
+def test_direct_gradients_are_autograds_bit_for_bit(
+    hidden, dtype, normalize_values, max_states, monkeypatch
+):
+    """The hand-written minibatch gradients of the default tanh MLP leave the value
+    network, Adam's moments and the returned loss exactly where autograd leaves them."""
+    kwargs = dict(
+        hidden=hidden, dtype=dtype, normalize_values=normalize_values, max_states=max_states
+    )
+    direct, direct_loss, direct_calls = _fit_with(True, monkeypatch, **kwargs)
+    reference, reference_loss, reference_calls = _fit_with(False, monkeypatch, **kwargs)
+    assert direct_calls == 12 and reference_calls == 0  # each path was the one taken
+    assert torch.equal(direct_loss, reference_loss)
+    for p, q in zip(
+        direct.value_network.parameters(), reference.value_network.parameters(), strict=True
+    ):
+        assert p.dtype == dtype and torch.equal(p, q)
+    moments, reference_moments = (c.optimizer.state_dict()["state"] for c in (direct, reference))
+    for key, state in moments.items():
+        for name in ("exp_avg", "exp_avg_sq"):
+            assert torch.equal(state[name], reference_moments[key][name])
+
+
+def test_networks_that_are_not_plain_tanh_mlps_keep_autograd(monkeypatch):
+    """A ReLU network, a hooked one, or a bias-free layer: autograd fits them, and the
+    hand-written path is never entered."""
+    monkeypatch.setattr(critic_module, "tanh_mlp_mse_step", None)  # would fail if called
+    relu = torch.nn.Sequential(torch.nn.Linear(4, 8), torch.nn.ReLU(), torch.nn.Linear(8, 1))
+    hooked = make_value_network(4, (8,)).module
+    hooked.register_forward_hook(lambda *_: None)
+    no_bias = torch.nn.Sequential(
+        torch.nn.Linear(4, 8), torch.nn.Tanh(), torch.nn.Linear(8, 1, bias=False)
+    )
+    for module in (relu, hooked, no_bias):
+        assert critic_module.tanh_mlp_layers(module) is None
+    assert critic_module.tanh_mlp_layers(make_value_network(4, (8, 8)).module) is not None
+    td = _td()
+    mask = td["collector", "mask"]
+    critic = ValueBaseline(
+        TensorDictModule(relu, in_keys=["observation"], out_keys=["state_value"]), epochs=2
+    )
+    before = [p.detach().clone() for p in relu.parameters()]
+    _, target = critic.advantages(td, mask)
+    loss = critic.fit(td, mask, target)
+    assert torch.isfinite(loss)
+    assert any(not torch.equal(p, q) for p, q in zip(relu.parameters(), before, strict=True))

@@ -29,6 +29,15 @@ VALUE_KEY = "state_value"
 #: for ``value_loss``.
 SHARED_VALUES = True
 
+#: The fit's minibatch gradients of a plain tanh MLP (TorchRL's ``MLP`` of ``nn.Linear``
+#: and ``nn.Tanh`` layers, the default value network) written out by hand
+#: (:func:`tanh_mlp_mse_step`) instead of recorded and replayed by autograd: the same
+#: kernels in the same order, so the same floats bit for bit (tested in float32 and
+#: float64), at about two thirds of the cost of a small minibatch, where autograd's
+#: per-operation bookkeeping dominates. ``False``: autograd for every network (the
+#: reference path kept for benchmarks and tests). Other networks always use autograd.
+DIRECT_GRADIENTS = True
+
 
 def make_value_network(
     obs_dim: int,
@@ -309,10 +318,16 @@ class ValueBaseline(TensorKeysMixin):
             # same operations; per-minibatch TensorDict overhead dominates small batches).
             states = states.get(network.in_keys[0])
             module = network.module
+            layers = tanh_mlp_layers(module) if DIRECT_GRADIENTS else None
+            if layers is not None and not (
+                states.dim() == 2 and target.dim() == 2 and target.shape[-1] == 1
+            ):
+                layers = None
 
             def value(x: torch.Tensor) -> torch.Tensor:
                 return module(x)  # [n, 1]
         else:
+            layers = None
 
             def value(td: TensorDictBase) -> torch.Tensor:
                 return self._read_values(network(td.copy()), normalized=True)  # [n, 1]
@@ -323,8 +338,11 @@ class ValueBaseline(TensorKeysMixin):
             for start in range(0, per_pass, size):
                 index = order[start : start + size]
                 self.optimizer.zero_grad(set_to_none=True)
-                loss = (value(states[index]) - target[index]).pow(2).mean()
-                loss.backward()
+                if layers is not None:
+                    loss = tanh_mlp_mse_step(layers, states[index], target[index])
+                else:
+                    loss = (value(states[index]) - target[index]).pow(2).mean()
+                    loss.backward()
                 self.optimizer.step()
                 squared_errors += loss.detach() * index.numel()
         # the loss in the returns' units, with normalize_values as without
@@ -365,6 +383,84 @@ class ValueBaseline(TensorKeysMixin):
         self.optimizer.load_state_dict(state["value_optimizer"])
         if statistics is not None:
             self.loc, self.scale = float(statistics["loc"]), float(statistics["scale"])
+
+
+def tanh_mlp_layers(module: nn.Module) -> list[nn.Linear] | None:
+    """The ``nn.Linear`` layers of ``module`` if it is a plain tanh MLP (an
+    ``nn.Sequential`` of ``Linear``, ``Tanh``, ..., ``Linear``, as TorchRL's ``MLP`` with
+    ``activation_class=nn.Tanh`` builds it), with no hooks and trainable leaf parameters
+    with biases; ``None`` otherwise (autograd then fits it)."""
+    if not isinstance(module, nn.Sequential):
+        return None
+    children = list(module)
+    if not children or len(children) % 2 != 1:
+        return None
+    for i, child in enumerate(children):
+        expected = nn.Linear if i % 2 == 0 else nn.Tanh
+        if type(child) is not expected:  # subclasses may compute something else
+            return None
+    for m in [module, *children]:
+        if m._forward_hooks or m._forward_pre_hooks or m._backward_hooks:
+            return None
+        if getattr(m, "_backward_pre_hooks", None):
+            return None
+    module_globals = nn.modules.module
+    for name in (
+        "_global_forward_hooks",
+        "_global_forward_pre_hooks",
+        "_global_backward_hooks",
+        "_global_backward_pre_hooks",
+    ):
+        if getattr(module_globals, name, None):
+            return None
+    layers = children[::2]
+    for layer in layers:
+        params = [layer.weight, layer.bias]
+        if layer.bias is None or not all(p.requires_grad and p.is_leaf for p in params):
+            return None
+        if any(p._backward_hooks for p in params):
+            return None
+    return layers
+
+
+def tanh_mlp_mse_step(
+    layers: Sequence[nn.Linear], x: torch.Tensor, target: torch.Tensor
+) -> torch.Tensor:
+    """``mean((f(x) - target)^2)`` of the tanh MLP ``f`` of ``layers`` (tanh between
+    them, none after the last), with its gradient written into each parameter's
+    ``.grad`` (accumulated as ``backward`` would); returns the loss (detached).
+
+    The backward pass is autograd's own for these operations: ``addmm`` for each layer,
+    ``2 (f - t) / n`` for the mean squared error, ``mm`` with the weight for the inputs'
+    gradient, ``tanh_backward`` through each tanh, ``grad^T input`` for a weight and the
+    sum over rows for a bias, so the gradients are the same floats as
+    ``loss.backward()``'s."""
+    with torch.no_grad():
+        inputs = []
+        h = x
+        last = len(layers) - 1
+        for i, layer in enumerate(layers):
+            inputs.append(h)
+            h = torch.addmm(layer.bias, h, layer.weight.t())
+            if i < last:
+                h = torch.tanh(h)
+        error = h - target
+        loss = error.pow(2).mean()
+        grad = error.mul(2.0 / error.numel())
+        for i in range(last, -1, -1):
+            layer, inp = layers[i], inputs[i]
+            _accumulate(layer.weight, grad.t().mm(inp))
+            _accumulate(layer.bias, grad.sum(0))
+            if i > 0:
+                grad = torch.ops.aten.tanh_backward(grad.mm(layer.weight), inp)
+    return loss
+
+
+def _accumulate(param: torch.Tensor, grad: torch.Tensor) -> None:
+    if param.grad is None:
+        param.grad = grad
+    else:
+        param.grad += grad
 
 
 def _output_layer(value_network: nn.Module) -> nn.Linear:
