@@ -79,7 +79,8 @@ bipedalwalker-t200:
       (update 0.91 against 1.42 s per iteration side by side); then delta 0.0068 65 / 62 against
       0.0034''s 64 / 53 and 0.01''s 64 / 63. Reporting seeds 0-2 at 2M (commit efd77d6): 64 / 63 / 52;
       delta 0.0034 (commit 58f69f2, variant delta0.0034) 53 / 63 / 69, 150x150 (variant h150) 47 / 54
-      / 49, PPO paper 66 / 71 / 77 (benchmarks/results/bipedalwalker-t200/runs.csv)'
+      / 49, PPO paper 66 / 71 / 77. Later tuning-seed probes behind on both seeds: GAE lambda 0.95 56 / 56,
+      a 16-episode repository 60 / 50 (benchmarks/results/bipedalwalker-t200/runs.csv)'
     iterations: 977
     batch_steps: 2048
     mu: 32
