@@ -80,7 +80,8 @@ bipedalwalker-t200:
       0.0034''s 64 / 53 and 0.01''s 64 / 63. Reporting seeds 0-2 at 2M (commit efd77d6): 64 / 63 / 52;
       delta 0.0034 (commit 58f69f2, variant delta0.0034) 53 / 63 / 69, 150x150 (variant h150) 47 / 54
       / 49, PPO paper 66 / 71 / 77. Later tuning-seed probes behind on both seeds: GAE lambda 0.95 56 / 56,
-      a 16-episode repository 60 / 50 (benchmarks/results/bipedalwalker-t200/runs.csv)'
+      a 16-episode repository 60 / 50, gamma 0.995 52 / 48, observations normalised 54 / 58, an entropy
+      bonus of 0.01 50 / 60, 8 loss epochs 53 / 57 (benchmarks/results/bipedalwalker-t200/runs.csv)'
     iterations: 977
     batch_steps: 2048
     mu: 32
