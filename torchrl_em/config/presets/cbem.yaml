@@ -15,8 +15,9 @@ cartpole:
       env steps); reporting seeds 330-359 28/30, 430-459 21/30 within 50k env steps (the former 5-trajectory
       default 27/30, 20/30; PPO 30/30 on 430-459). The budget doubled to 100k on tuning seeds 2000-2029:
       28/30 against 26/30 within 50k, every run solved within 50k unchanged; reporting seeds 500-529
-      at 100k 26/30 (21 within 50k), median 30,240 env steps of the solved, PPO default 30/30 (36,736),
-      benchmarks/results/cartpole/runs.csv'
+      at 100k 26/30 (21 within 50k), median 30,240 env steps of the solved, PPO default 30/30 (36,736). Later probes on tuning seeds
+      2000-2029 at 100k, none ahead: delta 2.5e-3 27/30, fisher_damping 1.6 28/30 and 6.4 25/30, noise 3.7
+      24/30 (benchmarks/results/cartpole/runs.csv)'
     iterations: 1042
     batch_steps: 96
     mu: 10
