@@ -33,9 +33,10 @@ SHARED_VALUES = True
 #: and ``nn.Tanh`` layers, the default value network) written out by hand
 #: (:func:`tanh_mlp_mse_step`) instead of recorded and replayed by autograd: the same
 #: kernels in the same order, so the same floats bit for bit (tested in float32 and
-#: float64), at about two thirds of the cost of a small minibatch, where autograd's
-#: per-operation bookkeeping dominates. ``False``: autograd for every network (the
-#: reference path kept for benchmarks and tests). Other networks always use autograd.
+#: float64), at about 1.1x less update time where minibatches are small and autograd's
+#: per-operation bookkeeping dominates (``benchmarks/README.md``). ``False``: autograd for
+#: every network (the reference path kept for benchmarks and tests). Other networks
+#: always use autograd.
 DIRECT_GRADIENTS = True
 
 
@@ -318,11 +319,8 @@ class ValueBaseline(TensorKeysMixin):
             # same operations; per-minibatch TensorDict overhead dominates small batches).
             states = states.get(network.in_keys[0])
             module = network.module
-            layers = tanh_mlp_layers(module) if DIRECT_GRADIENTS else None
-            if layers is not None and not (
-                states.dim() == 2 and target.dim() == 2 and target.shape[-1] == 1
-            ):
-                layers = None
+            plain_shapes = states.dim() == 2 and target.dim() == 2 and target.shape[-1] == 1
+            layers = tanh_mlp_layers(module) if DIRECT_GRADIENTS and plain_shapes else None
 
             def value(x: torch.Tensor) -> torch.Tensor:
                 return module(x)  # [n, 1]
