@@ -5,6 +5,7 @@ spec."""
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 
 import torch
@@ -38,16 +39,77 @@ def _action_count(action_spec, needed_by: str) -> int:
     return n_actions
 
 
+class UniformMixture(nn.Module):
+    """Logits ``z`` to the log-probabilities of ``(1 - eps) softmax(z) + eps / A``: the
+    policy mixed with the uniform one, every action kept at probability ``>= eps / A``
+    (beyond the paper). The output is normalised, so ``Categorical(logits=...)`` of it is
+    the mixture and every KL and Fisher product of the algorithms applies unchanged.
+
+    ``epsilon`` is a buffer, so it travels with the policy's weights (to collectors in
+    other processes, into checkpoints); :meth:`lift` sets it to 0, after which the output
+    is ``log_softmax(z)``, the plain policy.
+    """
+
+    def __init__(self, epsilon: float, n_actions: int):
+        super().__init__()
+        if not 0.0 < epsilon < 1.0:
+            raise ValueError(f"action_epsilon must be in (0, 1), got {epsilon}")
+        self.n_actions = int(n_actions)
+        self.register_buffer("epsilon", torch.tensor(float(epsilon), dtype=torch.float64))
+
+    def lift(self) -> None:
+        """Remove the floor: from now on the plain policy ``softmax(z)``."""
+        self.epsilon.zero_()
+
+    def forward(self, logits: torch.Tensor) -> torch.Tensor:
+        log_probs = logits.log_softmax(-1)
+        epsilon = float(self.epsilon)
+        if epsilon <= 0.0:
+            return log_probs
+        mixed = math.log1p(-epsilon) + log_probs
+        return torch.logaddexp(mixed, mixed.new_tensor(math.log(epsilon / self.n_actions)))
+
+    def extra_repr(self) -> str:
+        return f"epsilon={float(self.epsilon)}, n_actions={self.n_actions}"
+
+
+def uniform_mixture_epsilon(module: nn.Module) -> float:
+    """The ``epsilon`` of the first :class:`UniformMixture` inside ``module`` (0 if none)."""
+    for sub in module.modules():
+        if isinstance(sub, UniformMixture):
+            return float(sub.epsilon)
+    return 0.0
+
+
+def lift_uniform_mixture(module: nn.Module) -> bool:
+    """:meth:`UniformMixture.lift` on every mixture inside ``module``; whether any was
+    still on (``action_epsilon_until``)."""
+    lifted = False
+    for sub in module.modules():
+        if isinstance(sub, UniformMixture) and bool(sub.epsilon > 0):
+            sub.lift()
+            lifted = True
+    return lifted
+
+
 def make_categorical_actor(
-    env: EnvBase, hidden: Sequence[int] = (32, 32), *, observation_key="observation"
+    env: EnvBase,
+    hidden: Sequence[int] = (32, 32),
+    *,
+    observation_key="observation",
+    action_epsilon: float = 0.0,
 ) -> ProbabilisticActor:
     """A ``ProbabilisticActor`` over a categorical distribution for a discrete-action env.
 
     Writes ``"logits"``, ``"action"`` and the log-prob key (``actor.log_prob_keys``).
+    ``action_epsilon > 0`` mixes the policy with the uniform one (:class:`UniformMixture`,
+    beyond the paper).
     """
     action_spec = env.action_spec
     n_actions = _action_count(action_spec, "A categorical policy needs discrete actions")
     net = tanh_mlp(env.observation_spec[observation_key].shape[-1], n_actions, hidden)
+    if action_epsilon:
+        net = nn.Sequential(net, UniformMixture(action_epsilon, n_actions))
     module = TensorDictModule(net, in_keys=[observation_key], out_keys=["logits"])
     actor = ProbabilisticActor(
         module,
@@ -170,13 +232,25 @@ def action_bounds(action_spec, *, needed_by: str) -> tuple[torch.Tensor, torch.T
 
 
 def make_actor(
-    env: EnvBase, hidden: Sequence[int] = (32, 32), *, observation_key="observation", **gaussian
+    env: EnvBase,
+    hidden: Sequence[int] = (32, 32),
+    *,
+    observation_key="observation",
+    action_epsilon: float = 0.0,
+    **gaussian,
 ) -> ProbabilisticActor:
     """The policy for ``env``'s action spec: :func:`make_categorical_actor` for discrete
-    actions (the paper), :func:`make_gaussian_actor` (with ``gaussian`` keyword
-    arguments) for continuous ones."""
+    actions (the paper; ``action_epsilon`` its uniform mixture), :func:`make_gaussian_actor`
+    (with ``gaussian`` keyword arguments) for continuous ones."""
     if _is_discrete(env.action_spec):
-        return make_categorical_actor(env, hidden, observation_key=observation_key)
+        return make_categorical_actor(
+            env, hidden, observation_key=observation_key, action_epsilon=action_epsilon
+        )
+    if action_epsilon:
+        raise ValueError(
+            "action_epsilon mixes a categorical policy with the uniform one; the env's "
+            "actions are continuous (use it with discrete actions, or leave it at 0)"
+        )
     return make_gaussian_actor(env, hidden, observation_key=observation_key, **gaussian)
 
 

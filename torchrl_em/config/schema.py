@@ -583,6 +583,21 @@ class TrainConfig(Section):
         high=2,
         beyond_paper=True,
     )
+    action_epsilon: float = setting(
+        0.0,
+        "discrete actions: the policy mixed with the uniform one, (1 - eps) softmax(z) + "
+        "eps / A, so that no action's probability falls below eps / A",
+        low=0,
+        high=1,
+        high_open=True,
+        beyond_paper=True,
+    )
+    action_epsilon_until: float | None = setting(
+        None,
+        "with action_epsilon: the mixture is lifted for good (eps 0) once the 100-episode "
+        "mean return reaches this value; none: never lifted",
+        beyond_paper=True,
+    )
     num_envs: int = setting(
         8, "environment copies stepped together; must divide batch_steps", low=1
     )
@@ -612,10 +627,19 @@ class TrainConfig(Section):
     @property
     def policy_settings(self) -> dict:
         """The keyword arguments of :func:`torchrl_em.models.make_actor` beyond ``hidden``
-        (used for continuous actions only)."""
-        return dict(log_std=self.log_std, init_log_std=self.init_log_std)
+        (``action_epsilon`` for discrete actions, the log-std for continuous ones)."""
+        return dict(
+            log_std=self.log_std,
+            init_log_std=self.init_log_std,
+            action_epsilon=self.action_epsilon,
+        )
 
     def check_together(self) -> None:
+        if self.action_epsilon_until is not None and not self.action_epsilon:
+            raise ValueError(
+                "action_epsilon_until lifts the uniform mixture of action_epsilon, which is "
+                "0: set action_epsilon > 0, or leave action_epsilon_until unset"
+            )
         if self.batch_steps % self.num_envs:
             raise ValueError(
                 f"num_envs ({self.num_envs}) must divide batch_steps ({self.batch_steps})"

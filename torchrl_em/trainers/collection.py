@@ -88,12 +88,18 @@ def statistics_source(env, collector):
 
 
 def publish_weights(collector, actor) -> None:
-    """Send the actor's current parameters to the collector's workers: copied into the
-    async collector's own actor (shared with its worker), then TorchRL's weight sync."""
+    """Send the actor's current parameters and buffers (e.g. a lifted
+    :class:`~torchrl_em.models.UniformMixture`'s ``epsilon``) to the collector's workers:
+    copied into the async collector's own actor (shared with its worker), then TorchRL's
+    weight sync."""
     actor_copy = getattr(collector, "_torchrl_em_actor_copy", None)
     if actor_copy is not None:
         with torch.no_grad():
-            for target, source in zip(actor_copy.parameters(), actor.parameters(), strict=True):
+            for target, source in zip(
+                [*actor_copy.parameters(), *actor_copy.buffers()],
+                [*actor.parameters(), *actor.buffers()],
+                strict=True,
+            ):
                 target.copy_(source)
     collector.update_policy_weights_()
 

@@ -47,6 +47,7 @@ from torchrl_em.envs.make import (
     snapshot_env,
 )
 from torchrl_em.envs.rollout import run_episodes
+from torchrl_em.models import lift_uniform_mixture, uniform_mixture_epsilon
 from torchrl_em.training.checkpoint import CheckpointError, save_checkpoint
 from torchrl_em.training.health import StallDetector, UpdateMonitor
 from torchrl_em.training.interrupts import InterruptFlag
@@ -216,6 +217,9 @@ class RunRecorder(TrainerHookBase):
         self.env_steps += batch.numel()
         self._returns = self._trainer.repository_hook.latest_returns()
         self.tracker.add(self._returns.tolist())
+        until = self.config.action_epsilon_until
+        if until is not None and self.tracker.average >= until:
+            lift_uniform_mixture(self._trainer.policy)  # for good: eps 0 from now on
         self._trainer.stepper.last_diagnostics = {}  # no update, no diagnostics
         return batch
 
@@ -239,6 +243,8 @@ class RunRecorder(TrainerHookBase):
             "update_seconds": done - self._collected,
             **diagnostics,
         }
+        if self.config.action_epsilon:  # the mixture's eps during this iteration's update
+            row["action_epsilon"] = uniform_mixture_epsilon(trainer.policy)
         last = self.config.iterations
         if self.eval_every and (iteration % self.eval_every == 0 or iteration == last):
             t0 = time.perf_counter()
