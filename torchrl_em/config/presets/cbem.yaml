@@ -7,17 +7,17 @@ cartpole:
     description: 'Table I: b = 800, mu = 20, hidden 32x32, 200 iterations; delta 0.0001'
     source: the paper, Table I
   default:
-    description: b = 96 on 4 copies, a 10-episode repository, delta 3.5e-3, fisher_damping 3.2, noise 7.4,
-      undiscounted returns, 100k env steps (PPO default's budget)
+    description: 'b = 96 on 4 copies, a 10-episode repository, delta 3.5e-3, fisher_damping 3.2, noise 7.4,
+      undiscounted returns, 100k env steps (PPO default''s budget); beyond the paper: the policy mixed with
+      the uniform one (eps 0.05) until the 100-episode mean reaches 185'
     source: 'the best trial (26) of `torchrl-em tune --algo cbem --env cartpole --trials 30 --budget 50000
-      --seeds 1000,1001,1002,1003` with 10 trajectories per update instead of its 5: tuning seeds 1000-1023
-      22/24 solved against 17/24, 2000-2029 26/30 against 21/30 (medians of the solved 27,168 / 26,400
-      env steps); reporting seeds 330-359 28/30, 430-459 21/30 within 50k env steps (the former 5-trajectory
-      default 27/30, 20/30; PPO 30/30 on 430-459). The budget doubled to 100k on tuning seeds 2000-2029:
-      28/30 against 26/30 within 50k, every run solved within 50k unchanged; reporting seeds 500-529
-      at 100k 26/30 (21 within 50k), median 30,240 env steps of the solved, PPO default 30/30 (36,736). Later probes on tuning seeds
-      2000-2029 at 100k, none ahead: delta 2.5e-3 27/30, fisher_damping 1.6 28/30 and 6.4 25/30, noise 3.7
-      24/30 (benchmarks/results/cartpole/runs.csv)'
+      --seeds 1000,1001,1002,1003` with 10 trajectories per update instead of its 5 (tuning seeds 1000-1023
+      22/24 solved against 17/24, 2000-2029 26/30 against 21/30), its budget doubled to 100k (2000-2029:
+      28/30), then the uniform mixture eps 0.05 lifted at a 100-episode mean of 185: tuning seeds
+      2000-2029 30/30 against 28/30 (median of the solved 33,744 against 29,376 env steps), 2030-2059 30/30
+      against 25/30 (30,288 against 27,360); without the lift (eps 0.05 throughout) 28/30, lifted at 190
+      29/30, at 170 28/30, eps 0.1 lifted at 180 29/30, with delta 5e-3 28/30. The former default is
+      variant nofloor (benchmarks/results/cartpole/runs.csv, benchmarks/results/cbem-stalls)'
     iterations: 1042
     batch_steps: 96
     mu: 10
@@ -27,6 +27,8 @@ cartpole:
     delta: 0.0035246790509054736
     fisher_damping: 3.19345059410383
     noise: 7.4065655697871176
+    action_epsilon: 0.05
+    action_epsilon_until: 185.0
 lunarlander:
   default:
     description: 'beyond the paper: the quadrature over 25-step segments valued by ranked GAE advantages,
