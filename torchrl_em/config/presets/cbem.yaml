@@ -17,7 +17,9 @@ cartpole:
       2000-2029 30/30 against 28/30 (median of the solved 33,744 against 29,376 env steps), 2030-2059 30/30
       against 25/30 (30,288 against 27,360); without the lift (eps 0.05 throughout) 28/30, lifted at 190
       29/30, at 170 28/30, eps 0.1 lifted at 180 29/30, with delta 5e-3 28/30. The former default is
-      variant nofloor (benchmarks/results/cartpole/runs.csv, benchmarks/results/cbem-stalls)'
+      variant nofloor. Reporting seeds 500-559: 55/60 solved (nofloor 54/60, PPO default 60/60), median
+      30,768 env steps, 0.87x PPO default''s on the same seeds (benchmarks/results/cartpole/runs.csv,
+      benchmarks/results/cbem-stalls)'
     iterations: 1042
     batch_steps: 96
     mu: 10
