@@ -163,11 +163,16 @@ class _Interrupt(Exception):
         ("lem", "cartpole", dict(batch_steps=400, lem=dict(adapt_lr=2.0))),
         # and the adaptive lambda start in LEM's own state
         ("lem", "cartpole", dict(batch_steps=400, lem=dict(adapt_lambda=3.0))),
+        # and a uniform mixture lifted before the cut (its eps a buffer of the policy)
+        ("cbem", "cartpole", dict(action_epsilon=0.05, action_epsilon_until=15.0)),
     ],
 )
 def test_interrupted_run_resumes_identically(tmp_path, monkeypatch, algo, env, overrides):
     config = preset(algo, env, seed=1, iterations=8, **overrides)
     full = train(config, out_dir=tmp_path / "full", progress=False)
+    if "action_epsilon_until" in overrides:  # lifted before the checkpoint at iteration 6
+        epsilons = [row["action_epsilon"] for row in full.rows]
+        assert epsilons[0] > 0 and epsilons[5] == 0, epsilons
 
     build = run_module.make_trainer
 
@@ -194,7 +199,12 @@ def test_interrupted_run_resumes_identically(tmp_path, monkeypatch, algo, env, o
     )
     assert resumed.resumed_from == 6
     assert _learning_columns(resumed.rows) == _learning_columns(full.rows)
-    for p, q in zip(resumed.actor.parameters(), full.actor.parameters(), strict=True):
+    assert [r.get("action_epsilon") for r in resumed.rows] == [
+        r.get("action_epsilon") for r in full.rows
+    ]
+    for p, q in zip(
+        resumed.actor.state_dict().values(), full.actor.state_dict().values(), strict=True
+    ):
         assert torch.equal(p, q)
 
 
