@@ -205,6 +205,22 @@ def test_cbem_solves_cartpole_with_the_paper_settings():
     assert all(r["kl"] <= 1e-4 for r in rows)
 
 
+@pytest.mark.learning
+def test_cbem_default_solves_a_cartpole_seed_the_former_default_stalls_on():
+    """The recommended preset (the uniform mixture, lifted at a 100-episode mean of 185)
+    on tuning seed 2003, where the former default stalls at a best mean of 190 over 100k
+    env steps: solved within 50k, the mixture lifted before the solve, every accepted
+    update within delta."""
+    config = preset("cbem", "cartpole", seed=2003)
+    assert config.action_epsilon == 0.05 and config.action_epsilon_until == 185
+    result = train(config, progress=False, stop_when_solved=True)
+    assert result.solved_at is not None and result.solved_at["env_steps"] <= 50_000
+    epsilons = [row["action_epsilon"] for row in result.rows]
+    assert epsilons[0] == 0.05 and epsilons[-1] == 0.0  # both phases exercised
+    accepted = [r for r in result.rows if r.get("accepted")]
+    assert accepted and all(r["kl"] <= config.cbem.delta for r in accepted)
+
+
 def _sharp_actor(seed: int, scale: float = 4.0):
     """A near-deterministic policy (weights scaled up), where the entropy bonus matters."""
     torch.manual_seed(seed)
