@@ -110,15 +110,9 @@ def test_action_epsilon_until_needs_action_epsilon():
 
 
 def test_a_run_lifts_the_mixture_once_the_100_episode_mean_reaches_the_threshold():
+    lift = dict(action_epsilon=0.05, action_epsilon_until=18.0)
     config = TrainConfig(
-        algo="cbem",
-        env="cartpole",
-        seed=0,
-        batch_steps=96,
-        num_envs=4,
-        iterations=12,
-        action_epsilon=0.05,
-        action_epsilon_until=18.0,
+        algo="cbem", env="cartpole", seed=0, batch_steps=96, num_envs=4, iterations=12, **lift
     )
     result = train(config, progress=False)
     epsilons = [row["action_epsilon"] for row in result.rows]
