@@ -94,7 +94,9 @@ def check_record_options(
 class RunRecorder(TrainerHookBase):
     """One metrics row per iteration, solve tracking, greedy evaluation, update-health
     warnings, checkpoints and interrupts, registered on an
-    :class:`~torchrl_em.trainers.EpisodeTrainer`.
+    :class:`~torchrl_em.trainers.EpisodeTrainer`. With ``config.action_epsilon_until`` it
+    also lifts the policy's :class:`~torchrl_em.models.UniformMixture` for good once the
+    100-episode mean reaches that value (before that iteration's update).
 
     Args:
         config: the run's settings (the task's solve threshold, ``iterations``; saved in
