@@ -109,6 +109,11 @@ def test_action_epsilon_until_needs_action_epsilon():
         TrainConfig(algo="cbem", env="cartpole", action_epsilon_until=150.0)
 
 
+def test_dqn_refuses_action_epsilon_rather_than_ignoring_it():
+    with pytest.raises(ValueError, match="epsilon-greedy"):
+        TrainConfig(algo="dqn", env="cartpole", action_epsilon=0.05)
+
+
 def test_a_run_lifts_the_mixture_once_the_100_episode_mean_reaches_the_threshold():
     lift = dict(action_epsilon=0.05, action_epsilon_until=18.0)
     config = TrainConfig(

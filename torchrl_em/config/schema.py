@@ -635,6 +635,11 @@ class TrainConfig(Section):
         )
 
     def check_together(self) -> None:
+        if self.action_epsilon and self.algo == "dqn":
+            raise ValueError(
+                "action_epsilon mixes a softmax policy with the uniform one; DQN acts by its "
+                "Q-network's argmax with its own epsilon-greedy exploration (dqn.* settings)"
+            )
         if self.action_epsilon_until is not None and not self.action_epsilon:
             raise ValueError(
                 "action_epsilon_until lifts the uniform mixture of action_epsilon, which is "
